@@ -1,0 +1,1 @@
+//! The quantized query: coordinate grid, one-blob, hash grid and codebook (issue 3).

@@ -1,0 +1,81 @@
+//! Small `Copy` error types, one per kind of operation (smoltcp style).
+
+use core::fmt;
+
+/// A caller-provided arena cannot hold the requested allocation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ArenaError {
+    /// The arena has `available` bytes left but `needed` are required.
+    TooSmall {
+        /// Bytes this allocation needed (including alignment padding).
+        needed: usize,
+        /// Bytes that were left in the arena.
+        available: usize,
+    },
+    /// The requested element count overflows `usize` when converted to bytes.
+    Overflow,
+}
+
+impl fmt::Display for ArenaError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::TooSmall { needed, available } => write!(
+                f,
+                "arena too small: {needed} bytes needed, {available} available"
+            ),
+            Self::Overflow => f.write_str("arena allocation size overflows usize"),
+        }
+    }
+}
+
+impl core::error::Error for ArenaError {}
+
+/// Slice lengths or dimensions handed to a kernel do not fit together.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ShapeError {
+    /// A buffer has `got` elements where `expected` are required.
+    Length {
+        /// Elements required.
+        expected: usize,
+        /// Elements given.
+        got: usize,
+    },
+    /// A dimension that must be non-zero is zero.
+    Zero,
+    /// A dimension exceeds the compile-time capacity `max`.
+    TooLarge {
+        /// The value given.
+        got: usize,
+        /// The largest value supported.
+        max: usize,
+    },
+}
+
+impl fmt::Display for ShapeError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Length { expected, got } => {
+                write!(f, "buffer has {got} elements, {expected} expected")
+            }
+            Self::Zero => f.write_str("a dimension is zero"),
+            Self::TooLarge { got, max } => write!(f, "dimension {got} exceeds the maximum {max}"),
+        }
+    }
+}
+
+impl core::error::Error for ShapeError {}
+
+/// Checks that `buf` has exactly `expected` elements.
+#[inline]
+pub fn check_len<T>(buf: &[T], expected: usize) -> Result<(), ShapeError> {
+    if buf.len() == expected {
+        Ok(())
+    } else {
+        Err(ShapeError::Length {
+            expected,
+            got: buf.len(),
+        })
+    }
+}

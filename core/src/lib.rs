@@ -1,0 +1,33 @@
+//! `qqslam-core`: the allocation-free heart of qqslam, a CPU implementation of
+//! *Query Quantized Neural SLAM* (QQ-SLAM).
+//!
+//! The crate is `#![no_std]` and never allocates: every buffer comes from a
+//! caller-provided [`arena::Arena`] whose exact size the caller can compute up
+//! front from a configuration ([`arena::ArenaPlan`]).
+//!
+//! Layout of the crate:
+//! - [`arena`]: carving typed slices out of one caller-provided byte buffer.
+//! - [`camera`]: intrinsics, camera-to-world poses and borrowed RGB-D image views.
+//! - [`error`]: small `Copy` error enums, one per kind of operation.
+//! - [`nn`]: dense layers for tiny MLPs (scalar reference + SIMD), backward passes,
+//!   fixed-point storage.
+//! - [`optim`]: Adam over flat parameter slices.
+//! - [`encoding`]: the quantized query (coordinate grid, one-blob, hash grid, codebook).
+//! - [`tsdf`]: the TSDF prior volume.
+#![no_std]
+#![deny(missing_docs)]
+#![deny(unsafe_code)]
+#![warn(clippy::all)]
+
+pub mod arena;
+pub mod camera;
+pub mod encoding;
+pub mod error;
+pub(crate) mod math;
+pub mod nn;
+pub mod optim;
+pub mod tsdf;
+
+pub use arena::{Arena, ArenaPlan};
+pub use error::{ArenaError, ShapeError};
+pub use glam;

@@ -1,0 +1,1 @@
+//! The TSDF prior volume (issue 3).

@@ -1,0 +1,1 @@
+//! `qqslam`: the desktop runtime around `qqslam-core`.

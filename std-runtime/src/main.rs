@@ -1,0 +1,4 @@
+//! The `qqslam` command-line tool.
+fn main() {
+    println!("qqslam {}", env!("CARGO_PKG_VERSION"));
+}
