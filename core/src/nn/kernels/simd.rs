@@ -1,0 +1,225 @@
+//! `wide::f32x8` kernels: register tiles of (outputs x 8-point vectors) for the
+//! matrix products, vectorised across points. With the FMA target feature
+//! `mul_add` is a fused multiply-add; without it `wide` emulates it, so the
+//! kernels are correct on every target.
+//!
+//! Tile shapes are chosen so accumulators + operands fit the 16 AVX registers:
+//! `gemm` keeps 4 output rows x 3 vectors (12 accumulators, 3 loads + 4 broadcasts
+//! per 12 FMAs); `weight_grad` keeps 4 x 2 dot products (8 accumulators, 6 loads
+//! per 8 FMAs). The last `n % 8` points go through the scalar reference.
+
+use super::{scalar, WeightView};
+use crate::nn::Activation;
+use wide::f32x8;
+
+const LANES: usize = 8;
+
+#[inline(always)]
+fn load(s: &[f32], at: usize) -> f32x8 {
+    // The slice bound is checked once; the array conversion then cannot fail.
+    let a: [f32; LANES] = s[at..at + LANES].try_into().unwrap_or([0.0; LANES]);
+    f32x8::new(a)
+}
+
+#[inline(always)]
+fn store(s: &mut [f32], at: usize, v: f32x8) {
+    s[at..at + LANES].copy_from_slice(v.as_array());
+}
+
+/// Same contract as [`scalar::gemm`] over all `n` points.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn gemm(
+    a: WeightView<'_>,
+    bias: Option<&[f32]>,
+    m_dim: usize,
+    k_dim: usize,
+    x: &[f32],
+    y: &mut [f32],
+    n: usize,
+    accumulate: bool,
+) {
+    let n8 = n - n % LANES;
+    let args = GemmArgs { a, bias, k_dim, x, n, accumulate };
+    let mut m0 = 0;
+    while m0 < m_dim {
+        let rows = (m_dim - m0).min(4);
+        match rows {
+            4 => gemm_rows::<4>(&args, m0, y, n8),
+            3 => gemm_rows::<3>(&args, m0, y, n8),
+            2 => gemm_rows::<2>(&args, m0, y, n8),
+            _ => gemm_rows::<1>(&args, m0, y, n8),
+        }
+        m0 += rows;
+    }
+    if n8 < n {
+        scalar::gemm(a, bias, m_dim, k_dim, x, y, n, n8, n, accumulate);
+    }
+}
+
+struct GemmArgs<'a, 'b> {
+    a: WeightView<'a>,
+    bias: Option<&'b [f32]>,
+    k_dim: usize,
+    x: &'b [f32],
+    n: usize,
+    accumulate: bool,
+}
+
+#[inline(always)]
+fn gemm_rows<const MO: usize>(args: &GemmArgs<'_, '_>, m0: usize, y: &mut [f32], n8: usize) {
+    const V: usize = 3;
+    let mut i = 0;
+    while i + V * LANES <= n8 {
+        gemm_tile::<MO, V>(args, m0, y, i);
+        i += V * LANES;
+    }
+    while i < n8 {
+        gemm_tile::<MO, 1>(args, m0, y, i);
+        i += LANES;
+    }
+}
+
+#[inline(always)]
+fn gemm_tile<const MO: usize, const V: usize>(args: &GemmArgs<'_, '_>, m0: usize, y: &mut [f32], i0: usize) {
+    let n = args.n;
+    let mut acc = [[f32x8::ZERO; V]; MO];
+    for (r, row) in acc.iter_mut().enumerate() {
+        let b = f32x8::splat(args.bias.map_or(0.0, |b| b[m0 + r]));
+        for (v, a) in row.iter_mut().enumerate() {
+            *a = if args.accumulate { b + load(y, (m0 + r) * n + i0 + v * LANES) } else { b };
+        }
+    }
+    for k in 0..args.k_dim {
+        let base = k * n + i0;
+        let xv: [f32x8; V] = core::array::from_fn(|v| load(args.x, base + v * LANES));
+        for (r, row) in acc.iter_mut().enumerate() {
+            let w = f32x8::splat(args.a.get(m0 + r, k));
+            for (a, xv) in row.iter_mut().zip(xv.iter()) {
+                *a = w.mul_add(*xv, *a);
+            }
+        }
+    }
+    for (r, row) in acc.iter().enumerate() {
+        for (v, a) in row.iter().enumerate() {
+            store(y, (m0 + r) * n + i0 + v * LANES, *a);
+        }
+    }
+}
+
+/// Same contract as [`scalar::weight_grad`].
+pub(crate) fn weight_grad(dz: &[f32], x: &[f32], out_dim: usize, in_dim: usize, n: usize, dw: &mut [f32]) {
+    let n8 = n - n % LANES;
+    let mut o0 = 0;
+    while o0 < out_dim {
+        let rows = (out_dim - o0).min(4);
+        let mut k0 = 0;
+        while k0 < in_dim {
+            let cols = (in_dim - k0).min(2);
+            let t = WgTile { dz, x, n, n8, o0, k0, in_dim };
+            match (rows, cols) {
+                (4, 2) => wg_tile::<4, 2>(&t, dw),
+                (4, _) => wg_tile::<4, 1>(&t, dw),
+                (3, 2) => wg_tile::<3, 2>(&t, dw),
+                (3, _) => wg_tile::<3, 1>(&t, dw),
+                (2, 2) => wg_tile::<2, 2>(&t, dw),
+                (2, _) => wg_tile::<2, 1>(&t, dw),
+                (_, 2) => wg_tile::<1, 2>(&t, dw),
+                _ => wg_tile::<1, 1>(&t, dw),
+            }
+            k0 += cols;
+        }
+        o0 += rows;
+    }
+    if n8 < n {
+        for o in 0..out_dim {
+            for k in 0..in_dim {
+                let mut s = 0.0;
+                for i in n8..n {
+                    s += dz[o * n + i] * x[k * n + i];
+                }
+                dw[o * in_dim + k] += s;
+            }
+        }
+    }
+}
+
+struct WgTile<'a> {
+    dz: &'a [f32],
+    x: &'a [f32],
+    n: usize,
+    n8: usize,
+    o0: usize,
+    k0: usize,
+    in_dim: usize,
+}
+
+#[inline(always)]
+fn wg_tile<const MO: usize, const KO: usize>(t: &WgTile<'_>, dw: &mut [f32]) {
+    let mut acc = [[f32x8::ZERO; KO]; MO];
+    let mut i = 0;
+    while i < t.n8 {
+        let d: [f32x8; MO] = core::array::from_fn(|r| load(t.dz, (t.o0 + r) * t.n + i));
+        let xv: [f32x8; KO] = core::array::from_fn(|c| load(t.x, (t.k0 + c) * t.n + i));
+        for (row, d) in acc.iter_mut().zip(d.iter()) {
+            for (a, xv) in row.iter_mut().zip(xv.iter()) {
+                *a = d.mul_add(*xv, *a);
+            }
+        }
+        i += LANES;
+    }
+    for (r, row) in acc.iter().enumerate() {
+        for (c, a) in row.iter().enumerate() {
+            dw[(t.o0 + r) * t.in_dim + t.k0 + c] += a.reduce_add();
+        }
+    }
+}
+
+/// Applies `act` in place.
+pub(crate) fn activate(act: Activation, y: &mut [f32]) {
+    let n8 = y.len() - y.len() % LANES;
+    match act {
+        Activation::Identity => return,
+        Activation::Relu => {
+            let mut i = 0;
+            while i < n8 {
+                store(y, i, load(y, i).max(f32x8::ZERO));
+                i += LANES;
+            }
+        }
+        Activation::Sigmoid => {
+            let mut i = 0;
+            while i < n8 {
+                let v = load(y, i);
+                store(y, i, f32x8::ONE / (f32x8::ONE + (-v).exp()));
+                i += LANES;
+            }
+        }
+    }
+    scalar::activate(act, &mut y[n8..]);
+}
+
+/// `dy *= act'(y)` in place.
+pub(crate) fn activation_backward(act: Activation, y: &[f32], dy: &mut [f32]) {
+    let n8 = y.len() - y.len() % LANES;
+    match act {
+        Activation::Identity => return,
+        Activation::Relu => {
+            let mut i = 0;
+            while i < n8 {
+                // All-ones lanes where y > 0: `& 1.0` turns the mask into 1.0 / 0.0.
+                let gate = load(y, i).simd_gt(f32x8::ZERO) & f32x8::ONE;
+                store(dy, i, load(dy, i) * gate);
+                i += LANES;
+            }
+        }
+        Activation::Sigmoid => {
+            let mut i = 0;
+            while i < n8 {
+                let v = load(y, i);
+                store(dy, i, load(dy, i) * v * (f32x8::ONE - v));
+                i += LANES;
+            }
+        }
+    }
+    scalar::activation_backward(act, &y[n8..], &mut dy[n8..]);
+}

@@ -1,0 +1,273 @@
+//! A multi-layer perceptron as a list of [`LayerSpec`]s over one flat
+//! parameter slice, with its activations kept in an arena-backed [`MlpScratch`].
+
+use super::kernels::{self, Backend};
+use super::Activation;
+use crate::arena::{Arena, ArenaPlan};
+use crate::error::{check_len, ArenaError, ShapeError};
+
+/// Most layers an [`MlpSpec`] can hold (fixed at compile time).
+pub const MAX_LAYERS: usize = 8;
+
+/// One dense layer: `out = act(W in (+ b))`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct LayerSpec {
+    /// Input width.
+    pub in_dim: usize,
+    /// Output width.
+    pub out_dim: usize,
+    /// Activation applied to the output.
+    pub activation: Activation,
+    /// Whether the layer has a bias vector (the QQ-SLAM networks do not).
+    pub bias: bool,
+}
+
+impl LayerSpec {
+    /// Parameters of this layer: weights then (optionally) bias.
+    #[inline]
+    #[must_use]
+    pub const fn param_count(&self) -> usize {
+        self.in_dim * self.out_dim + if self.bias { self.out_dim } else { 0 }
+    }
+}
+
+/// The shape of an MLP: consecutive layers whose widths chain.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct MlpSpec {
+    layers: [LayerSpec; MAX_LAYERS],
+    len: usize,
+}
+
+impl MlpSpec {
+    /// An MLP `widths[0] -> widths[1] -> ... -> widths[last]`, `hidden` activation on
+    /// every layer but the last, `output` on the last.
+    pub fn new(widths: &[usize], hidden: Activation, output: Activation, bias: bool) -> Result<Self, ShapeError> {
+        if widths.len() < 2 {
+            return Err(ShapeError::Zero);
+        }
+        let n = widths.len() - 1;
+        if n > MAX_LAYERS {
+            return Err(ShapeError::TooLarge { got: n, max: MAX_LAYERS });
+        }
+        if widths.iter().any(|&w| w == 0) {
+            return Err(ShapeError::Zero);
+        }
+        if let Some(&w) = widths.iter().find(|&&w| w > 4096) {
+            return Err(ShapeError::TooLarge { got: w, max: 4096 });
+        }
+        let blank = LayerSpec { in_dim: 1, out_dim: 1, activation: Activation::Identity, bias: false };
+        let mut layers = [blank; MAX_LAYERS];
+        for (l, layer) in layers.iter_mut().enumerate().take(n) {
+            *layer = LayerSpec {
+                in_dim: widths[l],
+                out_dim: widths[l + 1],
+                activation: if l + 1 == n { output } else { hidden },
+                bias,
+            };
+        }
+        Ok(Self { layers, len: n })
+    }
+
+    /// The layers, first to last.
+    #[inline]
+    #[must_use]
+    pub fn layers(&self) -> &[LayerSpec] {
+        &self.layers[..self.len]
+    }
+
+    /// Input width.
+    #[inline]
+    #[must_use]
+    pub fn in_dim(&self) -> usize {
+        self.layers[0].in_dim
+    }
+
+    /// Output width.
+    #[inline]
+    #[must_use]
+    pub fn out_dim(&self) -> usize {
+        self.layers[self.len - 1].out_dim
+    }
+
+    /// Total parameter count (the length of the parameter and gradient slices).
+    #[must_use]
+    pub fn param_count(&self) -> usize {
+        self.layers().iter().map(LayerSpec::param_count).sum()
+    }
+
+    /// Multiply-adds per point of one forward pass.
+    #[must_use]
+    pub fn macs_per_point(&self) -> usize {
+        self.layers().iter().map(|l| l.in_dim * l.out_dim).sum()
+    }
+
+    fn widest(&self) -> usize {
+        self.layers().iter().map(|l| l.in_dim.max(l.out_dim)).max().unwrap_or(1)
+    }
+
+    fn activation_floats(&self) -> usize {
+        self.layers().iter().map(|l| l.out_dim).sum()
+    }
+
+    /// Arena memory for an [`MlpScratch`] of up to `max_points` points.
+    #[must_use]
+    pub fn scratch_plan(&self, max_points: usize) -> ArenaPlan {
+        ArenaPlan::new()
+            .with::<f32>(self.activation_floats().saturating_mul(max_points))
+            .with::<f32>(self.widest().saturating_mul(max_points))
+            .with::<f32>(self.widest().saturating_mul(max_points))
+    }
+
+    /// Initialises parameters like PyTorch's `nn.Linear` default (uniform in
+    /// `+-1/sqrt(in_dim)` for weights and bias), from `uniform01` samples in `[0, 1)`.
+    pub fn init_params(&self, params: &mut [f32], mut uniform01: impl FnMut() -> f32) -> Result<(), ShapeError> {
+        check_len(params, self.param_count())?;
+        let mut off = 0;
+        for l in self.layers() {
+            let bound = 1.0 / crate::math::sqrt(l.in_dim as f32);
+            for p in &mut params[off..off + l.param_count()] {
+                *p = (2.0 * uniform01() - 1.0) * bound;
+            }
+            off += l.param_count();
+        }
+        Ok(())
+    }
+
+    /// Forward pass over `n` points: `input` is `in_dim x n` feature-major. Keeps every
+    /// layer's output in `scratch` and returns the last one (`out_dim x n`).
+    pub fn forward<'s>(
+        &self,
+        backend: Backend,
+        params: &[f32],
+        input: &[f32],
+        n: usize,
+        scratch: &'s mut MlpScratch<'_>,
+    ) -> Result<&'s [f32], ShapeError> {
+        check_len(params, self.param_count())?;
+        check_len(input, self.in_dim() * n)?;
+        scratch.check_capacity(n)?;
+        scratch.points = n;
+        let mut p_off = 0;
+        let mut a_off = 0;
+        for (l, layer) in self.layers().iter().enumerate() {
+            let (w, b) = split_layer(params, p_off, layer);
+            let out_len = layer.out_dim * n;
+            let (before, rest) = scratch.activations.split_at_mut(a_off);
+            let x: &[f32] = if l == 0 { input } else { &before[a_off - layer.in_dim * n..] };
+            let y = &mut rest[..out_len];
+            kernels::forward(backend, w, b, layer.out_dim, layer.in_dim, layer.activation, x, y, n)?;
+            p_off += layer.param_count();
+            a_off += out_len;
+        }
+        Ok(&scratch.activations[a_off - self.out_dim() * n..a_off])
+    }
+
+    /// Backward pass after [`forward`](Self::forward) on the same `input` and `n`:
+    /// given dL/d(output) (`out_dim x n`), accumulates dL/d(params) into `grads` and,
+    /// when `d_input` is given, writes dL/d(input) (`in_dim x n`) into it.
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward(
+        &self,
+        backend: Backend,
+        params: &[f32],
+        input: &[f32],
+        n: usize,
+        scratch: &mut MlpScratch<'_>,
+        d_output: &[f32],
+        grads: Option<&mut [f32]>,
+        d_input: Option<&mut [f32]>,
+    ) -> Result<(), ShapeError> {
+        check_len(params, self.param_count())?;
+        check_len(input, self.in_dim() * n)?;
+        check_len(d_output, self.out_dim() * n)?;
+        if scratch.points != n {
+            return Err(ShapeError::Length { expected: scratch.points, got: n });
+        }
+        let mut grads = grads;
+        if let Some(g) = grads.as_deref() {
+            check_len(g, self.param_count())?;
+        }
+        let mut d_input = d_input;
+        if let Some(d) = d_input.as_deref() {
+            check_len(d, self.in_dim() * n)?;
+        }
+        let MlpScratch { activations, grad_a, grad_b, .. } = scratch;
+        // grad_a holds dL/d(current layer output); grad_b receives dL/d(its input).
+        grad_a[..d_output.len()].copy_from_slice(d_output);
+        let mut p_end = self.param_count();
+        let mut a_end = self.activation_floats() * n;
+        for (l, layer) in self.layers().iter().enumerate().rev() {
+            let p_off = p_end - layer.param_count();
+            let out_len = layer.out_dim * n;
+            let a_off = a_end - out_len;
+            let y = &activations[a_off..a_end];
+            let x: &[f32] = if l == 0 { input } else { &activations[a_off - layer.in_dim * n..a_off] };
+            let dz = &mut grad_a[..out_len];
+            kernels::activation_backward(backend, layer.activation, y, dz)?;
+            let (w, _) = split_layer(params, p_off, layer);
+            if let Some(g) = grads.as_deref_mut() {
+                let (gw, gb) = g[p_off..p_off + layer.param_count()].split_at_mut(layer.in_dim * layer.out_dim);
+                let gb = if layer.bias { Some(gb) } else { None };
+                kernels::weight_grad(backend, dz, x, layer.out_dim, layer.in_dim, n, gw, gb)?;
+            }
+            let in_len = layer.in_dim * n;
+            if l > 0 {
+                kernels::backward_input(backend, w, layer.out_dim, layer.in_dim, dz, &mut grad_b[..in_len], n, false)?;
+                core::mem::swap(grad_a, grad_b);
+            } else if let Some(d) = d_input.as_deref_mut() {
+                kernels::backward_input(backend, w, layer.out_dim, layer.in_dim, dz, d, n, false)?;
+            }
+            p_end = p_off;
+            a_end = a_off;
+        }
+        Ok(())
+    }
+}
+
+fn split_layer<'p>(params: &'p [f32], off: usize, layer: &LayerSpec) -> (&'p [f32], Option<&'p [f32]>) {
+    let nw = layer.in_dim * layer.out_dim;
+    let w = &params[off..off + nw];
+    let b = layer.bias.then(|| &params[off + nw..off + nw + layer.out_dim]);
+    (w, b)
+}
+
+/// Per-batch memory of an MLP: every layer's output (kept for backward) and two
+/// ping-pong gradient buffers.
+#[derive(Debug)]
+pub struct MlpScratch<'a> {
+    activations: &'a mut [f32],
+    grad_a: &'a mut [f32],
+    grad_b: &'a mut [f32],
+    capacity: usize,
+    points: usize,
+}
+
+impl<'a> MlpScratch<'a> {
+    /// Carves scratch for up to `max_points` points from `arena`, in the order of
+    /// [`MlpSpec::scratch_plan`].
+    pub fn new(spec: &MlpSpec, max_points: usize, arena: &mut Arena<'a>) -> Result<Self, ArenaError> {
+        let activations = arena.alloc::<f32>(spec.activation_floats().saturating_mul(max_points))?;
+        let grad_a = arena.alloc::<f32>(spec.widest().saturating_mul(max_points))?;
+        let grad_b = arena.alloc::<f32>(spec.widest().saturating_mul(max_points))?;
+        Ok(Self { activations, grad_a, grad_b, capacity: max_points, points: 0 })
+    }
+
+    /// Most points one call can process.
+    #[inline]
+    #[must_use]
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    fn check_capacity(&self, n: usize) -> Result<(), ShapeError> {
+        if n == 0 {
+            return Err(ShapeError::Zero);
+        }
+        if n > self.capacity {
+            return Err(ShapeError::TooLarge { got: n, max: self.capacity });
+        }
+        Ok(())
+    }
+}
