@@ -24,7 +24,13 @@ pub struct AdamConfig {
 
 impl Default for AdamConfig {
     fn default() -> Self {
-        Self { lr: 1e-3, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 }
+        Self {
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 0.0,
+        }
     }
 }
 
@@ -59,7 +65,10 @@ impl AdamConfig {
     /// Adam with learning rate `lr` and the other settings at their defaults.
     #[must_use]
     pub fn with_lr(lr: f32) -> Self {
-        Self { lr, ..Self::default() }
+        Self {
+            lr,
+            ..Self::default()
+        }
     }
 
     /// Checks every field.
@@ -98,7 +107,11 @@ impl<'a> Adam<'a> {
 
     /// Zeroed state for `len` parameters, carved from `arena`.
     pub fn new(len: usize, arena: &mut Arena<'a>) -> Result<Self, ArenaError> {
-        Ok(Self { m: arena.alloc(len)?, v: arena.alloc(len)?, steps: 0 })
+        Ok(Self {
+            m: arena.alloc(len)?,
+            v: arena.alloc(len)?,
+            steps: 0,
+        })
     }
 
     /// Number of parameters this state covers.
@@ -132,7 +145,12 @@ impl<'a> Adam<'a> {
     /// One Adam step: `params -= lr * m_hat / (sqrt(v_hat) + eps)`.
     /// Non-finite gradients are treated as zero so one bad sample cannot poison the
     /// parameters.
-    pub fn step(&mut self, cfg: &AdamConfig, params: &mut [f32], grads: &[f32]) -> Result<(), ShapeError> {
+    pub fn step(
+        &mut self,
+        cfg: &AdamConfig,
+        params: &mut [f32],
+        grads: &[f32],
+    ) -> Result<(), ShapeError> {
         check_len(params, self.m.len())?;
         check_len(grads, self.m.len())?;
         self.steps = self.steps.saturating_add(1);
@@ -142,7 +160,12 @@ impl<'a> Adam<'a> {
         let step_size = cfg.lr / bc1;
         let inv_sqrt_bc2 = 1.0 / math::sqrt(bc2);
         let (b1, b2, eps, wd) = (cfg.beta1, cfg.beta2, cfg.eps, cfg.weight_decay);
-        for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(self.m.iter_mut()).zip(self.v.iter_mut()) {
+        for (((p, &g), m), v) in params
+            .iter_mut()
+            .zip(grads)
+            .zip(self.m.iter_mut())
+            .zip(self.v.iter_mut())
+        {
             let g = if g.is_finite() { g } else { 0.0 };
             let g = g + wd * *p;
             *m = b1 * *m + (1.0 - b1) * g;
@@ -164,16 +187,23 @@ mod tests {
         let mut arena = Arena::new(&mut buf);
         let mut adam = Adam::new(3, &mut arena).unwrap();
         let mut p = [1.0f32, -2.0, 0.5];
-        adam.step(&AdamConfig::with_lr(0.1), &mut p, &[3.0, -0.5, 0.0]).unwrap();
+        adam.step(&AdamConfig::with_lr(0.1), &mut p, &[3.0, -0.5, 0.0])
+            .unwrap();
         assert!((p[0] - 0.9).abs() < 1e-6 && (p[1] + 1.9).abs() < 1e-6 && p[2] == 0.5);
     }
 
     #[test]
     fn config_validation() {
         assert!(AdamConfig::default().validate().is_ok());
-        let bad = AdamConfig { beta1: 1.0, ..AdamConfig::default() };
+        let bad = AdamConfig {
+            beta1: 1.0,
+            ..AdamConfig::default()
+        };
         assert_eq!(bad.validate(), Err(AdamConfigError::Beta));
-        let bad = AdamConfig { lr: f32::NAN, ..AdamConfig::default() };
+        let bad = AdamConfig {
+            lr: f32::NAN,
+            ..AdamConfig::default()
+        };
         assert_eq!(bad.validate(), Err(AdamConfigError::LearningRate));
     }
 
@@ -183,6 +213,8 @@ mod tests {
         let mut arena = Arena::new(&mut buf);
         let mut adam = Adam::new(3, &mut arena).unwrap();
         let mut p = [0.0f32; 2];
-        assert!(adam.step(&AdamConfig::default(), &mut p, &[0.0; 2]).is_err());
+        assert!(adam
+            .step(&AdamConfig::default(), &mut p, &[0.0; 2])
+            .is_err());
     }
 }

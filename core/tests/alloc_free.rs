@@ -75,10 +75,20 @@ fn mlp_step_allocates_nothing() {
         let mut adam = Adam::new(sdf.param_count(), &mut arena).unwrap();
         for backend in [Backend::Scalar, Backend::Simd] {
             for _ in 0..3 {
-                sdf.forward(backend, &params, &input, n, &mut scratch).unwrap();
-                grads.fill(0.0);
-                sdf.backward(backend, &params, &input, n, &mut scratch, &d_out, Some(&mut grads), Some(&mut d_in))
+                sdf.forward(backend, &params, &input, n, &mut scratch)
                     .unwrap();
+                grads.fill(0.0);
+                sdf.backward(
+                    backend,
+                    &params,
+                    &input,
+                    n,
+                    &mut scratch,
+                    &d_out,
+                    Some(&mut grads),
+                    Some(&mut d_in),
+                )
+                .unwrap();
                 adam.step(&cfg, &mut params, &grads).unwrap();
             }
         }

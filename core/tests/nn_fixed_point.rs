@@ -23,17 +23,36 @@ fn check<W: FixedElem>(in_dim: usize, out_dim: usize, n: usize, act_bits: u32, s
     let mut acc = vec![0i32; out_dim * n];
     layer.forward_i32(&xq, n, &mut acc).unwrap();
     let mut y = vec![0.0f32; out_dim * n];
-    forward(Backend::Scalar, &w, None, out_dim, in_dim, Activation::Identity, &x, &mut y, n).unwrap();
+    forward(
+        Backend::Scalar,
+        &w,
+        None,
+        out_dim,
+        in_dim,
+        Activation::Identity,
+        &x,
+        &mut y,
+        n,
+    )
+    .unwrap();
 
     let mut worst_ratio = 0.0f32;
     for o in 0..out_dim {
         for i in 0..n {
             let fixed = acc[o * n + i] as f32 * w_scale * x_scale;
             let xp: Vec<f32> = (0..in_dim).map(|k| x[k * n + i]).collect();
-            let bound = FixedDense::<W>::error_bound(&w[o * in_dim..(o + 1) * in_dim], &xp, w_scale, x_scale);
+            let bound = FixedDense::<W>::error_bound(
+                &w[o * in_dim..(o + 1) * in_dim],
+                &xp,
+                w_scale,
+                x_scale,
+            );
             // 1e-5 relative slack for the f32 reference's own rounding.
             let err = (fixed - y[o * n + i]).abs();
-            assert!(err <= bound * 1.0001 + 1e-5, "{out_dim}x{in_dim} o={o} i={i}: err {err} > bound {bound}");
+            assert!(
+                err <= bound * 1.0001 + 1e-5,
+                "{out_dim}x{in_dim} o={o} i={i}: err {err} > bound {bound}"
+            );
             worst_ratio = worst_ratio.max(err / bound);
         }
     }
@@ -61,7 +80,11 @@ fn i16_error_is_much_smaller_than_i8() {
     let mut q16 = vec![0i16; w.len()];
     let s8 = quantize(&w, &mut q8).unwrap();
     let s16 = quantize(&w, &mut q16).unwrap();
-    let err = |q: &dyn Fn(usize) -> f32| (0..w.len()).map(|j| (q(j) - w[j]).abs()).fold(0.0f32, f32::max);
+    let err = |q: &dyn Fn(usize) -> f32| {
+        (0..w.len())
+            .map(|j| (q(j) - w[j]).abs())
+            .fold(0.0f32, f32::max)
+    };
     let e8 = err(&|j| q8[j] as f32 * s8);
     let e16 = err(&|j| q16[j] as f32 * s16);
     assert!(e8 <= s8 * 0.5 + 1e-7 && e16 <= s16 * 0.5 + 1e-7);

@@ -30,7 +30,9 @@ fn loss64(layers: &[LayerSpec], params: &[f64], input: &[f64], n: usize, r: &[f6
         for l in layers {
             let mut out = vec![0.0; l.out_dim];
             for (o, v) in out.iter_mut().enumerate() {
-                let mut z: f64 = (0..l.in_dim).map(|k| params[off + o * l.in_dim + k] * h[k]).sum();
+                let mut z: f64 = (0..l.in_dim)
+                    .map(|k| params[off + o * l.in_dim + k] * h[k])
+                    .sum();
                 if l.bias {
                     z += params[off + l.in_dim * l.out_dim + o];
                 }
@@ -66,16 +68,30 @@ fn gradcheck(spec: &MlpSpec, backend: Backend, n: usize, seed: u64) -> Check {
     let mut buf = buffer(spec.scratch_plan(n).bytes());
     let mut arena = Arena::new(&mut buf);
     let mut scratch = MlpScratch::new(spec, n, &mut arena).unwrap();
-    spec.forward(backend, &params, &input, n, &mut scratch).unwrap();
+    spec.forward(backend, &params, &input, n, &mut scratch)
+        .unwrap();
     let mut grads = vec![0.0f32; spec.param_count()];
     let mut d_input = vec![0.0f32; spec.in_dim() * n];
-    spec.backward(backend, &params, &input, n, &mut scratch, &r, Some(&mut grads), Some(&mut d_input)).unwrap();
+    spec.backward(
+        backend,
+        &params,
+        &input,
+        n,
+        &mut scratch,
+        &r,
+        Some(&mut grads),
+        Some(&mut d_input),
+    )
+    .unwrap();
 
     let p64: Vec<f64> = params.iter().map(|&v| v as f64).collect();
     let x64: Vec<f64> = input.iter().map(|&v| v as f64).collect();
     let r64: Vec<f64> = r.iter().map(|&v| v as f64).collect();
     let (_, kink) = loss64(spec.layers(), &p64, &x64, n, &r64);
-    assert!(kink > 1e-5, "test point too close to a ReLU kink ({kink}); change the seed");
+    assert!(
+        kink > 1e-5,
+        "test point too close to a ReLU kink ({kink}); change the seed"
+    );
     let h = 1e-6;
     let fd = |p: &[f64], x: &[f64]| loss64(spec.layers(), p, x, n, &r64).0;
 
@@ -131,11 +147,22 @@ fn single_layers_every_activation_with_and_without_bias() {
 #[test]
 fn qqslam_networks() {
     let sdf = MlpSpec::new(&[81, 32, 16], Activation::Relu, Activation::Identity, false).unwrap();
-    let rgb = MlpSpec::new(&[63, 32, 32, 3], Activation::Relu, Activation::Sigmoid, false).unwrap();
+    let rgb = MlpSpec::new(
+        &[63, 32, 32, 3],
+        Activation::Relu,
+        Activation::Sigmoid,
+        false,
+    )
+    .unwrap();
     for backend in [Backend::Scalar, Backend::Simd] {
         for (spec, seed) in [(&sdf, 100), (&rgb, 200)] {
             let c = gradcheck(spec, backend, 29, seed);
-            assert!(c.param_err < 1e-3 && c.input_err < 1e-3, "{backend:?}: {:.2e} {:.2e}", c.param_err, c.input_err);
+            assert!(
+                c.param_err < 1e-3 && c.input_err < 1e-3,
+                "{backend:?}: {:.2e} {:.2e}",
+                c.param_err,
+                c.input_err
+            );
         }
     }
 }
@@ -154,10 +181,21 @@ fn gradcheck_detects_a_wrong_gradient() {
     let mut buf = buffer(spec.scratch_plan(n).bytes());
     let mut arena = Arena::new(&mut buf);
     let mut scratch = MlpScratch::new(&spec, n, &mut arena).unwrap();
-    spec.forward(Backend::Simd, &params, &input, n, &mut scratch).unwrap();
+    spec.forward(Backend::Simd, &params, &input, n, &mut scratch)
+        .unwrap();
     let wrong_r: Vec<f32> = r.iter().map(|v| v * 1.01).collect();
     let mut grads = vec![0.0f32; spec.param_count()];
-    spec.backward(Backend::Simd, &params, &input, n, &mut scratch, &wrong_r, Some(&mut grads), None).unwrap();
+    spec.backward(
+        Backend::Simd,
+        &params,
+        &input,
+        n,
+        &mut scratch,
+        &wrong_r,
+        Some(&mut grads),
+        None,
+    )
+    .unwrap();
     let p64: Vec<f64> = params.iter().map(|&v| v as f64).collect();
     let x64: Vec<f64> = input.iter().map(|&v| v as f64).collect();
     let r64: Vec<f64> = r.iter().map(|&v| v as f64).collect();
@@ -166,6 +204,8 @@ fn gradcheck_detects_a_wrong_gradient() {
     let mut b = p64.clone();
     a[0] += h;
     b[0] -= h;
-    let num = (loss64(spec.layers(), &a, &x64, n, &r64).0 - loss64(spec.layers(), &b, &x64, n, &r64).0) / (2.0 * h);
+    let num = (loss64(spec.layers(), &a, &x64, n, &r64).0
+        - loss64(spec.layers(), &b, &x64, n, &r64).0)
+        / (2.0 * h);
     assert!(max_rel_err(&[num], &[grads[0] as f64], 1e-6) > 5e-3);
 }

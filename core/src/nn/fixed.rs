@@ -75,7 +75,9 @@ impl fmt::Display for FixedError {
         match self {
             Self::Shape(e) => write!(f, "fixed-point shapes: {e}"),
             Self::NonFinite => f.write_str("cannot quantize a non-finite value"),
-            Self::AccumulatorOverflow => f.write_str("worst-case i32 accumulator overflows; use i8 weights or fewer activation bits"),
+            Self::AccumulatorOverflow => f.write_str(
+                "worst-case i32 accumulator overflows; use i8 weights or fewer activation bits",
+            ),
             Self::BadScale => f.write_str("quantization scale must be finite and > 0"),
         }
     }
@@ -105,7 +107,12 @@ pub fn scale_for(src: &[f32], max_q: i32) -> Result<f32, FixedError> {
 }
 
 /// `dst = clamp(round(src / scale), -max_q, max_q)`.
-pub fn quantize_with_scale<T: FixedElem>(src: &[f32], scale: f32, max_q: i32, dst: &mut [T]) -> Result<(), FixedError> {
+pub fn quantize_with_scale<T: FixedElem>(
+    src: &[f32],
+    scale: f32,
+    max_q: i32,
+    dst: &mut [T],
+) -> Result<(), FixedError> {
     check_len(dst, src.len())?;
     if !(scale.is_finite() && scale > 0.0) {
         return Err(FixedError::BadScale);
@@ -170,11 +177,18 @@ impl Requantize {
             return Err(FixedError::BadScale);
         }
         let m = libm::round(r * (1u64 << 30) as f64) as i64;
-        let (m, shift) = if m >= 1i64 << 31 { (m / 2, shift - 1) } else { (m, shift) };
+        let (m, shift) = if m >= 1i64 << 31 {
+            (m / 2, shift - 1)
+        } else {
+            (m, shift)
+        };
         if shift < 0 {
             return Err(FixedError::BadScale);
         }
-        Ok(Self { multiplier: m as i32, shift: shift as u32 })
+        Ok(Self {
+            multiplier: m as i32,
+            shift: shift as u32,
+        })
     }
 
     /// Applies the requantization to one accumulator, rounding to nearest.
@@ -182,7 +196,11 @@ impl Requantize {
     #[must_use]
     pub fn apply(&self, acc: i32) -> i16 {
         let p = acc as i64 * self.multiplier as i64;
-        let round = if self.shift > 0 { 1i64 << (self.shift - 1) } else { 0 };
+        let round = if self.shift > 0 {
+            1i64 << (self.shift - 1)
+        } else {
+            0
+        };
         let v = (p + round) >> self.shift;
         v.clamp(-(i16::MAX as i64), i16::MAX as i64) as i16
     }
@@ -200,11 +218,23 @@ pub struct FixedDense<'a, W: FixedElem> {
 impl<'a, W: FixedElem> FixedDense<'a, W> {
     /// Wraps quantized weights, proving that inputs with `|x_q| <= x_max` cannot
     /// overflow the `i32` accumulator.
-    pub fn new(weights: &'a [W], w_scale: f32, out_dim: usize, in_dim: usize, x_max: i32) -> Result<Self, FixedError> {
+    pub fn new(
+        weights: &'a [W],
+        w_scale: f32,
+        out_dim: usize,
+        in_dim: usize,
+        x_max: i32,
+    ) -> Result<Self, FixedError> {
         if out_dim == 0 || in_dim == 0 {
             return Err(ShapeError::Zero.into());
         }
-        check_len(weights, out_dim.checked_mul(in_dim).ok_or(ShapeError::TooLarge { got: out_dim, max: usize::MAX / in_dim })?)?;
+        check_len(
+            weights,
+            out_dim.checked_mul(in_dim).ok_or(ShapeError::TooLarge {
+                got: out_dim,
+                max: usize::MAX / in_dim,
+            })?,
+        )?;
         if !(w_scale.is_finite() && w_scale > 0.0) {
             return Err(FixedError::BadScale);
         }
@@ -215,7 +245,12 @@ impl<'a, W: FixedElem> FixedDense<'a, W> {
                 return Err(FixedError::AccumulatorOverflow);
             }
         }
-        Ok(Self { weights, w_scale, in_dim, out_dim })
+        Ok(Self {
+            weights,
+            w_scale,
+            in_dim,
+            out_dim,
+        })
     }
 
     /// Weight scale.
@@ -230,7 +265,11 @@ impl<'a, W: FixedElem> FixedDense<'a, W> {
     pub fn forward_i32(&self, x: &[i16], n: usize, acc: &mut [i32]) -> Result<(), FixedError> {
         check_len(x, self.in_dim * n)?;
         check_len(acc, self.out_dim * n)?;
-        for (o, acc_row) in acc.chunks_exact_mut(n.max(1)).enumerate().take(self.out_dim) {
+        for (o, acc_row) in acc
+            .chunks_exact_mut(n.max(1))
+            .enumerate()
+            .take(self.out_dim)
+        {
             acc_row.fill(0);
             let w_row = &self.weights[o * self.in_dim..(o + 1) * self.in_dim];
             for (k, &w) in w_row.iter().enumerate() {
@@ -252,7 +291,9 @@ impl<'a, W: FixedElem> FixedDense<'a, W> {
         w_float_row
             .iter()
             .zip(x_point)
-            .map(|(w, x)| w.abs() * x_scale * 0.5 + x.abs() * w_scale * 0.5 + w_scale * x_scale * 0.25)
+            .map(|(w, x)| {
+                w.abs() * x_scale * 0.5 + x.abs() * w_scale * 0.5 + w_scale * x_scale * 0.25
+            })
             .sum()
     }
 }
@@ -268,7 +309,10 @@ mod tests {
             for &acc in &[0i32, 1, -1, 1000, -12345, 1 << 20, -(1 << 24)] {
                 let want = (acc as f64 * ratio as f64).round().clamp(-32767.0, 32767.0);
                 let got = rq.apply(acc) as f64;
-                assert!((got - want).abs() <= 1.0, "ratio {ratio} acc {acc}: {got} vs {want}");
+                assert!(
+                    (got - want).abs() <= 1.0,
+                    "ratio {ratio} acc {acc}: {got} vs {want}"
+                );
             }
         }
         assert!(Requantize::from_ratio(0.0).is_err());
@@ -277,7 +321,10 @@ mod tests {
     #[test]
     fn overflow_is_refused_up_front() {
         let w = [i16::MAX; 81];
-        assert_eq!(FixedDense::new(&w, 1.0, 1, 81, i16::MAX as i32).unwrap_err(), FixedError::AccumulatorOverflow);
+        assert_eq!(
+            FixedDense::new(&w, 1.0, 1, 81, i16::MAX as i32).unwrap_err(),
+            FixedError::AccumulatorOverflow
+        );
         let w8 = [i8::MAX; 81];
         assert!(FixedDense::new(&w8, 1.0, 1, 81, i16::MAX as i32).is_ok());
     }
@@ -285,6 +332,9 @@ mod tests {
     #[test]
     fn quantize_rejects_nan() {
         let mut q = [0i16; 2];
-        assert_eq!(quantize(&[1.0, f32::NAN], &mut q).unwrap_err(), FixedError::NonFinite);
+        assert_eq!(
+            quantize(&[1.0, f32::NAN], &mut q).unwrap_err(),
+            FixedError::NonFinite
+        );
     }
 }

@@ -36,13 +36,21 @@ impl<'a> WeightView<'a> {
     /// `W` itself: `rows x cols` row-major.
     #[inline]
     pub(crate) fn normal(data: &'a [f32], cols: usize) -> Self {
-        Self { data, row_stride: cols, col_stride: 1 }
+        Self {
+            data,
+            row_stride: cols,
+            col_stride: 1,
+        }
     }
 
     /// `W^T` of a `rows x cols` row-major `W`.
     #[inline]
     pub(crate) fn transposed(data: &'a [f32], cols: usize) -> Self {
-        Self { data, row_stride: 1, col_stride: cols }
+        Self {
+            data,
+            row_stride: 1,
+            col_stride: cols,
+        }
     }
 
     #[inline(always)]
@@ -57,7 +65,10 @@ fn check_dims(out_dim: usize, in_dim: usize, n: usize) -> Result<(), ShapeError>
     }
     let too_large = |v: usize| v > (1usize << 30);
     if too_large(out_dim) || too_large(in_dim) || too_large(n) {
-        return Err(ShapeError::TooLarge { got: out_dim.max(in_dim).max(n), max: 1 << 30 });
+        return Err(ShapeError::TooLarge {
+            got: out_dim.max(in_dim).max(n),
+            max: 1 << 30,
+        });
     }
     Ok(())
 }
@@ -100,7 +111,12 @@ pub fn activate(backend: Backend, act: Activation, y: &mut [f32]) {
 }
 
 /// `dy <- dy * act'(y)`, in place (turns dL/d(output) into dL/d(pre-activation)).
-pub fn activation_backward(backend: Backend, act: Activation, y: &[f32], dy: &mut [f32]) -> Result<(), ShapeError> {
+pub fn activation_backward(
+    backend: Backend,
+    act: Activation,
+    y: &[f32],
+    dy: &mut [f32],
+) -> Result<(), ShapeError> {
     check_len(dy, y.len())?;
     match backend {
         Backend::Scalar => scalar::activation_backward(act, y, dy),

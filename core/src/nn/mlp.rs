@@ -43,21 +43,34 @@ pub struct MlpSpec {
 impl MlpSpec {
     /// An MLP `widths[0] -> widths[1] -> ... -> widths[last]`, `hidden` activation on
     /// every layer but the last, `output` on the last.
-    pub fn new(widths: &[usize], hidden: Activation, output: Activation, bias: bool) -> Result<Self, ShapeError> {
+    pub fn new(
+        widths: &[usize],
+        hidden: Activation,
+        output: Activation,
+        bias: bool,
+    ) -> Result<Self, ShapeError> {
         if widths.len() < 2 {
             return Err(ShapeError::Zero);
         }
         let n = widths.len() - 1;
         if n > MAX_LAYERS {
-            return Err(ShapeError::TooLarge { got: n, max: MAX_LAYERS });
+            return Err(ShapeError::TooLarge {
+                got: n,
+                max: MAX_LAYERS,
+            });
         }
-        if widths.iter().any(|&w| w == 0) {
+        if widths.contains(&0) {
             return Err(ShapeError::Zero);
         }
         if let Some(&w) = widths.iter().find(|&&w| w > 4096) {
             return Err(ShapeError::TooLarge { got: w, max: 4096 });
         }
-        let blank = LayerSpec { in_dim: 1, out_dim: 1, activation: Activation::Identity, bias: false };
+        let blank = LayerSpec {
+            in_dim: 1,
+            out_dim: 1,
+            activation: Activation::Identity,
+            bias: false,
+        };
         let mut layers = [blank; MAX_LAYERS];
         for (l, layer) in layers.iter_mut().enumerate().take(n) {
             *layer = LayerSpec {
@@ -104,7 +117,11 @@ impl MlpSpec {
     }
 
     fn widest(&self) -> usize {
-        self.layers().iter().map(|l| l.in_dim.max(l.out_dim)).max().unwrap_or(1)
+        self.layers()
+            .iter()
+            .map(|l| l.in_dim.max(l.out_dim))
+            .max()
+            .unwrap_or(1)
     }
 
     fn activation_floats(&self) -> usize {
@@ -122,7 +139,11 @@ impl MlpSpec {
 
     /// Initialises parameters like PyTorch's `nn.Linear` default (uniform in
     /// `+-1/sqrt(in_dim)` for weights and bias), from `uniform01` samples in `[0, 1)`.
-    pub fn init_params(&self, params: &mut [f32], mut uniform01: impl FnMut() -> f32) -> Result<(), ShapeError> {
+    pub fn init_params(
+        &self,
+        params: &mut [f32],
+        mut uniform01: impl FnMut() -> f32,
+    ) -> Result<(), ShapeError> {
         check_len(params, self.param_count())?;
         let mut off = 0;
         for l in self.layers() {
@@ -155,9 +176,23 @@ impl MlpSpec {
             let (w, b) = split_layer(params, p_off, layer);
             let out_len = layer.out_dim * n;
             let (before, rest) = scratch.activations.split_at_mut(a_off);
-            let x: &[f32] = if l == 0 { input } else { &before[a_off - layer.in_dim * n..] };
+            let x: &[f32] = if l == 0 {
+                input
+            } else {
+                &before[a_off - layer.in_dim * n..]
+            };
             let y = &mut rest[..out_len];
-            kernels::forward(backend, w, b, layer.out_dim, layer.in_dim, layer.activation, x, y, n)?;
+            kernels::forward(
+                backend,
+                w,
+                b,
+                layer.out_dim,
+                layer.in_dim,
+                layer.activation,
+                x,
+                y,
+                n,
+            )?;
             p_off += layer.param_count();
             a_off += out_len;
         }
@@ -183,7 +218,10 @@ impl MlpSpec {
         check_len(input, self.in_dim() * n)?;
         check_len(d_output, self.out_dim() * n)?;
         if scratch.points != n {
-            return Err(ShapeError::Length { expected: scratch.points, got: n });
+            return Err(ShapeError::Length {
+                expected: scratch.points,
+                got: n,
+            });
         }
         let mut grads = grads;
         if let Some(g) = grads.as_deref() {
@@ -193,7 +231,12 @@ impl MlpSpec {
         if let Some(d) = d_input.as_deref() {
             check_len(d, self.in_dim() * n)?;
         }
-        let MlpScratch { activations, grad_a, grad_b, .. } = scratch;
+        let MlpScratch {
+            activations,
+            grad_a,
+            grad_b,
+            ..
+        } = scratch;
         // grad_a holds dL/d(current layer output); grad_b receives dL/d(its input).
         grad_a[..d_output.len()].copy_from_slice(d_output);
         let mut p_end = self.param_count();
@@ -203,18 +246,32 @@ impl MlpSpec {
             let out_len = layer.out_dim * n;
             let a_off = a_end - out_len;
             let y = &activations[a_off..a_end];
-            let x: &[f32] = if l == 0 { input } else { &activations[a_off - layer.in_dim * n..a_off] };
+            let x: &[f32] = if l == 0 {
+                input
+            } else {
+                &activations[a_off - layer.in_dim * n..a_off]
+            };
             let dz = &mut grad_a[..out_len];
             kernels::activation_backward(backend, layer.activation, y, dz)?;
             let (w, _) = split_layer(params, p_off, layer);
             if let Some(g) = grads.as_deref_mut() {
-                let (gw, gb) = g[p_off..p_off + layer.param_count()].split_at_mut(layer.in_dim * layer.out_dim);
+                let (gw, gb) = g[p_off..p_off + layer.param_count()]
+                    .split_at_mut(layer.in_dim * layer.out_dim);
                 let gb = if layer.bias { Some(gb) } else { None };
                 kernels::weight_grad(backend, dz, x, layer.out_dim, layer.in_dim, n, gw, gb)?;
             }
             let in_len = layer.in_dim * n;
             if l > 0 {
-                kernels::backward_input(backend, w, layer.out_dim, layer.in_dim, dz, &mut grad_b[..in_len], n, false)?;
+                kernels::backward_input(
+                    backend,
+                    w,
+                    layer.out_dim,
+                    layer.in_dim,
+                    dz,
+                    &mut grad_b[..in_len],
+                    n,
+                    false,
+                )?;
                 core::mem::swap(grad_a, grad_b);
             } else if let Some(d) = d_input.as_deref_mut() {
                 kernels::backward_input(backend, w, layer.out_dim, layer.in_dim, dz, d, n, false)?;
@@ -226,10 +283,16 @@ impl MlpSpec {
     }
 }
 
-fn split_layer<'p>(params: &'p [f32], off: usize, layer: &LayerSpec) -> (&'p [f32], Option<&'p [f32]>) {
+fn split_layer<'p>(
+    params: &'p [f32],
+    off: usize,
+    layer: &LayerSpec,
+) -> (&'p [f32], Option<&'p [f32]>) {
     let nw = layer.in_dim * layer.out_dim;
     let w = &params[off..off + nw];
-    let b = layer.bias.then(|| &params[off + nw..off + nw + layer.out_dim]);
+    let b = layer
+        .bias
+        .then(|| &params[off + nw..off + nw + layer.out_dim]);
     (w, b)
 }
 
@@ -247,11 +310,22 @@ pub struct MlpScratch<'a> {
 impl<'a> MlpScratch<'a> {
     /// Carves scratch for up to `max_points` points from `arena`, in the order of
     /// [`MlpSpec::scratch_plan`].
-    pub fn new(spec: &MlpSpec, max_points: usize, arena: &mut Arena<'a>) -> Result<Self, ArenaError> {
-        let activations = arena.alloc::<f32>(spec.activation_floats().saturating_mul(max_points))?;
+    pub fn new(
+        spec: &MlpSpec,
+        max_points: usize,
+        arena: &mut Arena<'a>,
+    ) -> Result<Self, ArenaError> {
+        let activations =
+            arena.alloc::<f32>(spec.activation_floats().saturating_mul(max_points))?;
         let grad_a = arena.alloc::<f32>(spec.widest().saturating_mul(max_points))?;
         let grad_b = arena.alloc::<f32>(spec.widest().saturating_mul(max_points))?;
-        Ok(Self { activations, grad_a, grad_b, capacity: max_points, points: 0 })
+        Ok(Self {
+            activations,
+            grad_a,
+            grad_b,
+            capacity: max_points,
+            points: 0,
+        })
     }
 
     /// Most points one call can process.
@@ -266,7 +340,10 @@ impl<'a> MlpScratch<'a> {
             return Err(ShapeError::Zero);
         }
         if n > self.capacity {
-            return Err(ShapeError::TooLarge { got: n, max: self.capacity });
+            return Err(ShapeError::TooLarge {
+                got: n,
+                max: self.capacity,
+            });
         }
         Ok(())
     }

@@ -38,7 +38,14 @@ pub(crate) fn gemm(
 }
 
 /// `dw[o][k] += sum_i dz[o][i] x[k][i]`.
-pub(crate) fn weight_grad(dz: &[f32], x: &[f32], out_dim: usize, in_dim: usize, n: usize, dw: &mut [f32]) {
+pub(crate) fn weight_grad(
+    dz: &[f32],
+    x: &[f32],
+    out_dim: usize,
+    in_dim: usize,
+    n: usize,
+    dw: &mut [f32],
+) {
     for o in 0..out_dim {
         let dz_row = &dz[o * n..(o + 1) * n];
         for k in 0..in_dim {

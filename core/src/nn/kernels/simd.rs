@@ -39,7 +39,14 @@ pub(crate) fn gemm(
     accumulate: bool,
 ) {
     let n8 = n - n % LANES;
-    let args = GemmArgs { a, bias, k_dim, x, n, accumulate };
+    let args = GemmArgs {
+        a,
+        bias,
+        k_dim,
+        x,
+        n,
+        accumulate,
+    };
     let mut m0 = 0;
     while m0 < m_dim {
         let rows = (m_dim - m0).min(4);
@@ -80,13 +87,22 @@ fn gemm_rows<const MO: usize>(args: &GemmArgs<'_, '_>, m0: usize, y: &mut [f32],
 }
 
 #[inline(always)]
-fn gemm_tile<const MO: usize, const V: usize>(args: &GemmArgs<'_, '_>, m0: usize, y: &mut [f32], i0: usize) {
+fn gemm_tile<const MO: usize, const V: usize>(
+    args: &GemmArgs<'_, '_>,
+    m0: usize,
+    y: &mut [f32],
+    i0: usize,
+) {
     let n = args.n;
     let mut acc = [[f32x8::ZERO; V]; MO];
     for (r, row) in acc.iter_mut().enumerate() {
         let b = f32x8::splat(args.bias.map_or(0.0, |b| b[m0 + r]));
         for (v, a) in row.iter_mut().enumerate() {
-            *a = if args.accumulate { b + load(y, (m0 + r) * n + i0 + v * LANES) } else { b };
+            *a = if args.accumulate {
+                b + load(y, (m0 + r) * n + i0 + v * LANES)
+            } else {
+                b
+            };
         }
     }
     for k in 0..args.k_dim {
@@ -107,7 +123,14 @@ fn gemm_tile<const MO: usize, const V: usize>(args: &GemmArgs<'_, '_>, m0: usize
 }
 
 /// Same contract as [`scalar::weight_grad`].
-pub(crate) fn weight_grad(dz: &[f32], x: &[f32], out_dim: usize, in_dim: usize, n: usize, dw: &mut [f32]) {
+pub(crate) fn weight_grad(
+    dz: &[f32],
+    x: &[f32],
+    out_dim: usize,
+    in_dim: usize,
+    n: usize,
+    dw: &mut [f32],
+) {
     let n8 = n - n % LANES;
     let mut o0 = 0;
     while o0 < out_dim {
@@ -115,7 +138,15 @@ pub(crate) fn weight_grad(dz: &[f32], x: &[f32], out_dim: usize, in_dim: usize, 
         let mut k0 = 0;
         while k0 < in_dim {
             let cols = (in_dim - k0).min(2);
-            let t = WgTile { dz, x, n, n8, o0, k0, in_dim };
+            let t = WgTile {
+                dz,
+                x,
+                n,
+                n8,
+                o0,
+                k0,
+                in_dim,
+            };
             match (rows, cols) {
                 (4, 2) => wg_tile::<4, 2>(&t, dw),
                 (4, _) => wg_tile::<4, 1>(&t, dw),
