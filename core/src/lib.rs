@@ -14,10 +14,10 @@
 //! - [`optim`]: Adam over flat parameter slices.
 //! - [`encoding`]: the quantized query (coordinate grid, one-blob, hash grid, codebook).
 //! - [`tsdf`]: the TSDF prior volume.
+//! - [`render`]: ray sampling, volume rendering and the losses, with backward.
 #![no_std]
 #![deny(missing_docs)]
 #![deny(unsafe_code)]
-#![warn(clippy::all)]
 
 pub mod arena;
 pub mod camera;
@@ -26,6 +26,7 @@ pub mod error;
 pub(crate) mod math;
 pub mod nn;
 pub mod optim;
+pub mod render;
 pub mod tsdf;
 
 pub use arena::{Arena, ArenaPlan};

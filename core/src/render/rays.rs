@@ -1,0 +1,42 @@
+//! Camera rays and the gradient of a loss with respect to the camera pose.
+
+use crate::camera::{Intrinsics, Pose};
+use glam::Vec3;
+
+/// World-frame origin and direction of the ray through pixel `(u, v)`.
+///
+/// The direction is *not* normalised: its camera-frame z component is 1, so a
+/// sample at parameter `z` along it lies at depth `z`, directly comparable with a
+/// depth image.
+#[inline]
+#[must_use]
+pub fn camera_ray(k: &Intrinsics, pose: &Pose, u: f32, v: f32) -> (Vec3, Vec3) {
+    (
+        pose.translation,
+        pose.transform_vector(k.ray_direction(u, v)),
+    )
+}
+
+/// dL/d(xi) for a left perturbation `T <- exp(xi) T` at `xi = 0`, given world points
+/// `p_i` (SoA, `3 x n`) and dL/dp_i (same layout): `[sum g_i, sum p_i x g_i]`
+/// (translation part first, matching [`Pose::exp`]).
+#[must_use]
+pub fn pose_gradient_left(points: &[f32], grads: &[f32], n: usize) -> [f32; 6] {
+    let mut out = [0.0f64; 6];
+    if points.len() < 3 * n || grads.len() < 3 * n {
+        return [0.0; 6];
+    }
+    for i in 0..n {
+        let p = Vec3::new(points[i], points[n + i], points[2 * n + i]);
+        let g = Vec3::new(grads[i], grads[n + i], grads[2 * n + i]);
+        let c = p.cross(g);
+        // f64 accumulation: tens of thousands of small terms.
+        out[0] += g.x as f64;
+        out[1] += g.y as f64;
+        out[2] += g.z as f64;
+        out[3] += c.x as f64;
+        out[4] += c.y as f64;
+        out[5] += c.z as f64;
+    }
+    out.map(|v| v as f32)
+}
