@@ -1,1 +1,97 @@
-//! The quantized query: coordinate grid, one-blob, hash grid and codebook (issue 3).
+//! The quantized query (issue 3): everything that turns a world point into the
+//! network input `q~ = [p~, h(p~), e(p~), t(p~)]` of METHOD.md, with backward
+//! passes, allocation-free.
+//!
+//! - [`coord`]: scene bound and coordinate quantization (straight-through).
+//! - [`oneblob`]: one-blob encoding with tiny-cuda-nn's quartic kernel.
+//! - [`hashgrid`]: multiresolution hash grid (tiny-cuda-nn semantics) and the
+//!   unit-length feature normalisation.
+//! - [`codebook`]: vector quantization, straight-through, `L_g` and `L_e`.
+//! - [`query`]: the whole query with every ablation switch ([`QueryConfig`]).
+//!
+//! **Layout (everywhere):** batches are feature-major (SoA): `dim` features of
+//! `n` points are `dim * n` floats, feature `f` of point `i` at `[f * n + i]`.
+//! Points and coordinates are `3 * n` (x row, y row, z row). Backward passes
+//! *accumulate* (`+=`) into input and parameter gradients.
+
+use core::fmt;
+
+use crate::error::{ArenaError, ShapeError};
+
+pub mod codebook;
+pub mod coord;
+pub mod hashgrid;
+pub mod oneblob;
+pub mod query;
+
+pub use codebook::{CodeInit, Codebook, CodebookConfig};
+pub use coord::{CoordQuantizer, SceneBound};
+pub use hashgrid::{HashGrid, HashGridConfig, Level};
+pub use oneblob::OneBlob;
+
+/// Why an encoding call or configuration was rejected.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum EncodingError {
+    /// A buffer has the wrong length.
+    Shape(ShapeError),
+    /// The arena cannot hold the component.
+    Arena(ArenaError),
+    /// The scene bound is empty or not finite.
+    BadBound,
+    /// A resolution or bin count is out of range.
+    BadResolution,
+    /// Hash grid parameters are out of range.
+    BadGrid,
+    /// Codebook parameters are out of range (or do not match the feature width).
+    BadCodebook,
+    /// A code id is not below the code count.
+    BadCodeId,
+    /// The batch exceeds the scratch capacity.
+    BatchTooLarge {
+        /// Points requested.
+        got: usize,
+        /// Capacity of the scratch.
+        max: usize,
+    },
+    /// A backward pass was called without a matching forward pass.
+    NoForward,
+    /// The TSDF volume's bound differs from the query's.
+    TsdfMismatch,
+}
+
+impl fmt::Display for EncodingError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Shape(e) => write!(f, "encoding buffer: {e}"),
+            Self::Arena(e) => write!(f, "encoding memory: {e}"),
+            Self::BadBound => f.write_str("scene bound must be finite and non-empty"),
+            Self::BadResolution => f.write_str("resolution or bin count out of range"),
+            Self::BadGrid => f.write_str("hash grid parameters out of range"),
+            Self::BadCodebook => f.write_str("codebook parameters out of range"),
+            Self::BadCodeId => f.write_str("code id out of range"),
+            Self::BatchTooLarge { got, max } => {
+                write!(
+                    f,
+                    "batch of {got} points exceeds the scratch capacity {max}"
+                )
+            }
+            Self::NoForward => f.write_str("backward called without a matching forward"),
+            Self::TsdfMismatch => f.write_str("TSDF volume bound differs from the query bound"),
+        }
+    }
+}
+
+impl core::error::Error for EncodingError {}
+
+impl From<ShapeError> for EncodingError {
+    fn from(e: ShapeError) -> Self {
+        Self::Shape(e)
+    }
+}
+
+impl From<ArenaError> for EncodingError {
+    fn from(e: ArenaError) -> Self {
+        Self::Arena(e)
+    }
+}

@@ -26,6 +26,7 @@ pub mod error;
 pub(crate) mod math;
 pub mod nn;
 pub mod optim;
+pub mod rng;
 pub mod tsdf;
 
 pub use arena::{Arena, ArenaPlan};

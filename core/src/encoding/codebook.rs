@@ -1,0 +1,378 @@
+//! Vector quantization of the geometry feature (METHOD.md step 4): `B` learnable
+//! unit-length codes, nearest-code search, straight-through estimator, the
+//! commitment loss `L_g` (with stop-gradients) and the diversity loss `L_e`.
+//!
+//! Layout: codes are code-major, `codes[b * dim + f]` (the optimiser's flat
+//! parameters; a gradient buffer has the same layout). Features `g` and
+//! quantized features `e` are feature-major blocks `dim * n` (`[f * n + i]`);
+//! chosen code ids are one `u32` per point.
+// Index loops over lanes/corners read better than zipped iterators in these kernels.
+#![allow(clippy::needless_range_loop)]
+
+use super::oneblob::load;
+use super::EncodingError;
+use crate::arena::{Arena, ArenaPlan};
+use crate::error::check_len;
+use crate::math;
+use crate::rng::SplitMix64;
+use wide::f32x8;
+
+/// Most codes a codebook may have.
+pub const MAX_CODES: usize = 1024;
+/// Widest code supported.
+pub const MAX_CODE_DIM: usize = 64;
+
+/// How codes are initialised.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum CodeInit {
+    /// Entries Bernoulli(0.5) in {0, 1}, then unit length (the paper's choice).
+    Bernoulli,
+    /// Entries uniform in [-1, 1), then unit length (ablation "w/o Bernoulli").
+    Uniform,
+}
+
+/// Codebook hyper-parameters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct CodebookConfig {
+    /// Number of codes B (128; ablations 64, 256).
+    pub codes: u32,
+    /// Code width (must equal the hash grid's output width, 32).
+    pub dim: u32,
+    /// Initialisation.
+    pub init: CodeInit,
+    /// Weight of the code-update term of `L_g` (lambda = 0.1).
+    pub lambda: f32,
+}
+
+impl Default for CodebookConfig {
+    fn default() -> Self {
+        Self {
+            codes: 128,
+            dim: 32,
+            init: CodeInit::Bernoulli,
+            lambda: 0.1,
+        }
+    }
+}
+
+impl CodebookConfig {
+    /// Checks ranges.
+    pub fn validate(&self) -> Result<(), EncodingError> {
+        if self.codes == 0
+            || self.codes as usize > MAX_CODES
+            || self.dim == 0
+            || self.dim as usize > MAX_CODE_DIM
+            || !(self.lambda.is_finite() && self.lambda >= 0.0)
+        {
+            return Err(EncodingError::BadCodebook);
+        }
+        Ok(())
+    }
+
+    /// Floats of the codes (and of a code-gradient buffer).
+    #[must_use]
+    pub const fn param_count(&self) -> usize {
+        self.codes as usize * self.dim as usize
+    }
+}
+
+/// The codebook: codes and per-code usage counts, in arena memory.
+#[derive(Debug)]
+pub struct Codebook<'a> {
+    config: CodebookConfig,
+    codes: &'a mut [f32],
+    usage: &'a mut [u32],
+}
+
+impl<'a> Codebook<'a> {
+    /// Arena memory of the codes and usage counts.
+    #[must_use]
+    pub fn plan(config: &CodebookConfig) -> ArenaPlan {
+        ArenaPlan::new()
+            .with::<f32>(config.param_count())
+            .with::<u32>(config.codes as usize)
+    }
+
+    /// A codebook initialised from `seed` (then renormalised).
+    pub fn new(
+        config: CodebookConfig,
+        arena: &mut Arena<'a>,
+        seed: u64,
+    ) -> Result<Self, EncodingError> {
+        config.validate()?;
+        let codes = arena.alloc::<f32>(config.param_count())?;
+        let usage = arena.alloc::<u32>(config.codes as usize)?;
+        let mut cb = Self {
+            config,
+            codes,
+            usage,
+        };
+        cb.reinit(seed);
+        Ok(cb)
+    }
+
+    /// Re-draws the codes and clears the usage counts.
+    pub fn reinit(&mut self, seed: u64) {
+        let mut rng = SplitMix64::new(seed);
+        for v in self.codes.iter_mut() {
+            *v = match self.config.init {
+                CodeInit::Bernoulli => f32::from(u8::from(rng.coin())),
+                CodeInit::Uniform => rng.uniform(-1.0, 1.0),
+            };
+        }
+        self.renormalize();
+        self.usage.fill(0);
+    }
+
+    /// The configuration.
+    #[inline]
+    #[must_use]
+    pub fn config(&self) -> &CodebookConfig {
+        &self.config
+    }
+
+    /// The codes, `codes[b * dim + f]`.
+    #[inline]
+    #[must_use]
+    pub fn codes(&self) -> &[f32] {
+        self.codes
+    }
+
+    /// The codes, mutable (for the optimiser; call [`Self::renormalize`] after a step).
+    #[inline]
+    pub fn codes_mut(&mut self) -> &mut [f32] {
+        self.codes
+    }
+
+    /// Scales every code to unit length (codes of norm below 1e-12 are left as they are).
+    pub fn renormalize(&mut self) {
+        let dim = self.config.dim as usize;
+        for c in self.codes.chunks_exact_mut(dim) {
+            let n = math::sqrt(c.iter().map(|x| x * x).sum::<f32>());
+            if n > 1e-12 {
+                let inv = 1.0 / n;
+                c.iter_mut().for_each(|x| *x *= inv);
+            }
+        }
+    }
+
+    /// Per-code usage counts accumulated by [`Self::record_usage`].
+    #[inline]
+    #[must_use]
+    pub fn usage(&self) -> &[u32] {
+        self.usage
+    }
+
+    /// Adds one use per point to the chosen codes (saturating).
+    pub fn record_usage(&mut self, ids: &[u32]) {
+        for &id in ids {
+            if let Some(u) = self.usage.get_mut(id as usize) {
+                *u = u.saturating_add(1);
+            }
+        }
+    }
+
+    /// Clears the usage counts.
+    pub fn reset_usage(&mut self) {
+        self.usage.fill(0);
+    }
+
+    /// Nearest code (squared L2) of each point of `g` (`dim * n`): writes the
+    /// code into `e` (`dim * n`) and its id into `ids` (`n`). Ties go to the lower id.
+    pub fn forward(
+        &self,
+        g: &[f32],
+        n: usize,
+        e: &mut [f32],
+        ids: &mut [u32],
+    ) -> Result<(), EncodingError> {
+        let dim = self.config.dim as usize;
+        let nc = self.config.codes as usize;
+        check_len(g, dim * n)?;
+        check_len(e, dim * n)?;
+        check_len(ids, n)?;
+        // ||e_b||^2, so that argmin ||e_b - g||^2 = argmin ||e_b||^2 - 2 e_b . g.
+        let mut sq = [0.0f32; MAX_CODES];
+        for (s, c) in sq.iter_mut().zip(self.codes.chunks_exact(dim)) {
+            *s = c.iter().map(|x| x * x).sum();
+        }
+        let mut gv = [f32x8::ZERO; MAX_CODE_DIM];
+        let mut i = 0;
+        while i < n {
+            let lanes = (n - i).min(8);
+            for (f, v) in gv.iter_mut().enumerate().take(dim) {
+                *v = load(&g[f * n + i..f * n + i + lanes]) * f32x8::splat(-2.0);
+            }
+            let mut best = f32x8::splat(f32::INFINITY);
+            let mut best_id = f32x8::ZERO;
+            // Four codes at a time: 4 independent FMA chains over the features.
+            let mut b = 0;
+            while b < nc {
+                let m = (nc - b).min(4);
+                let mut acc = [f32x8::ZERO; 4];
+                for (k, a) in acc.iter_mut().enumerate().take(m) {
+                    *a = f32x8::splat(sq[b + k]);
+                }
+                let base = b * dim;
+                for f in 0..dim {
+                    let gf = gv[f];
+                    for (k, a) in acc.iter_mut().enumerate().take(m) {
+                        *a = gf.mul_add(f32x8::splat(self.codes[base + k * dim + f]), *a);
+                    }
+                }
+                for (k, a) in acc.iter().enumerate().take(m) {
+                    let better = a.simd_lt(best);
+                    best = better.select(*a, best);
+                    best_id = better.select(f32x8::splat((b + k) as f32), best_id);
+                }
+                b += m;
+            }
+            let idv = best_id.to_array();
+            for j in 0..lanes {
+                let id = idv[j] as usize;
+                ids[i + j] = id as u32;
+                let code = &self.codes[id * dim..(id + 1) * dim];
+                for (f, &v) in code.iter().enumerate() {
+                    e[f * n + i + j] = v;
+                }
+            }
+            i += lanes;
+        }
+        Ok(())
+    }
+
+    /// Straight-through backward: `d_g += d_e` (both `dim * n`).
+    pub fn backward(&self, d_e: &[f32], n: usize, d_g: &mut [f32]) -> Result<(), EncodingError> {
+        let len = self.config.dim as usize * n;
+        check_len(d_e, len)?;
+        check_len(d_g, len)?;
+        for (a, &b) in d_g.iter_mut().zip(d_e) {
+            *a += b;
+        }
+        Ok(())
+    }
+
+    /// Commitment loss `L_g = mean_i ( ||sg[e_i] - g_i||^2 + lambda ||e_i - sg[g_i]||^2 )`
+    /// (mean over the `n` points, sum over features). Returns `L_g` unweighted and
+    /// accumulates `weight * dL_g/dg` into `d_g` (`dim * n`) and
+    /// `weight * dL_g/dcodes` into `d_codes` (code layout).
+    pub fn commitment_loss(
+        &self,
+        g: &[f32],
+        ids: &[u32],
+        n: usize,
+        weight: f32,
+        d_g: Option<&mut [f32]>,
+        d_codes: Option<&mut [f32]>,
+    ) -> Result<f32, EncodingError> {
+        let dim = self.config.dim as usize;
+        check_len(g, dim * n)?;
+        check_len(ids, n)?;
+        if let Some(d) = d_g.as_deref() {
+            check_len(d, dim * n)?;
+        }
+        if let Some(d) = d_codes.as_deref() {
+            check_len(d, self.codes.len())?;
+        }
+        if ids.iter().any(|&id| id >= self.config.codes) {
+            return Err(EncodingError::BadCodeId);
+        }
+        if n == 0 {
+            return Ok(0.0);
+        }
+        let lambda = self.config.lambda;
+        let inv_n = 1.0 / n as f32;
+        let mut sum = 0.0f64;
+        for f in 0..dim {
+            let row = &g[f * n..(f + 1) * n];
+            for (i, &gv) in row.iter().enumerate() {
+                let ev = self.codes[ids[i] as usize * dim + f];
+                let r = ev - gv;
+                sum += f64::from(r * r);
+            }
+        }
+        if let Some(d) = d_g {
+            let k = 2.0 * weight * inv_n;
+            for f in 0..dim {
+                for i in 0..n {
+                    let ev = self.codes[ids[i] as usize * dim + f];
+                    d[f * n + i] += k * (g[f * n + i] - ev);
+                }
+            }
+        }
+        if let Some(d) = d_codes {
+            let k = 2.0 * weight * lambda * inv_n;
+            for f in 0..dim {
+                for i in 0..n {
+                    let id = ids[i] as usize;
+                    d[id * dim + f] += k * (self.codes[id * dim + f] - g[f * n + i]);
+                }
+            }
+        }
+        Ok((sum as f32) * inv_n * (1.0 + lambda))
+    }
+
+    /// Diversity `L_e = sum_b sum_b' ||e_b - e_b'||_2` over all ordered pairs.
+    /// Returns `L_e` and accumulates `weight * dL_e/dcodes` into `d_codes`
+    /// (pass `weight = -gamma` for the paper's `- gamma L_e`). Coincident codes
+    /// contribute the zero subgradient.
+    pub fn diversity_loss(
+        &self,
+        weight: f32,
+        d_codes: Option<&mut [f32]>,
+    ) -> Result<f32, EncodingError> {
+        let dim = self.config.dim as usize;
+        let nc = self.config.codes as usize;
+        let mut d_codes = d_codes;
+        if let Some(d) = d_codes.as_deref() {
+            check_len(d, self.codes.len())?;
+        }
+        let mut total = 0.0f64;
+        let mut diff = [0.0f32; MAX_CODE_DIM];
+        for a in 0..nc {
+            let ca = &self.codes[a * dim..(a + 1) * dim];
+            for b in a + 1..nc {
+                let cb = &self.codes[b * dim..(b + 1) * dim];
+                let mut ss = 0.0f32;
+                for ((df, &x), &y) in diff.iter_mut().zip(ca).zip(cb) {
+                    *df = x - y;
+                    ss += *df * *df;
+                }
+                let dist = math::sqrt(ss);
+                total += 2.0 * f64::from(dist);
+                if dist > 0.0 {
+                    if let Some(d) = d_codes.as_deref_mut() {
+                        // Both (a, b) and (b, a) appear in the sum: factor 2.
+                        let k = 2.0 * weight / dist;
+                        for f in 0..dim {
+                            d[a * dim + f] += k * diff[f];
+                            d[b * dim + f] -= k * diff[f];
+                        }
+                    }
+                }
+            }
+        }
+        Ok(total as f32)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bernoulli_codes_are_unit_and_binary_before_normalisation() {
+        let cfg = CodebookConfig::default();
+        let mut buf = [0u8; 32 * 1024];
+        let mut arena = Arena::new(&mut buf);
+        let cb = Codebook::new(cfg, &mut arena, 3).unwrap();
+        for c in cb.codes().chunks_exact(32) {
+            let n: f32 = c.iter().map(|x| x * x).sum();
+            assert!((n - 1.0).abs() < 1e-5);
+            let nz = c.iter().find(|&&x| x > 0.0).copied().unwrap();
+            assert!(c.iter().all(|&x| x == 0.0 || (x - nz).abs() < 1e-7));
+        }
+    }
+}

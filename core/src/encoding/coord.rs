@@ -1,0 +1,245 @@
+//! Coordinate quantization (METHOD.md step 1): world points are normalised into
+//! the scene bound and snapped to the nearest vertex of a `R^3` grid; the
+//! gradient passes straight through.
+//!
+//! Layout: points and normalised coordinates are SoA, `3 * n` floats (x row,
+//! y row, z row), element `d * n + i` is axis `d` of point `i`.
+
+use super::EncodingError;
+use crate::error::check_len;
+use wide::f32x8;
+
+/// Axis-aligned scene bound in world metres.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct SceneBound {
+    /// Minimum corner.
+    pub min: [f32; 3],
+    /// Maximum corner (strictly greater than `min` on every axis).
+    pub max: [f32; 3],
+}
+
+impl Default for SceneBound {
+    /// `[-6, 6]^3`, the bound of the reference benchmark.
+    fn default() -> Self {
+        Self {
+            min: [-6.0; 3],
+            max: [6.0; 3],
+        }
+    }
+}
+
+impl SceneBound {
+    /// A bound from its two corners.
+    #[must_use]
+    pub const fn new(min: [f32; 3], max: [f32; 3]) -> Self {
+        Self { min, max }
+    }
+
+    /// Extent per axis.
+    #[inline]
+    #[must_use]
+    pub fn extent(&self) -> [f32; 3] {
+        [
+            self.max[0] - self.min[0],
+            self.max[1] - self.min[1],
+            self.max[2] - self.min[2],
+        ]
+    }
+
+    /// Largest extent over the three axes.
+    #[inline]
+    #[must_use]
+    pub fn max_extent(&self) -> f32 {
+        let e = self.extent();
+        e[0].max(e[1]).max(e[2])
+    }
+
+    /// Checks that the bound is finite and non-empty on every axis.
+    pub fn validate(&self) -> Result<(), EncodingError> {
+        for d in 0..3 {
+            let (lo, hi) = (self.min[d], self.max[d]);
+            if !(lo.is_finite() && hi.is_finite() && hi > lo && (hi - lo).is_finite()) {
+                return Err(EncodingError::BadBound);
+            }
+        }
+        Ok(())
+    }
+
+    /// World point to normalised `[0, 1]^3` coordinates (not clamped).
+    #[inline]
+    #[must_use]
+    pub fn normalize(&self, p: [f32; 3]) -> [f32; 3] {
+        let e = self.extent();
+        [
+            (p[0] - self.min[0]) / e[0],
+            (p[1] - self.min[1]) / e[1],
+            (p[2] - self.min[2]) / e[2],
+        ]
+    }
+}
+
+/// Normalises world points into the bound and snaps them to a `resolution^3`
+/// vertex grid: `u~ = round(u (R - 1)) / (R - 1)` (ties to even), or passes
+/// `u` through when disabled (ablation "w/o Gridcor").
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct CoordQuantizer {
+    bound: SceneBound,
+    resolution: u32,
+    enabled: bool,
+}
+
+impl CoordQuantizer {
+    /// Default grid resolution per axis (METHOD.md: 12800).
+    pub const DEFAULT_RESOLUTION: u32 = 12_800;
+
+    /// A quantizer over `bound` with `resolution >= 2` vertices per axis.
+    pub fn new(bound: SceneBound, resolution: u32, enabled: bool) -> Result<Self, EncodingError> {
+        bound.validate()?;
+        if !(2..=(1 << 24)).contains(&resolution) {
+            return Err(EncodingError::BadResolution);
+        }
+        Ok(Self {
+            bound,
+            resolution,
+            enabled,
+        })
+    }
+
+    /// The scene bound.
+    #[inline]
+    #[must_use]
+    pub fn bound(&self) -> SceneBound {
+        self.bound
+    }
+
+    /// Vertices per axis.
+    #[inline]
+    #[must_use]
+    pub fn resolution(&self) -> u32 {
+        self.resolution
+    }
+
+    /// Whether snapping is on.
+    #[inline]
+    #[must_use]
+    pub fn enabled(&self) -> bool {
+        self.enabled
+    }
+
+    /// Quantizes one normalised coordinate (scalar reference of the batch kernel).
+    #[inline]
+    #[must_use]
+    pub fn quantize_scalar(&self, u: f32) -> f32 {
+        if !self.enabled {
+            return u;
+        }
+        let r = (self.resolution - 1) as f32;
+        (f32x8::splat(u * r).round() / f32x8::splat(r)).to_array()[0]
+    }
+
+    /// Normalises `points` (SoA `3 * n`) into `u` (continuous, `3 * n`) and
+    /// writes the quantized coordinates into `u_q` (`3 * n`; equal to `u` when
+    /// quantization is disabled).
+    pub fn forward(
+        &self,
+        points: &[f32],
+        n: usize,
+        u: &mut [f32],
+        u_q: &mut [f32],
+    ) -> Result<(), EncodingError> {
+        let len = 3 * n;
+        check_len(points, len)?;
+        check_len(u, len)?;
+        check_len(u_q, len)?;
+        let ext = self.bound.extent();
+        let r = (self.resolution - 1) as f32;
+        let rv = f32x8::splat(r);
+        for d in 0..3 {
+            let (lo, inv) = (self.bound.min[d], 1.0 / ext[d]);
+            let src = &points[d * n..(d + 1) * n];
+            let dst = &mut u[d * n..(d + 1) * n];
+            for (o, &p) in dst.iter_mut().zip(src) {
+                *o = (p - lo) * inv;
+            }
+            let dq = &mut u_q[d * n..(d + 1) * n];
+            if !self.enabled {
+                dq.copy_from_slice(dst);
+                continue;
+            }
+            let mut qc = dq.chunks_exact_mut(8);
+            let mut uc = dst.chunks_exact(8);
+            for (q, x) in (&mut qc).zip(&mut uc) {
+                let x = f32x8::new(x.try_into().unwrap_or([0.0; 8]));
+                // Divide (not multiply by 1/r) so that grid vertices k/(R-1) come out
+                // exactly as the f32 quotient.
+                let v = (x * rv).round() / rv;
+                q.copy_from_slice(v.as_array());
+            }
+            for (q, &x) in qc.into_remainder().iter_mut().zip(uc.remainder()) {
+                *q = self.quantize_scalar(x);
+            }
+        }
+        Ok(())
+    }
+
+    /// Straight-through backward: `d_points += d_u / extent` (per axis).
+    /// `d_u` is `dL/du~` (or `dL/du`, the same under straight-through), SoA `3 * n`.
+    pub fn backward(
+        &self,
+        d_u: &[f32],
+        n: usize,
+        d_points: &mut [f32],
+    ) -> Result<(), EncodingError> {
+        check_len(d_u, 3 * n)?;
+        check_len(d_points, 3 * n)?;
+        let ext = self.bound.extent();
+        for d in 0..3 {
+            let inv = 1.0 / ext[d];
+            for (o, &g) in d_points[d * n..(d + 1) * n]
+                .iter_mut()
+                .zip(&d_u[d * n..(d + 1) * n])
+            {
+                *o += g * inv;
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn snaps_to_vertices_and_passes_gradient_straight_through() {
+        let b = SceneBound::new([-1.0, 0.0, 2.0], [1.0, 4.0, 3.0]);
+        let q = CoordQuantizer::new(b, 11, true).unwrap();
+        let n = 9;
+        let mut pts = [0.0f32; 27];
+        for i in 0..n {
+            pts[i] = -1.0 + 0.23 * i as f32;
+            pts[n + i] = 0.37 * i as f32;
+            pts[2 * n + i] = 2.0 + 0.11 * i as f32;
+        }
+        let (mut u, mut uq) = ([0.0f32; 27], [0.0f32; 27]);
+        q.forward(&pts, n, &mut u, &mut uq).unwrap();
+        for k in 0..27 {
+            let v = uq[k] * 10.0;
+            assert!((v - libm::roundf(v)).abs() < 1e-4, "not on a vertex: {v}");
+            assert!((uq[k] - u[k]).abs() <= 0.05 + 1e-6);
+        }
+        assert!((u[1] - (-0.77 + 1.0) / 2.0).abs() < 1e-6);
+        let d_u = [1.0f32; 27];
+        let mut dp = [0.0f32; 27];
+        q.backward(&d_u, n, &mut dp).unwrap();
+        assert_eq!((dp[0], dp[n], dp[2 * n]), (0.5, 0.25, 1.0));
+        let off = CoordQuantizer::new(b, 11, false).unwrap();
+        off.forward(&pts, n, &mut u, &mut uq).unwrap();
+        assert_eq!(u, uq);
+        assert!(CoordQuantizer::new(b, 1, true).is_err());
+        assert!(CoordQuantizer::new(SceneBound::new([0.0; 3], [0.0; 3]), 10, true).is_err());
+        assert!(q.forward(&pts, 8, &mut u, &mut uq).is_err());
+    }
+}

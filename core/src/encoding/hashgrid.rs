@@ -1,0 +1,541 @@
+//! Multiresolution hash grid (Instant-NGP) with tiny-cuda-nn semantics
+//! (METHOD.md step 3), forward and backward to the table and to the input.
+//!
+//! Per level `l`: `scale_l = exp2(l log2(b)) * base - 1` (in f32, as tiny-cuda-nn),
+//! `res_l = ceil(scale_l) + 1`, `size_l = min(next_multiple_of_8(res_l^3), T)`,
+//! `pos = fma(u, scale_l, 0.5)`, corner `c` (bit 0 = x, bit 1 = y, bit 2 = z) at
+//! `floor(pos) + bits(c)` with weight `prod_d (bit ? frac_d : 1 - frac_d)`;
+//! index `(x + y res + z res^2) mod size_l` while `res_l^3 <= size_l` (dense),
+//! else `(x * 1 ^ y * 2654435761 ^ z * 805459861) mod size_l` (u32 wrapping).
+//!
+//! Memory layout: the table is level-major, 2 features per entry, f32:
+//! `table[2 * (offset_l + index) + f]`; a gradient buffer has the same layout.
+//! Output: `2 * levels` rows of `n` (row `2 l + f`, tiny-cuda-nn's order).
+//!
+//! Kernels process 8 points at a time, level by level (one level's table stays
+//! hot in cache): positions, weights and their derivatives are `f32x8`, corner
+//! indices are computed in integer lanes and the gathers/scatters are scalar.
+//! Backward recomputes corner indices instead of caching them (8 x u32 per point
+//! and level would be 22 MB for 44 032 points, more traffic than the hashing).
+// Index loops over lanes/corners read better than zipped iterators in these kernels.
+#![allow(clippy::needless_range_loop)]
+
+use super::oneblob::{load, store};
+use super::EncodingError;
+use crate::arena::{Arena, ArenaPlan};
+use crate::error::check_len;
+use crate::rng::SplitMix64;
+use wide::{f32x8, i32x8};
+
+/// Most levels a grid may have.
+pub const MAX_LEVELS: usize = 24;
+/// Features per level (fixed, as in METHOD.md).
+pub const FEATURES_PER_LEVEL: usize = 2;
+/// tiny-cuda-nn's coherent prime hash factors.
+pub const PRIMES: [u32; 3] = [1, 2_654_435_761, 805_459_861];
+
+/// Hash grid hyper-parameters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct HashGridConfig {
+    /// Number of levels (METHOD.md: 16).
+    pub levels: u32,
+    /// log2 of the per-level table size T (16; 19 for large scenes).
+    pub log2_table_size: u32,
+    /// Coarsest resolution (16).
+    pub base_resolution: u32,
+    /// Per-level scale factor `b` (`exp(ln(R_f / base) / (levels - 1))`).
+    pub per_level_scale: f32,
+    /// Half-width of the uniform initialisation (1e-4).
+    pub init_range: f32,
+}
+
+impl Default for HashGridConfig {
+    /// METHOD.md's grid for the default `[-6, 6]^3` bound and 2 cm voxels
+    /// (finest resolution 600).
+    fn default() -> Self {
+        Self::with_finest(16, 16, 16, 600.0)
+    }
+}
+
+impl HashGridConfig {
+    /// A grid of `levels` levels whose finest level has resolution `finest`
+    /// (`b = exp(ln(finest / base) / (levels - 1))`, computed in f64 like the
+    /// Python configs that feed tiny-cuda-nn).
+    #[must_use]
+    pub fn with_finest(
+        levels: u32,
+        log2_table_size: u32,
+        base_resolution: u32,
+        finest: f32,
+    ) -> Self {
+        let per_level_scale = if levels > 1 && base_resolution > 0 {
+            libm::exp(
+                libm::log(f64::from(finest) / f64::from(base_resolution)) / f64::from(levels - 1),
+            ) as f32
+        } else {
+            1.0
+        };
+        Self {
+            levels,
+            log2_table_size,
+            base_resolution,
+            per_level_scale,
+            init_range: 1e-4,
+        }
+    }
+
+    /// Output width (`2 * levels`).
+    #[inline]
+    #[must_use]
+    pub const fn dim(&self) -> usize {
+        self.levels as usize * FEATURES_PER_LEVEL
+    }
+
+    /// Checks ranges.
+    pub fn validate(&self) -> Result<(), EncodingError> {
+        if self.levels == 0
+            || self.levels as usize > MAX_LEVELS
+            || !(1..=26).contains(&self.log2_table_size)
+            || self.base_resolution == 0
+            || !(self.per_level_scale.is_finite() && self.per_level_scale >= 1.0)
+            || !(self.init_range.is_finite() && self.init_range >= 0.0)
+        {
+            return Err(EncodingError::BadGrid);
+        }
+        let top = self.level(self.levels - 1);
+        if !(top.scale.is_finite() && top.scale < 16_777_216.0) {
+            return Err(EncodingError::BadGrid);
+        }
+        Ok(())
+    }
+
+    /// Geometry of level `l` (offset included), computed as tiny-cuda-nn does.
+    #[must_use]
+    pub fn level(&self, l: u32) -> Level {
+        let mut offset = 0u32;
+        let mut out = Level::default();
+        for k in 0..=l.min(MAX_LEVELS as u32) {
+            out = self.level_no_offset(k, offset);
+            offset = offset.saturating_add(out.size);
+        }
+        out
+    }
+
+    fn level_no_offset(&self, l: u32, offset: u32) -> Level {
+        let log2_b = libm::log2f(self.per_level_scale);
+        let scale = libm::exp2f(l as f32 * log2_b) * self.base_resolution as f32 - 1.0;
+        let res = libm::ceilf(scale) as u32 + 1;
+        let cells = u64::from(res).pow(3);
+        let t = 1u64 << self.log2_table_size.min(31);
+        let size = cells.div_ceil(8).saturating_mul(8).min(t) as u32;
+        Level {
+            scale,
+            resolution: res,
+            offset,
+            size,
+            dense: cells <= u64::from(size),
+        }
+    }
+
+    /// Entries of all levels together (`sum size_l`).
+    #[must_use]
+    pub fn total_entries(&self) -> usize {
+        let l = self.level(self.levels.saturating_sub(1));
+        l.offset as usize + l.size as usize
+    }
+
+    /// Floats in the table (and in its gradient buffer).
+    #[must_use]
+    pub fn param_count(&self) -> usize {
+        self.total_entries() * FEATURES_PER_LEVEL
+    }
+}
+
+/// Geometry of one level.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Level {
+    /// `scale_l` (positions are `u * scale + 0.5`).
+    pub scale: f32,
+    /// Grid vertices per axis, `ceil(scale) + 1`.
+    pub resolution: u32,
+    /// First entry of the level in the table.
+    pub offset: u32,
+    /// Entries of the level (`params_in_level`).
+    pub size: u32,
+    /// Dense (`res^3 <= size`) or hashed indexing.
+    pub dense: bool,
+}
+
+impl Level {
+    /// Table index (within the level) of integer grid vertex `(x, y, z)`.
+    #[inline(always)]
+    #[must_use]
+    pub fn index(&self, x: u32, y: u32, z: u32) -> u32 {
+        let i = if self.dense {
+            x.wrapping_add(y.wrapping_mul(self.resolution))
+                .wrapping_add(z.wrapping_mul(self.resolution.wrapping_mul(self.resolution)))
+        } else {
+            x.wrapping_mul(PRIMES[0]) ^ y.wrapping_mul(PRIMES[1]) ^ z.wrapping_mul(PRIMES[2])
+        };
+        if self.size.is_power_of_two() {
+            i & (self.size - 1)
+        } else {
+            i % self.size.max(1)
+        }
+    }
+}
+
+/// The hash grid: configuration, per-level geometry and the table (in arena memory).
+#[derive(Debug)]
+pub struct HashGrid<'a> {
+    config: HashGridConfig,
+    levels: [Level; MAX_LEVELS],
+    table: &'a mut [f32],
+}
+
+/// Corner indices and fractional positions of 8 points at one level.
+struct Corners {
+    idx: [[u32; 8]; 8],
+    frac: [f32x8; 3],
+}
+
+#[inline(always)]
+fn corners(level: &Level, u: [f32x8; 3]) -> Corners {
+    let s = f32x8::splat(level.scale);
+    let half = f32x8::splat(0.5);
+    let mut frac = [f32x8::ZERO; 3];
+    let mut base = [[0u32; 8]; 3];
+    for d in 0..3 {
+        let p = u[d].mul_add(s, half);
+        let f = p.floor();
+        frac[d] = p - f;
+        let gi: i32x8 = f.trunc_int();
+        let a = gi.to_array();
+        for j in 0..8 {
+            base[d][j] = a[j] as u32;
+        }
+    }
+    let mut idx = [[0u32; 8]; 8];
+    for (c, row) in idx.iter_mut().enumerate() {
+        let (bx, by, bz) = ((c & 1) as u32, ((c >> 1) & 1) as u32, ((c >> 2) & 1) as u32);
+        for j in 0..8 {
+            row[j] = level.index(
+                base[0][j].wrapping_add(bx),
+                base[1][j].wrapping_add(by),
+                base[2][j].wrapping_add(bz),
+            );
+        }
+    }
+    Corners { idx, frac }
+}
+
+/// Trilinear weights of the 8 corners.
+#[inline(always)]
+fn weights(frac: &[f32x8; 3]) -> [f32x8; 8] {
+    let one = f32x8::ONE;
+    let wx = [one - frac[0], frac[0]];
+    let wy = [one - frac[1], frac[1]];
+    let wz = [one - frac[2], frac[2]];
+    let mut w = [f32x8::ZERO; 8];
+    for (c, wc) in w.iter_mut().enumerate() {
+        *wc = wx[c & 1] * wy[(c >> 1) & 1] * wz[(c >> 2) & 1];
+    }
+    w
+}
+
+impl<'a> HashGrid<'a> {
+    /// Arena memory of the table of a grid with `config`.
+    #[must_use]
+    pub fn plan(config: &HashGridConfig) -> ArenaPlan {
+        ArenaPlan::new().with::<f32>(config.param_count())
+    }
+
+    /// Arena memory of a gradient buffer for the table (same layout).
+    #[must_use]
+    pub fn grad_plan(config: &HashGridConfig) -> ArenaPlan {
+        Self::plan(config)
+    }
+
+    /// A grid whose table is taken from `arena` and initialised uniform in
+    /// `[-init_range, init_range)` from `seed`.
+    pub fn new(
+        config: HashGridConfig,
+        arena: &mut Arena<'a>,
+        seed: u64,
+    ) -> Result<Self, EncodingError> {
+        config.validate()?;
+        let mut levels = [Level::default(); MAX_LEVELS];
+        let mut offset = 0u32;
+        for (l, lv) in levels.iter_mut().enumerate().take(config.levels as usize) {
+            *lv = config.level_no_offset(l as u32, offset);
+            offset = offset.checked_add(lv.size).ok_or(EncodingError::BadGrid)?;
+        }
+        let table = arena.alloc::<f32>(config.param_count())?;
+        let mut grid = Self {
+            config,
+            levels,
+            table,
+        };
+        grid.reinit(seed);
+        Ok(grid)
+    }
+
+    /// Re-draws the table uniform in `[-init_range, init_range)`.
+    pub fn reinit(&mut self, seed: u64) {
+        let mut rng = SplitMix64::new(seed);
+        let r = self.config.init_range;
+        for v in self.table.iter_mut() {
+            *v = rng.uniform(-r, r);
+        }
+    }
+
+    /// The configuration.
+    #[inline]
+    #[must_use]
+    pub fn config(&self) -> &HashGridConfig {
+        &self.config
+    }
+
+    /// Geometry of the levels.
+    #[inline]
+    #[must_use]
+    pub fn levels(&self) -> &[Level] {
+        &self.levels[..self.config.levels as usize]
+    }
+
+    /// Output rows (`2 * levels`).
+    #[inline]
+    #[must_use]
+    pub fn dim(&self) -> usize {
+        self.config.dim()
+    }
+
+    /// The table, `table[2 * (offset_l + index) + f]` (the optimiser's parameters).
+    #[inline]
+    #[must_use]
+    pub fn table(&self) -> &[f32] {
+        self.table
+    }
+
+    /// The table, mutable.
+    #[inline]
+    pub fn table_mut(&mut self) -> &mut [f32] {
+        self.table
+    }
+
+    /// Interpolated features of `u` (SoA `3 * n`) into `out` (`2 L * n`, row `2 l + f`).
+    pub fn forward(&self, u: &[f32], n: usize, out: &mut [f32]) -> Result<(), EncodingError> {
+        check_len(u, 3 * n)?;
+        check_len(out, self.dim() * n)?;
+        for (l, level) in self.levels().iter().enumerate() {
+            let lt =
+                &self.table[2 * level.offset as usize..2 * (level.offset + level.size) as usize];
+            let (r0, r1) = out.split_at_mut((2 * l + 1) * n);
+            let o0 = &mut r0[2 * l * n..];
+            let o1 = &mut r1[..n];
+            let mut i = 0;
+            while i < n {
+                let lanes = (n - i).min(8);
+                let uu = [
+                    load(&u[i..i + lanes]),
+                    load(&u[n + i..n + i + lanes]),
+                    load(&u[2 * n + i..2 * n + i + lanes]),
+                ];
+                let c = corners(level, uu);
+                let w = weights(&c.frac);
+                let (mut a0, mut a1) = (f32x8::ZERO, f32x8::ZERO);
+                for k in 0..8 {
+                    let (mut f0, mut f1) = ([0.0f32; 8], [0.0f32; 8]);
+                    for j in 0..8 {
+                        let e = 2 * c.idx[k][j] as usize;
+                        f0[j] = lt[e];
+                        f1[j] = lt[e + 1];
+                    }
+                    a0 = w[k].mul_add(f32x8::new(f0), a0);
+                    a1 = w[k].mul_add(f32x8::new(f1), a1);
+                }
+                store(&mut o0[i..i + lanes], a0);
+                store(&mut o1[i..i + lanes], a1);
+                i += lanes;
+            }
+        }
+        Ok(())
+    }
+
+    /// Backward of [`Self::forward`] at the same `u`: accumulates
+    /// `table_grad += dL/dtable` (scatter-add, table layout) and
+    /// `d_u += dL/du` (SoA `3 * n`); either may be `None`.
+    pub fn backward(
+        &self,
+        u: &[f32],
+        n: usize,
+        d_out: &[f32],
+        mut table_grad: Option<&mut [f32]>,
+        mut d_u: Option<&mut [f32]>,
+    ) -> Result<(), EncodingError> {
+        check_len(u, 3 * n)?;
+        check_len(d_out, self.dim() * n)?;
+        if let Some(g) = table_grad.as_deref() {
+            check_len(g, self.table.len())?;
+        }
+        if let Some(g) = d_u.as_deref() {
+            check_len(g, 3 * n)?;
+        }
+        for (l, level) in self.levels().iter().enumerate() {
+            let range = 2 * level.offset as usize..2 * (level.offset + level.size) as usize;
+            let lt = &self.table[range.clone()];
+            let mut lg = table_grad.as_deref_mut().map(|g| &mut g[range.clone()]);
+            let d0 = &d_out[2 * l * n..(2 * l + 1) * n];
+            let d1 = &d_out[(2 * l + 1) * n..(2 * l + 2) * n];
+            let s = f32x8::splat(level.scale);
+            let mut i = 0;
+            while i < n {
+                let lanes = (n - i).min(8);
+                let uu = [
+                    load(&u[i..i + lanes]),
+                    load(&u[n + i..n + i + lanes]),
+                    load(&u[2 * n + i..2 * n + i + lanes]),
+                ];
+                let c = corners(level, uu);
+                let g0 = load(&d0[i..i + lanes]);
+                let g1 = load(&d1[i..i + lanes]);
+                if let Some(lg) = lg.as_deref_mut() {
+                    let w = weights(&c.frac);
+                    for k in 0..8 {
+                        let a0 = (w[k] * g0).to_array();
+                        let a1 = (w[k] * g1).to_array();
+                        for j in 0..lanes {
+                            let e = 2 * c.idx[k][j] as usize;
+                            lg[e] += a0[j];
+                            lg[e + 1] += a1[j];
+                        }
+                    }
+                }
+                if let Some(du) = d_u.as_deref_mut() {
+                    // dL/dfrac_d = sum_c (d w_c / d frac_d) (g . feat_c).
+                    let one = f32x8::ONE;
+                    let fr = &c.frac;
+                    let wx = [one - fr[0], fr[0]];
+                    let wy = [one - fr[1], fr[1]];
+                    let wz = [one - fr[2], fr[2]];
+                    let mut acc = [f32x8::ZERO; 3];
+                    for k in 0..8 {
+                        let (mut f0, mut f1) = ([0.0f32; 8], [0.0f32; 8]);
+                        for j in 0..8 {
+                            let e = 2 * c.idx[k][j] as usize;
+                            f0[j] = lt[e];
+                            f1[j] = lt[e + 1];
+                        }
+                        let dot = g0.mul_add(f32x8::new(f0), g1 * f32x8::new(f1));
+                        let (bx, by, bz) = (k & 1, (k >> 1) & 1, (k >> 2) & 1);
+                        let sx = if bx == 1 { dot } else { -dot };
+                        let sy = if by == 1 { dot } else { -dot };
+                        let sz = if bz == 1 { dot } else { -dot };
+                        acc[0] = (wy[by] * wz[bz]).mul_add(sx, acc[0]);
+                        acc[1] = (wx[bx] * wz[bz]).mul_add(sy, acc[1]);
+                        acc[2] = (wx[bx] * wy[by]).mul_add(sz, acc[2]);
+                    }
+                    for (d, a) in acc.iter().enumerate() {
+                        let dst = &mut du[d * n + i..d * n + i + lanes];
+                        let prev = load(dst);
+                        store(dst, a.mul_add(s, prev));
+                    }
+                }
+                i += lanes;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Smallest norm the feature normalisation divides by.
+pub const NORM_EPS: f32 = 1e-12;
+
+/// Normalises each point's `dim`-vector (rows of `g`, `dim * n`) to unit length in
+/// place and records the pre-normalisation norms in `norms` (`n`).
+pub fn normalize_features(
+    g: &mut [f32],
+    dim: usize,
+    n: usize,
+    norms: &mut [f32],
+) -> Result<(), EncodingError> {
+    check_len(g, dim * n)?;
+    check_len(norms, n)?;
+    let mut i = 0;
+    while i < n {
+        let lanes = (n - i).min(8);
+        let mut ss = f32x8::ZERO;
+        for f in 0..dim {
+            let v = load(&g[f * n + i..f * n + i + lanes]);
+            ss = v.mul_add(v, ss);
+        }
+        let norm = ss.sqrt();
+        let inv = f32x8::ONE / norm.fast_max(f32x8::splat(NORM_EPS));
+        store(&mut norms[i..i + lanes], norm);
+        for f in 0..dim {
+            let row = &mut g[f * n + i..f * n + i + lanes];
+            let v = load(row);
+            store(row, v * inv);
+        }
+        i += lanes;
+    }
+    Ok(())
+}
+
+/// Backward of [`normalize_features`]: turns `d` (`dL/d g_normalised`, `dim * n`)
+/// into `dL/d g_raw` in place, given the normalised `g` and the recorded norms:
+/// `d_raw = (d - g (g . d)) / norm`.
+pub fn normalize_features_backward(
+    g: &[f32],
+    dim: usize,
+    n: usize,
+    norms: &[f32],
+    d: &mut [f32],
+) -> Result<(), EncodingError> {
+    check_len(g, dim * n)?;
+    check_len(d, dim * n)?;
+    check_len(norms, n)?;
+    let eps = f32x8::splat(NORM_EPS);
+    let mut i = 0;
+    while i < n {
+        let lanes = (n - i).min(8);
+        let mut dot = f32x8::ZERO;
+        for f in 0..dim {
+            let a = load(&g[f * n + i..f * n + i + lanes]);
+            let b = load(&d[f * n + i..f * n + i + lanes]);
+            dot = a.mul_add(b, dot);
+        }
+        let norm = load(&norms[i..i + lanes]);
+        // Below eps the forward divided by the constant eps: the Jacobian is 1/eps.
+        let small = norm.simd_lt(eps);
+        let dot = small.select(f32x8::ZERO, dot);
+        let inv = f32x8::ONE / norm.fast_max(eps);
+        for f in 0..dim {
+            let a = load(&g[f * n + i..f * n + i + lanes]);
+            let row = &mut d[f * n + i..f * n + i + lanes];
+            let b = load(row);
+            store(row, (b - a * dot) * inv);
+        }
+        i += lanes;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_levels_match_the_reference_table() {
+        // Bench restatement (finest 400): levels 0-4 dense, 5-15 hashed.
+        let c = HashGridConfig::with_finest(16, 16, 16, 400.0);
+        let dense: usize = (0..16).filter(|&l| c.level(l).dense).count();
+        assert_eq!(dense, 5);
+        assert_eq!(c.level(0).resolution, 16);
+        assert_eq!(c.level(0).size, 4096);
+        assert_eq!(c.level(15).size, 65536);
+        assert!(c.validate().is_ok());
+    }
+}

@@ -1,0 +1,244 @@
+//! One-blob encoding (Müller et al. 2019) with tiny-cuda-nn's quartic kernel
+//! (METHOD.md step 2): bin `k` of a coordinate `x` is
+//! `C((k+1)/n - x) - C(k/n - x)` with `C(v) = F(v) + F(v - 1) + F(v + 1)`
+//! (wrap-around) and `F(v) = clamp(15/16 w (1 - 2/3 w^2 + 1/5 w^4) + 1/2, 0, 1)`,
+//! `w = v n`. `F' = 15/16 n (1 - w^2)^2` on `|w| < 1`, so the encoding is C^1
+//! in `x`, which pose tracking needs.
+//!
+//! Layout: input `u` SoA `3 * n`; output `3 * bins` rows of `n`, row `d * bins + k`
+//! is bin `k` of axis `d` (tiny-cuda-nn's order).
+// Index loops over lanes/corners read better than zipped iterators in these kernels.
+#![allow(clippy::needless_range_loop)]
+
+use super::EncodingError;
+use crate::error::check_len;
+use wide::f32x8;
+
+/// Largest supported bin count.
+pub const MAX_BINS: usize = 64;
+
+/// One-blob encoder of 3D coordinates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct OneBlob {
+    bins: u32,
+}
+
+impl Default for OneBlob {
+    fn default() -> Self {
+        Self { bins: 16 }
+    }
+}
+
+/// Quartic CDF of tiny-cuda-nn (`quartic_cdf(v, inv_radius = n)`), 8 lanes.
+#[inline(always)]
+fn cdf8(v: f32x8, n: f32x8) -> f32x8 {
+    let w = v * n;
+    let w2 = w * w;
+    let poly = f32x8::splat(0.2).mul_add(w2 * w2, f32x8::splat(-2.0 / 3.0).mul_add(w2, f32x8::ONE));
+    (f32x8::splat(15.0 / 16.0) * w)
+        .mul_add(poly, f32x8::splat(0.5))
+        .fast_max(f32x8::ZERO)
+        .fast_min(f32x8::ONE)
+}
+
+/// Derivative of [`cdf8`] w.r.t. `v`.
+#[inline(always)]
+fn pdf8(v: f32x8, n: f32x8) -> f32x8 {
+    let w = v * n;
+    // (1 - w^2)^2 on |w| < 1, exactly 0 outside (the clamp of F).
+    let t = (f32x8::ONE - w * w).fast_max(f32x8::ZERO);
+    f32x8::splat(15.0 / 16.0) * n * t * t
+}
+
+/// Scalar quartic CDF (tiny-cuda-nn's formula, for references and tests).
+#[must_use]
+pub fn quartic_cdf(v: f32, n: f32) -> f32 {
+    let w = v * n;
+    let w2 = w * w;
+    (15.0 / 16.0 * w * (1.0 - 2.0 / 3.0 * w2 + 0.2 * w2 * w2) + 0.5).clamp(0.0, 1.0)
+}
+
+impl OneBlob {
+    /// An encoder with `bins` bins per axis (`1..=MAX_BINS`; METHOD.md: 16).
+    pub fn new(bins: u32) -> Result<Self, EncodingError> {
+        if bins == 0 || bins as usize > MAX_BINS {
+            return Err(EncodingError::BadResolution);
+        }
+        Ok(Self { bins })
+    }
+
+    /// Bins per axis.
+    #[inline]
+    #[must_use]
+    pub fn bins(&self) -> u32 {
+        self.bins
+    }
+
+    /// Output rows (`3 * bins`).
+    #[inline]
+    #[must_use]
+    pub fn dim(&self) -> usize {
+        3 * self.bins as usize
+    }
+
+    /// Encodes `u` (SoA `3 * n`) into `out` (`3 * bins * n`, row `d * bins + k`).
+    pub fn forward(&self, u: &[f32], n: usize, out: &mut [f32]) -> Result<(), EncodingError> {
+        check_len(u, 3 * n)?;
+        check_len(out, self.dim() * n)?;
+        let nb = self.bins as usize;
+        let nf = f32x8::splat(nb as f32);
+        let mut i = 0;
+        while i < n {
+            let lanes = (n - i).min(8);
+            for d in 0..3 {
+                let x = load(&u[d * n + i..d * n + i + lanes]);
+                let mut left = wrapped(f32x8::ZERO - x, nf, cdf8);
+                for k in 0..nb {
+                    let b = f32x8::splat((k + 1) as f32 / nb as f32);
+                    let right = wrapped(b - x, nf, cdf8);
+                    let row = (d * nb + k) * n + i;
+                    store(&mut out[row..row + lanes], right - left);
+                    left = right;
+                }
+            }
+            i += lanes;
+        }
+        Ok(())
+    }
+
+    /// Accumulates `d_u += (d out / d u)^T d_out`; `d_out` has the layout of the output.
+    pub fn backward(
+        &self,
+        u: &[f32],
+        n: usize,
+        d_out: &[f32],
+        d_u: &mut [f32],
+    ) -> Result<(), EncodingError> {
+        check_len(u, 3 * n)?;
+        check_len(d_out, self.dim() * n)?;
+        check_len(d_u, 3 * n)?;
+        let nb = self.bins as usize;
+        let nf = f32x8::splat(nb as f32);
+        let mut i = 0;
+        while i < n {
+            let lanes = (n - i).min(8);
+            for d in 0..3 {
+                let x = load(&u[d * n + i..d * n + i + lanes]);
+                // d bin_k / dx = C'(k/n - x) - C'((k+1)/n - x).
+                let mut left = wrapped(f32x8::ZERO - x, nf, pdf8);
+                let mut acc = f32x8::ZERO;
+                for k in 0..nb {
+                    let b = f32x8::splat((k + 1) as f32 / nb as f32);
+                    let right = wrapped(b - x, nf, pdf8);
+                    let row = (d * nb + k) * n + i;
+                    let g = load(&d_out[row..row + lanes]);
+                    acc = g.mul_add(left - right, acc);
+                    left = right;
+                }
+                let dst = &mut d_u[d * n + i..d * n + i + lanes];
+                let prev = load(dst);
+                store(dst, prev + acc);
+            }
+            i += lanes;
+        }
+        Ok(())
+    }
+}
+
+#[inline(always)]
+fn wrapped(v: f32x8, n: f32x8, f: fn(f32x8, f32x8) -> f32x8) -> f32x8 {
+    f(v, n) + f(v - f32x8::ONE, n) + f(v + f32x8::ONE, n)
+}
+
+/// Loads up to 8 floats, zero-padding.
+#[inline(always)]
+pub(crate) fn load(s: &[f32]) -> f32x8 {
+    let mut a = [0.0f32; 8];
+    for (d, &x) in a.iter_mut().zip(s) {
+        *d = x;
+    }
+    f32x8::new(a)
+}
+
+/// Stores the first `s.len()` (at most 8) lanes.
+#[inline(always)]
+pub(crate) fn store(s: &mut [f32], v: f32x8) {
+    for (d, &x) in s.iter_mut().zip(v.as_array()) {
+        *d = x;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn reference(x: f32, k: usize, nb: usize) -> f32 {
+        let n = nb as f32;
+        let c = |b: f32| {
+            let d = b - x;
+            quartic_cdf(d, n) + quartic_cdf(d - 1.0, n) + quartic_cdf(d + 1.0, n)
+        };
+        c((k + 1) as f32 / n) - c(k as f32 / n)
+    }
+
+    #[test]
+    fn matches_tcnn_formula_and_sums_to_one() {
+        let ob = OneBlob::new(16).unwrap();
+        let n = 13;
+        let mut u = [0.0f32; 39];
+        for (j, v) in u.iter_mut().enumerate() {
+            *v = (j as f32 * 0.0771).fract();
+        }
+        u[0] = 0.0;
+        u[1] = 1.0;
+        let mut out = [0.0f32; 48 * 13];
+        ob.forward(&u, n, &mut out).unwrap();
+        for d in 0..3 {
+            for i in 0..n {
+                let mut s = 0.0;
+                for k in 0..16 {
+                    let v = out[(d * 16 + k) * n + i];
+                    assert!((v - reference(u[d * n + i], k, 16)).abs() < 1e-6);
+                    s += v;
+                }
+                assert!((s - 1.0).abs() < 1e-5, "bins sum to {s}");
+            }
+        }
+    }
+
+    #[test]
+    fn derivative_matches_finite_differences() {
+        let ob = OneBlob::new(16).unwrap();
+        let n = 5;
+        let xs = [0.013f32, 0.2468, 0.5, 0.77, 0.981];
+        let mut u = [0.0f32; 15];
+        for d in 0..3 {
+            for i in 0..n {
+                u[d * n + i] = (xs[i] + 0.1 * d as f32).fract();
+            }
+        }
+        // Random-ish upstream gradient.
+        let mut d_out = [0.0f32; 48 * 5];
+        for (j, g) in d_out.iter_mut().enumerate() {
+            *g = ((j * 37 % 11) as f32 - 5.0) * 0.1;
+        }
+        let mut d_u = [0.0f32; 15];
+        ob.backward(&u, n, &d_out, &mut d_u).unwrap();
+        let h = 1e-3f32;
+        for j in 0..15 {
+            let (mut up, mut dn) = (u, u);
+            up[j] += h;
+            dn[j] -= h;
+            let (mut op, mut om) = ([0.0f32; 240], [0.0f32; 240]);
+            ob.forward(&up, n, &mut op).unwrap();
+            ob.forward(&dn, n, &mut om).unwrap();
+            let fd: f32 = (0..240).map(|k| d_out[k] * (op[k] - om[k])).sum::<f32>() / (2.0 * h);
+            assert!(
+                (fd - d_u[j]).abs() <= 1e-2 * fd.abs().max(1.0),
+                "{j}: fd {fd} vs {}",
+                d_u[j]
+            );
+        }
+    }
+}
