@@ -28,6 +28,7 @@ pub use codebook::{CodeInit, Codebook, CodebookConfig};
 pub use coord::{CoordQuantizer, SceneBound};
 pub use hashgrid::{HashGrid, HashGridConfig, Level};
 pub use oneblob::OneBlob;
+pub use query::{QueryConfig, QueryEncoder, QueryGrads, QueryScratch, TsdfMode, INPUT_DIM};
 
 /// Why an encoding call or configuration was rejected.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -1,1 +1,593 @@
-//! The TSDF prior volume (issue 3).
+//! The TSDF prior volume (METHOD.md step 5): a dense grid of truncated signed
+//! distances over the scene bound, fused projectively from depth images with
+//! camera poses, re-fusable with refined poses, sampled trilinearly.
+//!
+//! **Grid.** `resolution^3` vertices; vertex `(i, j, k)` sits at normalised
+//! coordinate `(i, j, k) / (resolution - 1)` of the bound, stored at
+//! `i + res * (j + res * k)`. The voxel size on axis `d` is
+//! `extent_d / (resolution - 1)`; the truncation distance is
+//! `truncation_voxels * max_d voxel_d`.
+//!
+//! **Values.** A frame contributes to vertex `x` (camera point `x_c`) if `x_c`
+//! projects (nearest pixel) onto a valid depth `D` with `D - z >= -trunc`; its
+//! value is `min((D - z) / trunc, 1)` in `[-1, 1]` (positive in front of the
+//! surface), weight 1. Each vertex stores the *sum* of its contributions and
+//! their count, and the TSDF is `sum / count` (`empty_value`, default 1, where
+//! nothing was fused). Removing a frame subtracts exactly the contribution it
+//! added, so re-fusing with a refined pose (`refuse`) equals fusing with that
+//! pose from scratch: bit-exactly with [`TsdfStorage::Fixed`] (integer sums of
+//! values quantised to 1/32767), up to f32 rounding of the sums with
+//! [`TsdfStorage::F32`].
+
+use core::fmt;
+
+use crate::arena::{Arena, ArenaPlan};
+use crate::camera::{DepthView, Intrinsics, Pose};
+use crate::encoding::SceneBound;
+use crate::error::{check_len, ArenaError, ShapeError};
+use crate::math;
+use glam::Vec3;
+
+/// Scale of the fixed-point values: `+-1` is stored as `+-32767`.
+pub const FIXED_ONE: f32 = 32_767.0;
+
+/// How the per-vertex sums are stored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum TsdfStorage {
+    /// f32 sum + f32 count (8 bytes per vertex).
+    F32,
+    /// i32 sum of i16-quantised values + u16 count (6 bytes per vertex); exact
+    /// re-fusion; at most 65 535 frames per vertex (further frames are skipped).
+    Fixed,
+}
+
+/// TSDF volume parameters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct TsdfConfig {
+    /// Vertices per axis (256).
+    pub resolution: u32,
+    /// Truncation distance in voxels (10).
+    pub truncation_voxels: f32,
+    /// Storage of the sums.
+    pub storage: TsdfStorage,
+    /// Value where nothing was fused (1: free / unknown).
+    pub empty_value: f32,
+}
+
+impl Default for TsdfConfig {
+    fn default() -> Self {
+        Self {
+            resolution: 256,
+            truncation_voxels: 10.0,
+            storage: TsdfStorage::Fixed,
+            empty_value: 1.0,
+        }
+    }
+}
+
+impl TsdfConfig {
+    /// Number of vertices, `resolution^3` (saturating).
+    #[must_use]
+    pub fn voxel_count(&self) -> usize {
+        let r = self.resolution as usize;
+        r.saturating_mul(r).saturating_mul(r)
+    }
+
+    /// Checks ranges.
+    pub fn validate(&self) -> Result<(), TsdfError> {
+        let ok = (2..=2048).contains(&self.resolution)
+            && self.truncation_voxels.is_finite()
+            && self.truncation_voxels > 0.0
+            && self.empty_value.is_finite()
+            && self.empty_value.abs() <= 1.0;
+        if !ok {
+            return Err(TsdfError::BadConfig);
+        }
+        Ok(())
+    }
+}
+
+/// Why a TSDF operation was rejected.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum TsdfError {
+    /// Configuration out of range.
+    BadConfig,
+    /// The bound is empty or not finite.
+    BadBound,
+    /// Depth image and intrinsics disagree in size.
+    ImageMismatch,
+    /// The pose is not finite.
+    BadPose,
+    /// A buffer has the wrong length.
+    Shape(ShapeError),
+    /// Not enough arena memory.
+    Arena(ArenaError),
+}
+
+impl fmt::Display for TsdfError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::BadConfig => f.write_str("TSDF configuration out of range"),
+            Self::BadBound => f.write_str("TSDF bound must be finite and non-empty"),
+            Self::ImageMismatch => f.write_str("depth image size differs from the intrinsics"),
+            Self::BadPose => f.write_str("pose is not finite"),
+            Self::Shape(e) => write!(f, "TSDF buffer: {e}"),
+            Self::Arena(e) => write!(f, "TSDF memory: {e}"),
+        }
+    }
+}
+
+impl core::error::Error for TsdfError {}
+
+impl From<ShapeError> for TsdfError {
+    fn from(e: ShapeError) -> Self {
+        Self::Shape(e)
+    }
+}
+
+impl From<ArenaError> for TsdfError {
+    fn from(e: ArenaError) -> Self {
+        Self::Arena(e)
+    }
+}
+
+/// What one fusion pass did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct FuseStats {
+    /// Vertices visited (inside the frustum's bounding box).
+    pub visited: u32,
+    /// Vertices that received (or lost) a contribution.
+    pub updated: u32,
+    /// Contributions skipped because a count would overflow (or underflow).
+    pub saturated: u32,
+}
+
+#[derive(Debug)]
+enum Storage<'a> {
+    F32 {
+        sum: &'a mut [f32],
+        count: &'a mut [f32],
+    },
+    Fixed {
+        sum: &'a mut [i32],
+        count: &'a mut [u16],
+    },
+}
+
+/// A dense TSDF volume over a scene bound, in arena memory.
+#[derive(Debug)]
+pub struct TsdfVolume<'a> {
+    config: TsdfConfig,
+    bound: SceneBound,
+    voxel: [f32; 3],
+    trunc: f32,
+    storage: Storage<'a>,
+}
+
+impl<'a> TsdfVolume<'a> {
+    /// Arena memory of a volume with `config`.
+    #[must_use]
+    pub fn plan(config: &TsdfConfig) -> ArenaPlan {
+        let n = config.voxel_count();
+        match config.storage {
+            TsdfStorage::F32 => ArenaPlan::new().with::<f32>(n).with::<f32>(n),
+            TsdfStorage::Fixed => ArenaPlan::new().with::<i32>(n).with::<u16>(n),
+        }
+    }
+
+    /// An empty volume over `bound`.
+    pub fn new(
+        config: TsdfConfig,
+        bound: SceneBound,
+        arena: &mut Arena<'a>,
+    ) -> Result<Self, TsdfError> {
+        config.validate()?;
+        bound.validate().map_err(|_| TsdfError::BadBound)?;
+        let n = config.voxel_count();
+        let storage = match config.storage {
+            TsdfStorage::F32 => Storage::F32 {
+                sum: arena.alloc::<f32>(n)?,
+                count: arena.alloc::<f32>(n)?,
+            },
+            TsdfStorage::Fixed => Storage::Fixed {
+                sum: arena.alloc::<i32>(n)?,
+                count: arena.alloc::<u16>(n)?,
+            },
+        };
+        let e = bound.extent();
+        let r1 = (config.resolution - 1) as f32;
+        let voxel = [e[0] / r1, e[1] / r1, e[2] / r1];
+        let trunc = config.truncation_voxels * voxel[0].max(voxel[1]).max(voxel[2]);
+        Ok(Self {
+            config,
+            bound,
+            voxel,
+            trunc,
+            storage,
+        })
+    }
+
+    /// The configuration.
+    #[inline]
+    #[must_use]
+    pub fn config(&self) -> &TsdfConfig {
+        &self.config
+    }
+
+    /// The scene bound.
+    #[inline]
+    #[must_use]
+    pub fn bound(&self) -> SceneBound {
+        self.bound
+    }
+
+    /// Voxel size per axis, metres.
+    #[inline]
+    #[must_use]
+    pub fn voxel_size(&self) -> [f32; 3] {
+        self.voxel
+    }
+
+    /// Truncation distance, metres.
+    #[inline]
+    #[must_use]
+    pub fn truncation(&self) -> f32 {
+        self.trunc
+    }
+
+    /// Forgets every fused frame.
+    pub fn clear(&mut self) {
+        match &mut self.storage {
+            Storage::F32 { sum, count } => {
+                sum.fill(0.0);
+                count.fill(0.0);
+            }
+            Storage::Fixed { sum, count } => {
+                sum.fill(0);
+                count.fill(0);
+            }
+        }
+    }
+
+    /// Linear index of vertex `(i, j, k)`.
+    #[inline(always)]
+    fn index(&self, i: usize, j: usize, k: usize) -> usize {
+        let r = self.config.resolution as usize;
+        i + r * (j + r * k)
+    }
+
+    /// World position of vertex `(i, j, k)`.
+    #[must_use]
+    pub fn vertex_position(&self, i: u32, j: u32, k: u32) -> Vec3 {
+        let b = self.bound.min;
+        Vec3::new(
+            b[0] + i as f32 * self.voxel[0],
+            b[1] + j as f32 * self.voxel[1],
+            b[2] + k as f32 * self.voxel[2],
+        )
+    }
+
+    /// Fused TSDF value of vertex `(i, j, k)` and its frame count (`None` outside).
+    #[must_use]
+    pub fn vertex(&self, i: u32, j: u32, k: u32) -> Option<(f32, u32)> {
+        let r = self.config.resolution;
+        if i >= r || j >= r || k >= r {
+            return None;
+        }
+        let idx = self.index(i as usize, j as usize, k as usize);
+        Some(self.value_count(idx))
+    }
+
+    #[inline(always)]
+    fn value_count(&self, idx: usize) -> (f32, u32) {
+        match &self.storage {
+            Storage::F32 { sum, count } => {
+                let c = count[idx];
+                if c > 0.0 {
+                    (sum[idx] / c, c as u32)
+                } else {
+                    (self.config.empty_value, 0)
+                }
+            }
+            Storage::Fixed { sum, count } => {
+                let c = count[idx];
+                if c > 0 {
+                    (sum[idx] as f32 / (f32::from(c) * FIXED_ONE), u32::from(c))
+                } else {
+                    (self.config.empty_value, 0)
+                }
+            }
+        }
+    }
+
+    /// Adds a depth image seen from `pose` (camera-to-world).
+    pub fn fuse(
+        &mut self,
+        depth: &DepthView<'_>,
+        k: &Intrinsics,
+        pose: &Pose,
+    ) -> Result<FuseStats, TsdfError> {
+        self.integrate(depth, k, pose, false)
+    }
+
+    /// Removes exactly the contribution [`Self::fuse`] added for the same image and pose.
+    pub fn unfuse(
+        &mut self,
+        depth: &DepthView<'_>,
+        k: &Intrinsics,
+        pose: &Pose,
+    ) -> Result<FuseStats, TsdfError> {
+        self.integrate(depth, k, pose, true)
+    }
+
+    /// Re-fuses a frame fused with `old_pose` at its refined `new_pose`.
+    pub fn refuse(
+        &mut self,
+        depth: &DepthView<'_>,
+        k: &Intrinsics,
+        old_pose: &Pose,
+        new_pose: &Pose,
+    ) -> Result<FuseStats, TsdfError> {
+        let a = self.unfuse(depth, k, old_pose)?;
+        let b = self.fuse(depth, k, new_pose)?;
+        Ok(FuseStats {
+            visited: a.visited + b.visited,
+            updated: a.updated + b.updated,
+            saturated: a.saturated + b.saturated,
+        })
+    }
+
+    /// Vertex index box `[lo, hi)` per axis that contains the camera frustum up
+    /// to `zmax`; `None` when it misses the volume.
+    fn frustum_box(
+        &self,
+        k: &Intrinsics,
+        pose: &Pose,
+        zmax: f32,
+    ) -> Option<([usize; 3], [usize; 3])> {
+        let (w, h) = (k.width as f32, k.height as f32);
+        let mut lo = pose.translation;
+        let mut hi = pose.translation;
+        for (u, v) in [
+            (-0.5, -0.5),
+            (w - 0.5, -0.5),
+            (-0.5, h - 0.5),
+            (w - 0.5, h - 0.5),
+        ] {
+            let p = pose.transform_point(k.unproject(u, v, zmax));
+            lo = lo.min(p);
+            hi = hi.max(p);
+        }
+        let r = self.config.resolution as f32;
+        let mut a = [0usize; 3];
+        let mut b = [0usize; 3];
+        for d in 0..3 {
+            let l = math::floor((lo[d] - self.bound.min[d]) / self.voxel[d]) - 1.0;
+            let u = math::ceil((hi[d] - self.bound.min[d]) / self.voxel[d]) + 2.0;
+            let l = l.clamp(0.0, r);
+            let u = u.clamp(0.0, r);
+            // clamp() keeps NaN: `l >= u` would let it through, so test `l < u`.
+            if l.partial_cmp(&u) != Some(core::cmp::Ordering::Less) {
+                return None;
+            }
+            a[d] = l as usize;
+            b[d] = u as usize;
+        }
+        Some((a, b))
+    }
+
+    fn integrate(
+        &mut self,
+        depth: &DepthView<'_>,
+        k: &Intrinsics,
+        pose: &Pose,
+        remove: bool,
+    ) -> Result<FuseStats, TsdfError> {
+        if depth.width() != k.width || depth.height() != k.height {
+            return Err(TsdfError::ImageMismatch);
+        }
+        if !pose.is_finite() {
+            return Err(TsdfError::BadPose);
+        }
+        let mut stats = FuseStats::default();
+        let zmax = depth
+            .data()
+            .iter()
+            .filter(|d| d.is_finite() && **d > 0.0)
+            .fold(0.0f32, |a, &d| a.max(d));
+        if zmax <= 0.0 {
+            return Ok(stats);
+        }
+        let trunc = self.trunc;
+        let Some((lo, hi)) = self.frustum_box(k, pose, zmax + trunc) else {
+            return Ok(stats);
+        };
+        let inv = pose.inverse();
+        let step_x = inv.rotation * Vec3::new(self.voxel[0], 0.0, 0.0);
+        let inv_trunc = 1.0 / trunc;
+        let (wpx, hpx) = (k.width as f32, k.height as f32);
+        for kz in lo[2]..hi[2] {
+            for jy in lo[1]..hi[1] {
+                let mut pc =
+                    inv.transform_point(self.vertex_position(lo[0] as u32, jy as u32, kz as u32));
+                let row = self.index(0, jy, kz);
+                for ix in lo[0]..hi[0] {
+                    let p = pc;
+                    pc += step_x;
+                    stats.visited += 1;
+                    if p.z <= 0.0 {
+                        continue;
+                    }
+                    let iz = 1.0 / p.z;
+                    let u = k.fx * p.x * iz + k.cx;
+                    let v = k.fy * p.y * iz + k.cy;
+                    // Nearest pixel: centres at integers, so [-0.5, w - 0.5) maps inside.
+                    let (uf, vf) = (math::floor(u + 0.5), math::floor(v + 0.5));
+                    if !(uf >= 0.0 && vf >= 0.0 && uf < wpx && vf < hpx) {
+                        continue;
+                    }
+                    let Some(d) = depth.valid_at(uf as u32, vf as u32) else {
+                        continue;
+                    };
+                    let sdf = d - p.z;
+                    if sdf < -trunc {
+                        continue;
+                    }
+                    let t = (sdf * inv_trunc).min(1.0);
+                    let idx = row + ix;
+                    match &mut self.storage {
+                        Storage::F32 { sum, count } => {
+                            if remove {
+                                sum[idx] -= t;
+                                count[idx] -= 1.0;
+                            } else {
+                                sum[idx] += t;
+                                count[idx] += 1.0;
+                            }
+                        }
+                        Storage::Fixed { sum, count } => {
+                            let q = math::round(t * FIXED_ONE) as i32;
+                            if remove {
+                                if count[idx] == 0 {
+                                    stats.saturated += 1;
+                                    continue;
+                                }
+                                sum[idx] -= q;
+                                count[idx] -= 1;
+                            } else {
+                                if count[idx] == u16::MAX {
+                                    stats.saturated += 1;
+                                    continue;
+                                }
+                                sum[idx] += q;
+                                count[idx] += 1;
+                            }
+                        }
+                    }
+                    stats.updated += 1;
+                }
+            }
+        }
+        Ok(stats)
+    }
+
+    /// Trilinear TSDF at normalised coordinate `u` (clamped to the bound) and its
+    /// gradient w.r.t. `u` (zero on clamped axes).
+    #[must_use]
+    pub fn sample(&self, u: [f32; 3]) -> (f32, [f32; 3]) {
+        let r1 = (self.config.resolution - 1) as f32;
+        let mut base = [0usize; 3];
+        let mut fr = [0.0f32; 3];
+        let mut live = [0.0f32; 3];
+        for d in 0..3 {
+            let x = u[d] * r1;
+            // NaN compares false and lands at 0 via clamp below.
+            let xc = if x.is_nan() { 0.0 } else { x.clamp(0.0, r1) };
+            live[d] = if x.is_nan() || x != xc { 0.0 } else { r1 };
+            let b = math::floor(xc).min(r1 - 1.0);
+            base[d] = b as usize;
+            fr[d] = xc - b;
+        }
+        let mut v = [0.0f32; 8];
+        for (c, vc) in v.iter_mut().enumerate() {
+            let idx = self.index(
+                base[0] + (c & 1),
+                base[1] + ((c >> 1) & 1),
+                base[2] + ((c >> 2) & 1),
+            );
+            *vc = self.value_count(idx).0;
+        }
+        // Nested lerps (exact for constant fields) with their derivatives.
+        let lerp = |a: f32, b: f32, f: f32| a + f * (b - a);
+        let mut cx = [[0.0f32; 2]; 2];
+        let mut dx = [[0.0f32; 2]; 2];
+        for by in 0..2 {
+            for bz in 0..2 {
+                let (a, b) = (v[2 * by + 4 * bz], v[1 + 2 * by + 4 * bz]);
+                cx[by][bz] = lerp(a, b, fr[0]);
+                dx[by][bz] = b - a;
+            }
+        }
+        let mut cxy = [0.0f32; 2];
+        let mut dxy = [0.0f32; 2];
+        let mut dyy = [0.0f32; 2];
+        for bz in 0..2 {
+            cxy[bz] = lerp(cx[0][bz], cx[1][bz], fr[1]);
+            dyy[bz] = cx[1][bz] - cx[0][bz];
+            dxy[bz] = lerp(dx[0][bz], dx[1][bz], fr[1]);
+        }
+        let t = lerp(cxy[0], cxy[1], fr[2]);
+        let g = [
+            lerp(dxy[0], dxy[1], fr[2]),
+            lerp(dyy[0], dyy[1], fr[2]),
+            cxy[1] - cxy[0],
+        ];
+        (t, [g[0] * live[0], g[1] * live[1], g[2] * live[2]])
+    }
+
+    /// Batch lookup at `u` (SoA `3 * n`): writes `t` (or `tanh(t)` when
+    /// `apply_tanh`) into `out` (`n`) and, if given, `d out / d u` into `grad`
+    /// (SoA `3 * n`, overwritten) for the backward pass.
+    pub fn lookup(
+        &self,
+        u: &[f32],
+        n: usize,
+        apply_tanh: bool,
+        out: &mut [f32],
+        mut grad: Option<&mut [f32]>,
+    ) -> Result<(), TsdfError> {
+        check_len(u, 3 * n)?;
+        check_len(out, n)?;
+        if let Some(g) = grad.as_deref() {
+            check_len(g, 3 * n)?;
+        }
+        for i in 0..n {
+            let (mut t, mut g) = self.sample([u[i], u[n + i], u[2 * n + i]]);
+            if apply_tanh {
+                t = math::tanh(t);
+                let s = 1.0 - t * t;
+                g = [g[0] * s, g[1] * s, g[2] * s];
+            }
+            out[i] = t;
+            if let Some(gr) = grad.as_deref_mut() {
+                gr[i] = g[0];
+                gr[n + i] = g[1];
+                gr[2 * n + i] = g[2];
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_volume_samples_empty_value_and_rejects_bad_input() {
+        let cfg = TsdfConfig {
+            resolution: 8,
+            ..TsdfConfig::default()
+        };
+        let plan = TsdfVolume::plan(&cfg);
+        let mut buf = [0u8; 8192];
+        assert!(plan.bytes() <= buf.len());
+        let mut arena = Arena::new(&mut buf);
+        let vol = TsdfVolume::new(cfg, SceneBound::new([0.0; 3], [1.0; 3]), &mut arena).unwrap();
+        let (t, g) = vol.sample([0.3, 0.5, 0.9]);
+        assert_eq!((t, g), (1.0, [0.0; 3]));
+        let (t, _) = vol.sample([f32::NAN, -5.0, 7.0]);
+        assert_eq!(t, 1.0);
+        let mut out = [0.0f32; 2];
+        assert!(vol.lookup(&[0.0; 5], 2, true, &mut out, None).is_err());
+        let bad = TsdfConfig {
+            resolution: 1,
+            ..cfg
+        };
+        assert!(bad.validate().is_err());
+    }
+}

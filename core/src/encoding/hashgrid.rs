@@ -187,6 +187,40 @@ impl Level {
     }
 }
 
+impl Level {
+    /// Scalar reference of the batch kernels: the 8 corner indices (within the
+    /// level) and trilinear weights of normalised position `u`, corner `c` with
+    /// bit 0 = x, bit 1 = y, bit 2 = z.
+    #[must_use]
+    pub fn corners(&self, u: [f32; 3]) -> ([u32; 8], [f32; 8]) {
+        let mut g = [0u32; 3];
+        let mut fr = [0.0f32; 3];
+        for d in 0..3 {
+            let p = libm::fmaf(u[d], self.scale, 0.5);
+            let f = crate::math::floor(p);
+            fr[d] = p - f;
+            g[d] = f as i32 as u32;
+        }
+        let mut idx = [0u32; 8];
+        let mut w = [0.0f32; 8];
+        for c in 0..8 {
+            let mut wc = 1.0;
+            let mut v = g;
+            for d in 0..3 {
+                if (c >> d) & 1 == 1 {
+                    wc *= fr[d];
+                    v[d] = v[d].wrapping_add(1);
+                } else {
+                    wc *= 1.0 - fr[d];
+                }
+            }
+            idx[c] = self.index(v[0], v[1], v[2]);
+            w[c] = wc;
+        }
+        (idx, w)
+    }
+}
+
 /// The hash grid: configuration, per-level geometry and the table (in arena memory).
 #[derive(Debug)]
 pub struct HashGrid<'a> {

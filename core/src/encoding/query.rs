@@ -1,1 +1,486 @@
-//! The full quantized query.
+//! The full quantized query `q~ = [p~, h(p~), e(p~), t(p~)]` with every switch
+//! of the paper's ablations, forward and backward.
+//!
+//! Network input block (feature-major, `input_dim * n`, 81 rows by default):
+//! rows `0..32` the (quantized) geometry feature `e`, rows `32..80` the one-blob
+//! `h`, row `80` the TSDF prior `t` (zero when the TSDF is off). The quantized
+//! coordinates `p~` (normalised, SoA `3 * n`) stay in the scratch.
+//!
+//! Call order per batch: [`QueryEncoder::forward`], optionally
+//! [`QueryEncoder::commitment_loss`] (adds `dL_g/dg` into the scratch), then
+//! [`QueryEncoder::backward`] once with `dL/d input`.
+
+use super::codebook::{Codebook, CodebookConfig};
+use super::coord::{CoordQuantizer, SceneBound};
+use super::hashgrid::{normalize_features, normalize_features_backward, HashGrid, HashGridConfig};
+use super::oneblob::OneBlob;
+use super::EncodingError;
+use crate::arena::{Arena, ArenaPlan};
+use crate::error::check_len;
+use crate::tsdf::TsdfVolume;
+use core::ops::Range;
+
+/// Network input width with the default configuration (32 + 48 + 1).
+pub const INPUT_DIM: usize = 81;
+
+/// Where the TSDF prior is sampled.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum TsdfMode {
+    /// No prior: the `t` row is zero (ablation "w/o TSDF").
+    Off,
+    /// Trilinear at the quantized coordinate `p~` (the paper).
+    Quantized,
+    /// Trilinear at the continuous coordinate `p` (ablation "w/o TSDF1").
+    Continuous,
+}
+
+/// Every parameter and ablation switch of the quantized query.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct QueryConfig {
+    /// Scene bound (world metres).
+    pub bound: SceneBound,
+    /// Coordinate grid vertices per axis (12800).
+    pub coord_resolution: u32,
+    /// Snap coordinates (`false`: ablation "w/o Gridcor").
+    pub quantize_coords: bool,
+    /// One-blob bins per axis (16).
+    pub oneblob_bins: u32,
+    /// Hash grid.
+    pub grid: HashGridConfig,
+    /// Normalise the hash feature to unit length (METHOD.md: yes).
+    pub normalize_features: bool,
+    /// Quantize the feature with the codebook (`false`: ablation "w/o Codebook").
+    pub use_codebook: bool,
+    /// Codebook (codes 128 / 64 / 256, Bernoulli or uniform init, lambda).
+    pub codebook: CodebookConfig,
+    /// TSDF prior mode.
+    pub tsdf: TsdfMode,
+    /// `t <- tanh(t)` augmentation (`false`: ablation "w/o tanh").
+    pub tsdf_tanh: bool,
+    /// Seed of the table and codebook initialisation.
+    pub seed: u64,
+}
+
+impl Default for QueryConfig {
+    /// METHOD.md's query over the default bound `[-6, 6]^3` with 2 cm finest voxels.
+    fn default() -> Self {
+        Self::for_bound(SceneBound::default(), 0.02)
+    }
+}
+
+impl QueryConfig {
+    /// METHOD.md's defaults for `bound`, the finest hash resolution being
+    /// `max_extent / voxel` (Co-SLAM's rule; 2 cm indoors).
+    #[must_use]
+    pub fn for_bound(bound: SceneBound, voxel: f32) -> Self {
+        let finest = bound.max_extent() / voxel;
+        Self {
+            bound,
+            coord_resolution: CoordQuantizer::DEFAULT_RESOLUTION,
+            quantize_coords: true,
+            oneblob_bins: 16,
+            grid: HashGridConfig::with_finest(16, 16, 16, finest),
+            normalize_features: true,
+            use_codebook: true,
+            codebook: CodebookConfig::default(),
+            tsdf: TsdfMode::Quantized,
+            tsdf_tanh: true,
+            seed: 0x5EED_0001,
+        }
+    }
+
+    /// Checks every part (and that the code width equals the feature width).
+    pub fn validate(&self) -> Result<(), EncodingError> {
+        CoordQuantizer::new(self.bound, self.coord_resolution, self.quantize_coords)?;
+        OneBlob::new(self.oneblob_bins)?;
+        self.grid.validate()?;
+        self.codebook.validate()?;
+        if self.codebook.dim as usize != self.grid.dim() {
+            return Err(EncodingError::BadCodebook);
+        }
+        Ok(())
+    }
+
+    /// Width of the geometry feature (`2 * levels`, 32).
+    #[must_use]
+    pub const fn feature_dim(&self) -> usize {
+        self.grid.dim()
+    }
+
+    /// Rows of `e` in the input block (`0..32`).
+    #[must_use]
+    pub const fn feature_rows(&self) -> Range<usize> {
+        0..self.feature_dim()
+    }
+
+    /// Rows of `h` in the input block (`32..80`).
+    #[must_use]
+    pub const fn oneblob_rows(&self) -> Range<usize> {
+        self.feature_dim()..self.feature_dim() + 3 * self.oneblob_bins as usize
+    }
+
+    /// Row of `t` (80).
+    #[must_use]
+    pub const fn tsdf_row(&self) -> usize {
+        self.feature_dim() + 3 * self.oneblob_bins as usize
+    }
+
+    /// Rows of the input block (81).
+    #[must_use]
+    pub const fn input_dim(&self) -> usize {
+        self.tsdf_row() + 1
+    }
+}
+
+/// Per-batch state of a query: what forward stores for backward.
+#[derive(Debug)]
+pub struct QueryScratch<'a> {
+    capacity: usize,
+    n: usize,
+    ready: bool,
+    u: &'a mut [f32],
+    uq: &'a mut [f32],
+    g: &'a mut [f32],
+    norms: &'a mut [f32],
+    ids: &'a mut [u32],
+    dg: &'a mut [f32],
+    du: &'a mut [f32],
+    tgrad: &'a mut [f32],
+}
+
+impl<'a> QueryScratch<'a> {
+    /// Arena memory for batches of up to `max_points` points.
+    #[must_use]
+    pub fn plan(config: &QueryConfig, max_points: usize) -> ArenaPlan {
+        let fd = config.feature_dim();
+        let n = max_points;
+        ArenaPlan::new()
+            .with::<f32>(3 * n)
+            .with::<f32>(3 * n)
+            .with::<f32>(fd * n)
+            .with::<f32>(n)
+            .with::<u32>(n)
+            .with::<f32>(fd * n)
+            .with::<f32>(3 * n)
+            .with::<f32>(3 * n)
+    }
+
+    /// Scratch for up to `max_points` points.
+    pub fn new(
+        config: &QueryConfig,
+        max_points: usize,
+        arena: &mut Arena<'a>,
+    ) -> Result<Self, EncodingError> {
+        let fd = config.feature_dim();
+        let n = max_points;
+        Ok(Self {
+            capacity: n,
+            n: 0,
+            ready: false,
+            u: arena.alloc(3 * n)?,
+            uq: arena.alloc(3 * n)?,
+            g: arena.alloc(fd * n)?,
+            norms: arena.alloc(n)?,
+            ids: arena.alloc(n)?,
+            dg: arena.alloc(fd * n)?,
+            du: arena.alloc(3 * n)?,
+            tgrad: arena.alloc(3 * n)?,
+        })
+    }
+
+    /// Points of the last forward batch.
+    #[inline]
+    #[must_use]
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    /// Whether the last batch was empty.
+    #[inline]
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// Maximum batch size.
+    #[inline]
+    #[must_use]
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Continuous normalised coordinates `u` (SoA `3 * n`).
+    #[must_use]
+    pub fn coords(&self) -> &[f32] {
+        &self.u[..3 * self.n]
+    }
+
+    /// Quantized normalised coordinates `p~` (SoA `3 * n`).
+    #[must_use]
+    pub fn quantized_coords(&self) -> &[f32] {
+        &self.uq[..3 * self.n]
+    }
+
+    /// Normalised geometry features `g` (`32 * n`).
+    #[must_use]
+    pub fn features(&self) -> &[f32] {
+        &self.g[..self.g.len() / self.capacity.max(1) * self.n]
+    }
+
+    /// Chosen code per point (meaningful when the codebook is on).
+    #[must_use]
+    pub fn code_ids(&self) -> &[u32] {
+        &self.ids[..self.n]
+    }
+}
+
+/// Gradient destinations of [`QueryEncoder::backward`]; `None` skips that part.
+#[derive(Debug, Default)]
+pub struct QueryGrads<'g> {
+    /// `dL/dtable` (hash table layout), accumulated.
+    pub table: Option<&'g mut [f32]>,
+    /// `dL/dp` for the world points (SoA `3 * n`), accumulated (tracking).
+    pub points: Option<&'g mut [f32]>,
+}
+
+/// The quantized query encoder: quantizer, one-blob, hash grid and codebook.
+#[derive(Debug)]
+pub struct QueryEncoder<'a> {
+    config: QueryConfig,
+    quantizer: CoordQuantizer,
+    oneblob: OneBlob,
+    grid: HashGrid<'a>,
+    codebook: Codebook<'a>,
+}
+
+impl<'a> QueryEncoder<'a> {
+    /// Arena memory of the hash table and the codebook.
+    #[must_use]
+    pub fn plan(config: &QueryConfig) -> ArenaPlan {
+        HashGrid::plan(&config.grid).then(Codebook::plan(&config.codebook))
+    }
+
+    /// An encoder initialised from `config.seed`.
+    pub fn new(config: QueryConfig, arena: &mut Arena<'a>) -> Result<Self, EncodingError> {
+        config.validate()?;
+        Ok(Self {
+            config,
+            quantizer: CoordQuantizer::new(
+                config.bound,
+                config.coord_resolution,
+                config.quantize_coords,
+            )?,
+            oneblob: OneBlob::new(config.oneblob_bins)?,
+            grid: HashGrid::new(config.grid, arena, config.seed)?,
+            codebook: Codebook::new(config.codebook, arena, config.seed ^ 0xC0DE_B00C)?,
+        })
+    }
+
+    /// The configuration.
+    #[inline]
+    #[must_use]
+    pub fn config(&self) -> &QueryConfig {
+        &self.config
+    }
+
+    /// The coordinate quantizer.
+    #[inline]
+    #[must_use]
+    pub fn quantizer(&self) -> &CoordQuantizer {
+        &self.quantizer
+    }
+
+    /// The one-blob encoder.
+    #[inline]
+    #[must_use]
+    pub fn oneblob(&self) -> &OneBlob {
+        &self.oneblob
+    }
+
+    /// The hash grid.
+    #[inline]
+    #[must_use]
+    pub fn grid(&self) -> &HashGrid<'a> {
+        &self.grid
+    }
+
+    /// The hash grid, mutable (optimiser access to the table).
+    #[inline]
+    pub fn grid_mut(&mut self) -> &mut HashGrid<'a> {
+        &mut self.grid
+    }
+
+    /// The codebook.
+    #[inline]
+    #[must_use]
+    pub fn codebook(&self) -> &Codebook<'a> {
+        &self.codebook
+    }
+
+    /// The codebook, mutable (optimiser access; renormalise after each step).
+    #[inline]
+    pub fn codebook_mut(&mut self) -> &mut Codebook<'a> {
+        &mut self.codebook
+    }
+
+    /// Encodes world `points` (SoA `3 * n`) into the network input block `out`
+    /// (`input_dim * n`). `tsdf` is required unless the TSDF mode is `Off`.
+    pub fn forward(
+        &self,
+        points: &[f32],
+        n: usize,
+        tsdf: Option<&TsdfVolume<'_>>,
+        scratch: &mut QueryScratch<'_>,
+        out: &mut [f32],
+    ) -> Result<(), EncodingError> {
+        let c = &self.config;
+        if n > scratch.capacity {
+            return Err(EncodingError::BatchTooLarge {
+                got: n,
+                max: scratch.capacity,
+            });
+        }
+        check_len(out, c.input_dim() * n)?;
+        if c.tsdf != TsdfMode::Off {
+            match tsdf {
+                Some(v) if v.bound() == c.bound => {}
+                _ => return Err(EncodingError::TsdfMismatch),
+            }
+        }
+        scratch.ready = false;
+        scratch.n = n;
+        let fd = c.feature_dim();
+        let u = &mut scratch.u[..3 * n];
+        let uq = &mut scratch.uq[..3 * n];
+        let g = &mut scratch.g[..fd * n];
+        self.quantizer.forward(points, n, u, uq)?;
+        self.grid.forward(uq, n, g)?;
+        if c.normalize_features {
+            normalize_features(g, fd, n, &mut scratch.norms[..n])?;
+        }
+        let (feat, rest) = out.split_at_mut(fd * n);
+        if c.use_codebook {
+            self.codebook.forward(g, n, feat, &mut scratch.ids[..n])?;
+        } else {
+            feat.copy_from_slice(g);
+        }
+        let (ob, trow) = rest.split_at_mut(self.oneblob.dim() * n);
+        self.oneblob.forward(uq, n, ob)?;
+        match (c.tsdf, tsdf) {
+            (TsdfMode::Off, _) | (_, None) => trow.fill(0.0),
+            (mode, Some(vol)) => {
+                let at: &[f32] = if mode == TsdfMode::Continuous { u } else { uq };
+                vol.lookup(at, n, c.tsdf_tanh, trow, Some(&mut scratch.tgrad[..3 * n]))
+                    .map_err(|_| EncodingError::TsdfMismatch)?;
+            }
+        }
+        scratch.dg[..fd * n].fill(0.0);
+        scratch.ready = true;
+        Ok(())
+    }
+
+    /// `L_g` of the last forward batch (0 without codebook); adds
+    /// `weight * dL_g/dg` to the scratch (consumed by [`Self::backward`]) and
+    /// `weight * dL_g/dcodes` to `d_codes` if given.
+    pub fn commitment_loss(
+        &self,
+        scratch: &mut QueryScratch<'_>,
+        weight: f32,
+        d_codes: Option<&mut [f32]>,
+    ) -> Result<f32, EncodingError> {
+        if !scratch.ready {
+            return Err(EncodingError::NoForward);
+        }
+        if !self.config.use_codebook {
+            return Ok(0.0);
+        }
+        let n = scratch.n;
+        let fd = self.config.feature_dim();
+        self.codebook.commitment_loss(
+            &scratch.g[..fd * n],
+            &scratch.ids[..n],
+            n,
+            weight,
+            Some(&mut scratch.dg[..fd * n]),
+            d_codes,
+        )
+    }
+
+    /// `L_e` of the codebook; adds `weight * dL_e/dcodes` to `d_codes`.
+    pub fn diversity_loss(
+        &self,
+        weight: f32,
+        d_codes: Option<&mut [f32]>,
+    ) -> Result<f32, EncodingError> {
+        self.codebook.diversity_loss(weight, d_codes)
+    }
+
+    /// Adds the last batch's code choices to the usage counts.
+    pub fn record_usage(&mut self, scratch: &QueryScratch<'_>) {
+        if self.config.use_codebook && scratch.ready {
+            self.codebook.record_usage(&scratch.ids[..scratch.n]);
+        }
+    }
+
+    /// Backward of the last [`Self::forward`]: `d_in` is `dL/d input block`
+    /// (`input_dim * n`). Accumulates into the requested gradients. Once per forward.
+    pub fn backward(
+        &self,
+        d_in: &[f32],
+        scratch: &mut QueryScratch<'_>,
+        grads: QueryGrads<'_>,
+    ) -> Result<(), EncodingError> {
+        if !scratch.ready {
+            return Err(EncodingError::NoForward);
+        }
+        let c = &self.config;
+        let n = scratch.n;
+        let fd = c.feature_dim();
+        check_len(d_in, c.input_dim() * n)?;
+        if let Some(t) = grads.table.as_deref() {
+            check_len(t, self.grid.table().len())?;
+        }
+        if let Some(p) = grads.points.as_deref() {
+            check_len(p, 3 * n)?;
+        }
+        scratch.ready = false;
+        let (d_feat, rest) = d_in.split_at(fd * n);
+        let (d_ob, d_t) = rest.split_at(self.oneblob.dim() * n);
+        let dg = &mut scratch.dg[..fd * n];
+        // Straight-through (codebook on) or identity (off): the same addition.
+        for (a, &b) in dg.iter_mut().zip(d_feat) {
+            *a += b;
+        }
+        if c.normalize_features {
+            normalize_features_backward(&scratch.g[..fd * n], fd, n, &scratch.norms[..n], dg)?;
+        }
+        let uq = &scratch.uq[..3 * n];
+        let want_points = grads.points.is_some();
+        let du = &mut scratch.du[..3 * n];
+        du.fill(0.0);
+        if grads.table.is_some() || want_points {
+            self.grid.backward(
+                uq,
+                n,
+                dg,
+                grads.table,
+                if want_points { Some(&mut *du) } else { None },
+            )?;
+        }
+        if let Some(dp) = grads.points {
+            self.oneblob.backward(uq, n, d_ob, du)?;
+            if c.tsdf != TsdfMode::Off {
+                let tg = &scratch.tgrad[..3 * n];
+                for d in 0..3 {
+                    for i in 0..n {
+                        du[d * n + i] += d_t[i] * tg[d * n + i];
+                    }
+                }
+            }
+            self.quantizer.backward(du, n, dp)?;
+        }
+        Ok(())
+    }
+}
