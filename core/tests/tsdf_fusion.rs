@@ -1,0 +1,251 @@
+//! TSDF fusion of synthetic plane and sphere depth maps against the analytic
+//! signed distance, and exactness of re-fusion with a corrected pose.
+#![allow(clippy::needless_range_loop)]
+
+use glam::{Mat3, Vec3};
+use qqslam_core::camera::{DepthView, Intrinsics, Pose};
+use qqslam_core::encoding::SceneBound;
+use qqslam_core::tsdf::{TsdfConfig, TsdfStorage, TsdfVolume};
+use qqslam_core::Arena;
+
+const RES: u32 = 64;
+const W: u32 = 128;
+
+fn intrinsics() -> Intrinsics {
+    Intrinsics::new(110.0, 110.0, 63.5, 63.5, W, W).unwrap()
+}
+
+fn bound() -> SceneBound {
+    SceneBound::new([0.0; 3], [2.0; 3])
+}
+
+fn volume(buf: &mut Vec<u8>, storage: TsdfStorage) -> TsdfVolume<'_> {
+    let cfg = TsdfConfig {
+        resolution: RES,
+        truncation_voxels: 5.0,
+        storage,
+        empty_value: 1.0,
+    };
+    *buf = vec![0u8; TsdfVolume::plan(&cfg).bytes()];
+    let mut arena = Arena::new(buf);
+    TsdfVolume::new(cfg, bound(), &mut arena).unwrap()
+}
+
+/// A camera at `eye` looking at `target` (OpenCV axes: z forward, y down).
+fn look_at(eye: Vec3, target: Vec3) -> Pose {
+    let z = (target - eye).normalize();
+    let up = if z.y.abs() > 0.9 {
+        Vec3::X
+    } else {
+        Vec3::NEG_Y
+    };
+    let x = up.cross(z).normalize();
+    let x = -x; // keep a right-handed frame with y pointing down
+    let y = z.cross(x);
+    assert!((Mat3::from_cols(x, y, z).determinant() - 1.0).abs() < 1e-4);
+    Pose {
+        rotation: Mat3::from_cols(x, y, z),
+        translation: eye,
+    }
+}
+
+/// Depth (along the optical axis) of the first hit of each pixel's ray with `sdf`
+/// by sphere tracing; 0 where the ray misses.
+fn render(pose: &Pose, k: &Intrinsics, sdf: &dyn Fn(Vec3) -> f32) -> Vec<f32> {
+    let mut depth = vec![0f32; (k.width * k.height) as usize];
+    for v in 0..k.height {
+        for u in 0..k.width {
+            let dir_c = k.ray_direction(u as f32, v as f32);
+            let dir = pose.transform_vector(dir_c).normalize();
+            let mut t = 0.0f32;
+            for _ in 0..200 {
+                let d = sdf(pose.translation + dir * t);
+                if d.abs() < 1e-6 {
+                    let p_c = pose.inverse().transform_point(pose.translation + dir * t);
+                    depth[(v * k.width + u) as usize] = p_c.z;
+                    break;
+                }
+                t += d;
+                if t > 6.0 {
+                    break;
+                }
+            }
+        }
+    }
+    depth
+}
+
+fn sphere(p: Vec3) -> f32 {
+    (p - Vec3::new(1.0, 1.0, 1.1)).length() - 0.45
+}
+
+fn plane(p: Vec3) -> f32 {
+    // Slanted plane through (1, 1, 1.2) with normal towards the camera side.
+    let n = Vec3::new(0.2, -0.1, -1.0).normalize();
+    (p - Vec3::new(1.0, 1.0, 1.2)).dot(n)
+}
+
+/// Checks fused values against `sdf` at vertices seen from `pose` near the
+/// surface whose surface normal faces the camera (projective and Euclidean
+/// distances agree there up to a cosine). Returns the vertices checked.
+fn check_against_analytic(vol: &TsdfVolume, pose: &Pose, sdf: &dyn Fn(Vec3) -> f32) -> usize {
+    let k = intrinsics();
+    let voxel = vol.voxel_size()[0];
+    let trunc = vol.truncation();
+    let inv = pose.inverse();
+    let mut checked = 0;
+    for kz in 0..RES {
+        for jy in 0..RES {
+            for ix in 0..RES {
+                let p = vol.vertex_position(ix, jy, kz);
+                let sd = sdf(p);
+                if sd.abs() > 1.5 * voxel {
+                    continue;
+                }
+                let Some((u, v)) = k.project(inv.transform_point(p)) else {
+                    continue;
+                };
+                if !(2.0..W as f32 - 3.0).contains(&u) || !(2.0..W as f32 - 3.0).contains(&v) {
+                    continue;
+                }
+                // Normal by central differences; require it to face the camera.
+                let e = 1e-3;
+                let n = Vec3::new(
+                    sdf(p + Vec3::X * e) - sdf(p - Vec3::X * e),
+                    sdf(p + Vec3::Y * e) - sdf(p - Vec3::Y * e),
+                    sdf(p + Vec3::Z * e) - sdf(p - Vec3::Z * e),
+                )
+                .normalize();
+                let view = (pose.translation - p).normalize();
+                if n.dot(view) < 0.8 {
+                    continue;
+                }
+                let (t, count) = vol.vertex(ix, jy, kz).unwrap();
+                assert!(
+                    count > 0,
+                    "vertex ({ix},{jy},{kz}) near the surface was not fused"
+                );
+                let err = (t * trunc - sd).abs();
+                assert!(
+                    err <= voxel,
+                    "vertex ({ix},{jy},{kz}): tsdf {} m vs sdf {sd} m",
+                    t * trunc
+                );
+                checked += 1;
+            }
+        }
+    }
+    checked
+}
+
+#[test]
+fn fused_plane_and_sphere_match_analytic_sdf_within_a_voxel() {
+    let k = intrinsics();
+    for (name, sdf) in [
+        ("plane", &plane as &dyn Fn(Vec3) -> f32),
+        ("sphere", &sphere),
+    ] {
+        for storage in [TsdfStorage::Fixed, TsdfStorage::F32] {
+            let mut buf = Vec::new();
+            let mut vol = volume(&mut buf, storage);
+            let pose = look_at(Vec3::new(1.1, 0.9, -0.4), Vec3::new(1.0, 1.0, 1.1));
+            let depth = render(&pose, &k, sdf);
+            assert!(
+                depth.iter().filter(|&&d| d > 0.0).count() > 1000,
+                "{name} is visible"
+            );
+            let dv = DepthView::new(W, W, &depth).unwrap();
+            let stats = vol.fuse(&dv, &k, &pose).unwrap();
+            assert!(stats.updated > 1000);
+            let checked = check_against_analytic(&vol, &pose, sdf);
+            assert!(checked > 100, "{name}: only {checked} vertices checked");
+            // Free space in front of the surface is +1, far behind stays unobserved.
+            let (t_free, c_free) = vol.vertex(RES / 2, RES / 2, 2).unwrap();
+            assert_eq!(c_free, 1);
+            assert!((t_free - 1.0).abs() < 1e-6, "{name}: free space {t_free}");
+        }
+    }
+}
+
+fn volumes_equal_exactly(a: &TsdfVolume, b: &TsdfVolume) -> bool {
+    for kz in 0..RES {
+        for jy in 0..RES {
+            for ix in 0..RES {
+                let (va, ca) = a.vertex(ix, jy, kz).unwrap();
+                let (vb, cb) = b.vertex(ix, jy, kz).unwrap();
+                if va.to_bits() != vb.to_bits() || ca != cb {
+                    return false;
+                }
+            }
+        }
+    }
+    true
+}
+
+fn max_difference(a: &TsdfVolume, b: &TsdfVolume) -> (f32, bool) {
+    let mut m = 0f32;
+    let mut counts_equal = true;
+    for kz in 0..RES {
+        for jy in 0..RES {
+            for ix in 0..RES {
+                let (va, ca) = a.vertex(ix, jy, kz).unwrap();
+                let (vb, cb) = b.vertex(ix, jy, kz).unwrap();
+                m = m.max((va - vb).abs());
+                counts_equal &= ca == cb;
+            }
+        }
+    }
+    (m, counts_equal)
+}
+
+#[test]
+fn refusion_with_corrected_pose_equals_fusion_from_scratch() {
+    let k = intrinsics();
+    let true_a = look_at(Vec3::new(1.1, 0.9, -0.4), Vec3::new(1.0, 1.0, 1.1));
+    let true_b = look_at(Vec3::new(-0.2, 1.2, 0.5), Vec3::new(1.0, 1.0, 1.1));
+    let depth_a = render(&true_a, &k, &sphere);
+    let depth_b = render(&true_b, &k, &sphere);
+    let da = DepthView::new(W, W, &depth_a).unwrap();
+    let db = DepthView::new(W, W, &depth_b).unwrap();
+    // The coarse pose of frame A is off by 4 cm and 2 degrees.
+    let coarse_a = true_a.compose(&Pose::exp([0.03, -0.02, 0.0173, 0.02, -0.025, 0.01]));
+    for storage in [TsdfStorage::Fixed, TsdfStorage::F32] {
+        let (mut b1, mut b2, mut b3) = (Vec::new(), Vec::new(), Vec::new());
+        let mut refused = volume(&mut b1, storage);
+        refused.fuse(&da, &k, &coarse_a).unwrap();
+        refused.fuse(&db, &k, &true_b).unwrap();
+        let mut scratch = volume(&mut b2, storage);
+        scratch.fuse(&da, &k, &true_a).unwrap();
+        scratch.fuse(&db, &k, &true_b).unwrap();
+        let mut wrong = volume(&mut b3, storage);
+        wrong.fuse(&da, &k, &coarse_a).unwrap();
+        wrong.fuse(&db, &k, &true_b).unwrap();
+        assert!(
+            !volumes_equal_exactly(&wrong, &scratch),
+            "the coarse pose makes a difference"
+        );
+        let stats = refused.refuse(&da, &k, &coarse_a, &true_a).unwrap();
+        assert_eq!(stats.saturated, 0);
+        match storage {
+            TsdfStorage::Fixed => assert!(
+                volumes_equal_exactly(&refused, &scratch),
+                "fixed-point re-fusion is bit-exact"
+            ),
+            TsdfStorage::F32 => {
+                let (m, counts) = max_difference(&refused, &scratch);
+                assert!(counts, "counts are exact");
+                assert!(m < 1e-5, "f32 re-fusion differs by {m}");
+            }
+        }
+        // Unfusing everything returns to the empty volume.
+        refused.unfuse(&da, &k, &true_a).unwrap();
+        refused.unfuse(&db, &k, &true_b).unwrap();
+        let mut b4 = Vec::new();
+        let empty = volume(&mut b4, storage);
+        if storage == TsdfStorage::Fixed {
+            assert!(volumes_equal_exactly(&refused, &empty));
+        } else {
+            assert!(max_difference(&refused, &empty).1);
+        }
+    }
+}
