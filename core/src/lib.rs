@@ -27,6 +27,7 @@ pub(crate) mod math;
 pub mod nn;
 pub mod optim;
 pub mod render;
+pub mod rng;
 pub mod tsdf;
 
 pub use arena::{Arena, ArenaPlan};
