@@ -14,6 +14,7 @@
 //! - [`optim`]: Adam over flat parameter slices.
 //! - [`encoding`]: the quantized query (coordinate grid, one-blob, hash grid, codebook).
 //! - [`tsdf`]: the TSDF prior volume.
+//! - [`scene`]: the scene model (query + networks + TSDF) and map optimisation.
 //! - [`render`]: ray sampling, volume rendering and the losses, with backward.
 #![no_std]
 #![deny(missing_docs)]
@@ -28,6 +29,7 @@ pub mod nn;
 pub mod optim;
 pub mod render;
 pub mod rng;
+pub mod scene;
 pub mod tsdf;
 
 pub use arena::{Arena, ArenaPlan};

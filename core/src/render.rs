@@ -20,5 +20,5 @@ pub use composite::{composite_ray, composite_ray_backward, RayRender};
 pub use loss::{
     classify, render_loss_chunk, LossNormalizers, LossTerms, LossWeights, RayTargets, SampleZone,
 };
-pub use rays::{camera_ray, pose_gradient_left};
-pub use sampling::{sample_ray, SamplingConfig, MAX_SAMPLES};
+pub use rays::{camera_ray, pose_gradient_about, pose_gradient_left};
+pub use sampling::{sample_ray, SamplingConfig, SamplingError, MAX_SAMPLES};

@@ -93,7 +93,7 @@ fn loss(
         None,
     )
     .unwrap();
-    (terms.total(w), d_sdf, d_rgb)
+    (terms.total(w) as f32, d_sdf, d_rgb)
 }
 
 /// Independent f64 restatement of the chunk loss (METHOD.md "Rendering" and "Losses").

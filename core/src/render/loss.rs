@@ -46,32 +46,36 @@ impl Default for LossWeights {
     }
 }
 
-/// The loss terms of one batch, unweighted, and their weighted total.
+/// The loss terms of one batch, unweighted (accumulated in f64 so that sums over
+/// tens of thousands of samples stay exact enough to compare runs and to take
+/// finite differences).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct LossTerms {
     /// `L_I`.
-    pub rgb: f32,
+    pub rgb: f64,
     /// `L_D`.
-    pub depth: f32,
+    pub depth: f64,
     /// `L_s`.
-    pub sdf: f32,
+    pub sdf: f64,
     /// `L_s'`.
-    pub free_space: f32,
+    pub free_space: f64,
     /// `L_g`.
-    pub commitment: f32,
+    pub commitment: f64,
     /// `L_e`.
-    pub diversity: f32,
+    pub diversity: f64,
 }
 
 impl LossTerms {
     /// The weighted sum.
     #[must_use]
-    pub fn total(&self, w: &LossWeights) -> f32 {
-        w.rgb * self.rgb + w.depth * self.depth + w.commitment * self.commitment
-            - w.diversity * self.diversity
-            + w.sdf * self.sdf
-            + w.free_space * self.free_space
+    pub fn total(&self, w: &LossWeights) -> f64 {
+        f64::from(w.rgb) * self.rgb
+            + f64::from(w.depth) * self.depth
+            + f64::from(w.commitment) * self.commitment
+            - f64::from(w.diversity) * self.diversity
+            + f64::from(w.sdf) * self.sdf
+            + f64::from(w.free_space) * self.free_space
     }
 
     /// Adds another chunk's terms.
@@ -227,14 +231,14 @@ pub fn render_loss_chunk(
         let mut grad_color = [0.0f32; 3];
         for ch in 0..3 {
             let e = out.color[ch] - targets.rgb[ch * rays + r];
-            terms.rgb += e * e * rgb_scale;
+            terms.rgb += f64::from(e * e) * f64::from(rgb_scale);
             grad_color[ch] = w.rgb * 2.0 * e * rgb_scale;
         }
         let d = targets.depth[r];
         let mut grad_depth = 0.0;
         if valid_depth(d) {
             let e = out.depth - d;
-            terms.depth += e * e * depth_scale;
+            terms.depth += f64::from(e * e) * f64::from(depth_scale);
             grad_depth = w.depth * 2.0 * e * depth_scale;
         }
         if let Some(buf) = rendered.as_deref_mut() {
@@ -258,12 +262,12 @@ pub fn render_loss_chunk(
                 match classify(zk, d, truncation) {
                     SampleZone::Free => {
                         let e = s[k] - 1.0;
-                        terms.free_space += e * e * free_scale;
+                        terms.free_space += f64::from(e * e) * f64::from(free_scale);
                         ds[k] += w.free_space * 2.0 * e * free_scale;
                     }
                     SampleZone::Band => {
                         let e = s[k] - (d - zk) / truncation;
-                        terms.sdf += e * e * band_scale;
+                        terms.sdf += f64::from(e * e) * f64::from(band_scale);
                         ds[k] += w.sdf * 2.0 * e * band_scale;
                     }
                     SampleZone::Behind => {}

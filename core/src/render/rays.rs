@@ -22,12 +22,20 @@ pub fn camera_ray(k: &Intrinsics, pose: &Pose, u: f32, v: f32) -> (Vec3, Vec3) {
 /// (translation part first, matching [`Pose::exp`]).
 #[must_use]
 pub fn pose_gradient_left(points: &[f32], grads: &[f32], n: usize) -> [f32; 6] {
+    pose_gradient_about(points, grads, n, Vec3::ZERO)
+}
+
+/// dL/d(delta_t, omega) for the camera-centred update
+/// `R <- exp(omega) R, t <- t + delta_t` (rotation about the camera centre `centre`,
+/// which decouples rotation from translation): `[sum g_i, sum (p_i - centre) x g_i]`.
+#[must_use]
+pub fn pose_gradient_about(points: &[f32], grads: &[f32], n: usize, centre: Vec3) -> [f32; 6] {
     let mut out = [0.0f64; 6];
     if points.len() < 3 * n || grads.len() < 3 * n {
         return [0.0; 6];
     }
     for i in 0..n {
-        let p = Vec3::new(points[i], points[n + i], points[2 * n + i]);
+        let p = Vec3::new(points[i], points[n + i], points[2 * n + i]) - centre;
         let g = Vec3::new(grads[i], grads[n + i], grads[2 * n + i]);
         let c = p.cross(g);
         // f64 accumulation: tens of thousands of small terms.

@@ -1,0 +1,17 @@
+//! The scene model of QQ-SLAM: the quantized query (quantizer, one-blob, hash
+//! grid, codebook, TSDF prior) feeding the SDF network `f_s` (81 -> 32 -> 16) and
+//! the colour network `f_c` (63 -> 32 -> 32 -> 3, sigmoid), rendered along rays.
+//!
+//! The unit of work is a *chunk* of rays ([`SceneModel::chunk_loss`]): the model
+//! is read-only there and every gradient goes into a caller-owned
+//! [`ModelGrads`], so a runtime can run chunks on several threads with one
+//! [`ChunkScratch`] + [`ModelGrads`] each and sum the gradients. A whole
+//! iteration on one thread is [`map_iteration`].
+
+mod grads;
+mod model;
+mod optimizer;
+
+pub use grads::ModelGrads;
+pub use model::{ChunkScratch, Ray, SceneConfig, SceneError, SceneModel};
+pub use optimizer::{map_iteration, sample_batch, MapLearningRates, MapOptimizer, MapScratch};

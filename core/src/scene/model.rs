@@ -1,0 +1,548 @@
+//! The scene model and its chunked forward + backward through the renderer.
+
+use crate::arena::{Arena, ArenaPlan};
+use crate::encoding::{EncodingError, QueryConfig, QueryEncoder, QueryGrads, QueryScratch};
+use crate::error::{check_len, ArenaError, ShapeError};
+use crate::nn::{Activation, Backend, MlpScratch, MlpSpec};
+use crate::render::{
+    render_loss_chunk, LossNormalizers, LossTerms, LossWeights, RayTargets, SamplingConfig,
+    SamplingError,
+};
+use crate::rng::SplitMix64;
+use crate::tsdf::{TsdfConfig, TsdfError, TsdfVolume};
+use core::fmt;
+
+use super::grads::ModelGrads;
+
+/// Why a scene-model operation failed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum SceneError {
+    /// Buffer sizes do not fit together.
+    Shape(ShapeError),
+    /// Not enough arena memory.
+    Arena(ArenaError),
+    /// The query encoder refused.
+    Encoding(EncodingError),
+    /// The TSDF volume refused.
+    Tsdf(TsdfError),
+    /// The sampling configuration is invalid.
+    Sampling(SamplingError),
+    /// A network, chunk or truncation setting is out of range.
+    BadConfig,
+}
+
+impl fmt::Display for SceneError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Shape(e) => write!(f, "scene model: {e}"),
+            Self::Arena(e) => write!(f, "scene model memory: {e}"),
+            Self::Encoding(e) => write!(f, "scene model query: {e}"),
+            Self::Tsdf(e) => write!(f, "scene model TSDF: {e}"),
+            Self::Sampling(e) => write!(f, "scene model sampling: {e}"),
+            Self::BadConfig => {
+                f.write_str("scene model: network, chunk or truncation setting out of range")
+            }
+        }
+    }
+}
+
+impl core::error::Error for SceneError {}
+
+macro_rules! from_error {
+    ($($t:ty => $v:ident),*) => {$(
+        impl From<$t> for SceneError {
+            fn from(e: $t) -> Self {
+                Self::$v(e)
+            }
+        }
+    )*};
+}
+from_error!(ShapeError => Shape, ArenaError => Arena, EncodingError => Encoding, TsdfError => Tsdf, SamplingError => Sampling);
+
+/// Everything that shapes the scene model.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct SceneConfig {
+    /// The quantized query (bound, hash grid, codebook, ablation switches).
+    pub query: QueryConfig,
+    /// The TSDF prior volume.
+    pub tsdf: TsdfConfig,
+    /// Samples along each ray.
+    pub sampling: SamplingConfig,
+    /// Rendering truncation `t` in metres (0.1); the SDF is in units of it.
+    pub truncation: f32,
+    /// Loss weights.
+    pub loss: LossWeights,
+    /// Hidden width of `f_s` (32).
+    pub sdf_hidden: usize,
+    /// Geometry feature passed from `f_s` to `f_c` (15).
+    pub geo_features: usize,
+    /// Hidden width of both hidden layers of `f_c` (32).
+    pub rgb_hidden: usize,
+    /// Rays per chunk (a chunk's activations should stay in cache: 12 x 43 points).
+    pub chunk_rays: usize,
+    /// Kernel implementation.
+    pub backend: Backend,
+    /// Seed of the network initialisation.
+    pub seed: u64,
+}
+
+impl Default for SceneConfig {
+    fn default() -> Self {
+        Self {
+            query: QueryConfig::default(),
+            tsdf: TsdfConfig::default(),
+            sampling: SamplingConfig::default(),
+            truncation: 0.1,
+            loss: LossWeights::default(),
+            sdf_hidden: 32,
+            geo_features: 15,
+            rgb_hidden: 32,
+            chunk_rays: 12,
+            backend: Backend::Simd,
+            seed: 0x51A4_0001,
+        }
+    }
+}
+
+impl SceneConfig {
+    /// Checks every part.
+    pub fn validate(&self) -> Result<(), SceneError> {
+        self.query.validate()?;
+        self.tsdf.validate()?;
+        self.sampling.validate()?;
+        if !(self.truncation.is_finite() && self.truncation > 0.0) {
+            return Err(SceneError::BadConfig);
+        }
+        if self.chunk_rays == 0 || self.chunk_rays > 4096 {
+            return Err(SceneError::BadConfig);
+        }
+        self.network_specs()?;
+        Ok(())
+    }
+
+    /// `f_s` and `f_c`.
+    pub fn network_specs(&self) -> Result<(MlpSpec, MlpSpec), SceneError> {
+        let input = self.query.input_dim();
+        let oneblob = self.query.oneblob_rows().len();
+        let sdf = MlpSpec::new(
+            &[input, self.sdf_hidden, 1 + self.geo_features],
+            Activation::Relu,
+            Activation::Identity,
+            false,
+        )
+        .map_err(|_| SceneError::BadConfig)?;
+        let rgb = MlpSpec::new(
+            &[
+                self.geo_features + oneblob,
+                self.rgb_hidden,
+                self.rgb_hidden,
+                3,
+            ],
+            Activation::Relu,
+            Activation::Sigmoid,
+            false,
+        )
+        .map_err(|_| SceneError::BadConfig)?;
+        Ok((sdf, rgb))
+    }
+
+    /// Points in one chunk.
+    #[must_use]
+    pub fn chunk_points(&self) -> usize {
+        self.chunk_rays * self.sampling.per_ray()
+    }
+}
+
+/// One ray with its observation: world origin, direction (camera-frame z = 1, so a
+/// sample at parameter `z` lies at depth `z`), observed colour in [0, 1] and depth
+/// in metres (`<= 0`: none).
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C)]
+pub struct Ray {
+    /// World-frame origin.
+    pub origin: [f32; 3],
+    /// World-frame direction.
+    pub dir: [f32; 3],
+    /// Observed colour.
+    pub rgb: [f32; 3],
+    /// Observed depth.
+    pub depth: f32,
+}
+
+/// Per-chunk working memory (one per thread).
+#[derive(Debug)]
+pub struct ChunkScratch<'a> {
+    query: QueryScratch<'a>,
+    sdf_mlp: MlpScratch<'a>,
+    rgb_mlp: MlpScratch<'a>,
+    points: &'a mut [f32],
+    input: &'a mut [f32],
+    rgb_in: &'a mut [f32],
+    d_sdf_out: &'a mut [f32],
+    d_rgb_out: &'a mut [f32],
+    d_rgb_in: &'a mut [f32],
+    d_input: &'a mut [f32],
+    weights: &'a mut [f32],
+    /// dL/d(world point) of the last chunk (SoA `3 x P`), when requested.
+    d_points: &'a mut [f32],
+    rendered: &'a mut [f32],
+    /// Per-ray observations staged SoA: colour rows (`3 x R`) then depth (`R`).
+    targets: &'a mut [f32],
+    last_points: usize,
+    last_rays: usize,
+}
+
+impl<'a> ChunkScratch<'a> {
+    /// Arena memory of one chunk scratch.
+    pub fn plan(config: &SceneConfig) -> Result<ArenaPlan, SceneError> {
+        let (sdf, rgb) = config.network_specs()?;
+        let p = config.chunk_points();
+        let r = config.chunk_rays;
+        Ok(QueryScratch::plan(&config.query, p)
+            .then(sdf.scratch_plan(p))
+            .then(rgb.scratch_plan(p))
+            .with::<f32>(3 * p)
+            .with::<f32>(sdf.in_dim() * p)
+            .with::<f32>(rgb.in_dim() * p)
+            .with::<f32>(sdf.out_dim() * p)
+            .with::<f32>(3 * p)
+            .with::<f32>(rgb.in_dim() * p)
+            .with::<f32>(sdf.in_dim() * p)
+            .with::<f32>(p)
+            .with::<f32>(3 * p)
+            .with::<f32>(4 * r)
+            .with::<f32>(4 * r))
+    }
+
+    /// Scratch carved from `arena` in the order of [`Self::plan`].
+    pub fn new(config: &SceneConfig, arena: &mut Arena<'a>) -> Result<Self, SceneError> {
+        let (sdf, rgb) = config.network_specs()?;
+        let p = config.chunk_points();
+        let r = config.chunk_rays;
+        Ok(Self {
+            query: QueryScratch::new(&config.query, p, arena)?,
+            sdf_mlp: MlpScratch::new(&sdf, p, arena)?,
+            rgb_mlp: MlpScratch::new(&rgb, p, arena)?,
+            points: arena.alloc(3 * p)?,
+            input: arena.alloc(sdf.in_dim() * p)?,
+            rgb_in: arena.alloc(rgb.in_dim() * p)?,
+            d_sdf_out: arena.alloc(sdf.out_dim() * p)?,
+            d_rgb_out: arena.alloc(3 * p)?,
+            d_rgb_in: arena.alloc(rgb.in_dim() * p)?,
+            d_input: arena.alloc(sdf.in_dim() * p)?,
+            weights: arena.alloc(p)?,
+            d_points: arena.alloc(3 * p)?,
+            rendered: arena.alloc(4 * r)?,
+            targets: arena.alloc(4 * r)?,
+            last_points: 0,
+            last_rays: 0,
+        })
+    }
+
+    /// World sample points of the last chunk (SoA `3 x P`).
+    #[must_use]
+    pub fn points(&self) -> &[f32] {
+        &self.points[..3 * self.last_points]
+    }
+
+    /// dL/d(world point) of the last chunk (SoA `3 x P`; zero unless requested).
+    #[must_use]
+    pub fn point_grads(&self) -> &[f32] {
+        &self.d_points[..3 * self.last_points]
+    }
+
+    /// Rendered colour rows and depth of the last chunk (`4 x R`: r, g, b, depth rows).
+    #[must_use]
+    pub fn rendered(&self) -> &[f32] {
+        &self.rendered[..4 * self.last_rays]
+    }
+
+    /// Code id chosen for each sample of the last chunk.
+    #[must_use]
+    pub fn code_ids(&self) -> &[u32] {
+        self.query.code_ids()
+    }
+}
+
+/// Quantized query + networks + TSDF prior, all in arena memory.
+#[derive(Debug)]
+pub struct SceneModel<'a> {
+    config: SceneConfig,
+    encoder: QueryEncoder<'a>,
+    tsdf: TsdfVolume<'a>,
+    sdf_spec: MlpSpec,
+    rgb_spec: MlpSpec,
+    sdf_params: &'a mut [f32],
+    rgb_params: &'a mut [f32],
+}
+
+impl<'a> SceneModel<'a> {
+    /// Arena memory of the model's parameters and TSDF volume.
+    pub fn plan(config: &SceneConfig) -> Result<ArenaPlan, SceneError> {
+        let (sdf, rgb) = config.network_specs()?;
+        Ok(QueryEncoder::plan(&config.query)
+            .then(TsdfVolume::plan(&config.tsdf))
+            .with::<f32>(sdf.param_count())
+            .with::<f32>(rgb.param_count()))
+    }
+
+    /// A freshly initialised model (seeded from the configuration).
+    pub fn new(config: SceneConfig, arena: &mut Arena<'a>) -> Result<Self, SceneError> {
+        config.validate()?;
+        let (sdf_spec, rgb_spec) = config.network_specs()?;
+        let encoder = QueryEncoder::new(config.query, arena)?;
+        let tsdf = TsdfVolume::new(config.tsdf, config.query.bound, arena)?;
+        let sdf_params = arena.alloc::<f32>(sdf_spec.param_count())?;
+        let rgb_params = arena.alloc::<f32>(rgb_spec.param_count())?;
+        let mut rng = SplitMix64::new(config.seed);
+        sdf_spec.init_params(sdf_params, || rng.next_f32())?;
+        rgb_spec.init_params(rgb_params, || rng.next_f32())?;
+        Ok(Self {
+            config,
+            encoder,
+            tsdf,
+            sdf_spec,
+            rgb_spec,
+            sdf_params,
+            rgb_params,
+        })
+    }
+
+    /// The configuration.
+    #[inline]
+    #[must_use]
+    pub fn config(&self) -> &SceneConfig {
+        &self.config
+    }
+
+    /// The query encoder (hash grid, codebook).
+    #[inline]
+    #[must_use]
+    pub fn encoder(&self) -> &QueryEncoder<'a> {
+        &self.encoder
+    }
+
+    /// The query encoder, mutable.
+    #[inline]
+    pub fn encoder_mut(&mut self) -> &mut QueryEncoder<'a> {
+        &mut self.encoder
+    }
+
+    /// The TSDF prior.
+    #[inline]
+    #[must_use]
+    pub fn tsdf(&self) -> &TsdfVolume<'a> {
+        &self.tsdf
+    }
+
+    /// The TSDF prior, mutable (fusion).
+    #[inline]
+    pub fn tsdf_mut(&mut self) -> &mut TsdfVolume<'a> {
+        &mut self.tsdf
+    }
+
+    /// `f_s` parameters.
+    #[inline]
+    #[must_use]
+    pub fn sdf_params(&self) -> &[f32] {
+        self.sdf_params
+    }
+
+    /// `f_c` parameters.
+    #[inline]
+    #[must_use]
+    pub fn rgb_params(&self) -> &[f32] {
+        self.rgb_params
+    }
+
+    /// `f_s` parameters, mutable.
+    #[inline]
+    pub fn sdf_params_mut(&mut self) -> &mut [f32] {
+        self.sdf_params
+    }
+
+    /// `f_c` parameters, mutable.
+    #[inline]
+    pub fn rgb_params_mut(&mut self) -> &mut [f32] {
+        self.rgb_params
+    }
+
+    /// Adds the code choices of the last chunk to the codebook's usage counts.
+    pub fn record_code_usage(&mut self, scratch: &ChunkScratch<'_>) {
+        self.encoder.record_usage(&scratch.query);
+    }
+
+    /// SDF (truncation units) and, if `rgb` is given, colour (`3 x n` rows) at world
+    /// `points` (SoA `3 x n`, `n <= chunk_points`).
+    pub fn query(
+        &self,
+        points: &[f32],
+        n: usize,
+        scratch: &mut ChunkScratch<'_>,
+        sdf: &mut [f32],
+        rgb: Option<&mut [f32]>,
+    ) -> Result<(), SceneError> {
+        check_len(sdf, n)?;
+        let b = self.config.backend;
+        let input = &mut scratch.input[..self.sdf_spec.in_dim() * n];
+        self.encoder
+            .forward(points, n, Some(&self.tsdf), &mut scratch.query, input)?;
+        let out = self
+            .sdf_spec
+            .forward(b, self.sdf_params, input, n, &mut scratch.sdf_mlp)?;
+        sdf.copy_from_slice(&out[..n]);
+        if let Some(rgb) = rgb {
+            check_len(rgb, 3 * n)?;
+            let geo = self.config.geo_features;
+            let ob = self.config.query.oneblob_rows();
+            let rgb_in = &mut scratch.rgb_in[..self.rgb_spec.in_dim() * n];
+            rgb_in[..geo * n].copy_from_slice(&out[n..(1 + geo) * n]);
+            rgb_in[geo * n..].copy_from_slice(&input[ob.start * n..ob.end * n]);
+            let c = self
+                .rgb_spec
+                .forward(b, self.rgb_params, rgb_in, n, &mut scratch.rgb_mlp)?;
+            rgb.copy_from_slice(c);
+        }
+        Ok(())
+    }
+
+    /// Renders one chunk, adds its loss terms (batch-normalised by `norm`;
+    /// `batch_points` is the batch's sample count, for the per-point codebook
+    /// term) and, with `grads`, accumulates dL/d(parameters); with `point_grads`,
+    /// leaves dL/d(world point) in the scratch ([`ChunkScratch::point_grads`]).
+    pub fn chunk_loss(
+        &self,
+        rays: &[Ray],
+        z: &[f32],
+        norm: &LossNormalizers,
+        batch_points: usize,
+        scratch: &mut ChunkScratch<'_>,
+        grads: Option<&mut ModelGrads<'_>>,
+        point_grads: bool,
+    ) -> Result<LossTerms, SceneError> {
+        let r = rays.len();
+        let per_ray = self.config.sampling.per_ray();
+        let n = r * per_ray;
+        if r == 0 {
+            return Ok(LossTerms::default());
+        }
+        if r > self.config.chunk_rays {
+            return Err(SceneError::Shape(ShapeError::TooLarge {
+                got: r,
+                max: self.config.chunk_rays,
+            }));
+        }
+        check_len(z, n)?;
+        let b = self.config.backend;
+        let geo = self.config.geo_features;
+        let ob = self.config.query.oneblob_rows();
+        let (sdf_in, rgb_in_dim) = (self.sdf_spec.in_dim(), self.rgb_spec.in_dim());
+        scratch.last_points = n;
+        scratch.last_rays = r;
+
+        // Sample points p = o + z d.
+        let pts = &mut scratch.points[..3 * n];
+        let targets = &mut scratch.targets[..4 * r];
+        for (ray_index, ray) in rays.iter().enumerate() {
+            for d in 0..3 {
+                let (o, dir) = (ray.origin[d], ray.dir[d]);
+                for k in 0..per_ray {
+                    let i = ray_index * per_ray + k;
+                    pts[d * n + i] = o + dir * z[i];
+                }
+                targets[d * r + ray_index] = ray.rgb[d];
+            }
+            targets[3 * r + ray_index] = ray.depth;
+        }
+
+        // Forward: query -> f_s -> [geo, h] -> f_c.
+        let input = &mut scratch.input[..sdf_in * n];
+        self.encoder
+            .forward(pts, n, Some(&self.tsdf), &mut scratch.query, input)?;
+        let sdf_out = self
+            .sdf_spec
+            .forward(b, self.sdf_params, input, n, &mut scratch.sdf_mlp)?;
+        let rgb_in = &mut scratch.rgb_in[..rgb_in_dim * n];
+        rgb_in[..geo * n].copy_from_slice(&sdf_out[n..(1 + geo) * n]);
+        rgb_in[geo * n..].copy_from_slice(&input[ob.start * n..ob.end * n]);
+        let rgb_out = self
+            .rgb_spec
+            .forward(b, self.rgb_params, rgb_in, n, &mut scratch.rgb_mlp)?;
+
+        // Render + loss -> dL/ds, dL/dc.
+        let mut terms = LossTerms::default();
+        let d_sdf_out = &mut scratch.d_sdf_out[..self.sdf_spec.out_dim() * n];
+        let d_rgb_out = &mut scratch.d_rgb_out[..3 * n];
+        let (d_s, d_geo) = d_sdf_out.split_at_mut(n);
+        let (target_rgb, target_depth) = scratch.targets[..4 * r].split_at(3 * r);
+        let targets = RayTargets {
+            rgb: target_rgb,
+            depth: target_depth,
+        };
+        render_loss_chunk(
+            self.config.truncation,
+            per_ray,
+            &self.config.loss,
+            norm,
+            &sdf_out[..n],
+            rgb_out,
+            z,
+            targets,
+            &mut scratch.weights[..n],
+            d_s,
+            d_rgb_out,
+            &mut terms,
+            Some(&mut scratch.rendered[..4 * r]),
+        )?;
+
+        // Backward: f_c -> (geo, h); f_s -> query input; query -> table / points.
+        let mut grads = grads;
+        let d_rgb_in = &mut scratch.d_rgb_in[..rgb_in_dim * n];
+        self.rgb_spec.backward(
+            b,
+            self.rgb_params,
+            rgb_in,
+            n,
+            &mut scratch.rgb_mlp,
+            d_rgb_out,
+            grads.as_deref_mut().map(|g| &mut *g.rgb),
+            Some(d_rgb_in),
+        )?;
+        d_geo.copy_from_slice(&d_rgb_in[..geo * n]);
+        let d_input = &mut scratch.d_input[..sdf_in * n];
+        self.sdf_spec.backward(
+            b,
+            self.sdf_params,
+            input,
+            n,
+            &mut scratch.sdf_mlp,
+            d_sdf_out,
+            grads.as_deref_mut().map(|g| &mut *g.sdf),
+            Some(d_input),
+        )?;
+        for (a, &g) in d_input[ob.start * n..ob.end * n]
+            .iter_mut()
+            .zip(&d_rgb_in[geo * n..])
+        {
+            *a += g;
+        }
+        let share = n as f32 / batch_points.max(n) as f32;
+        let w_g = self.config.loss.commitment * share;
+        let l_g = self.encoder.commitment_loss(
+            &mut scratch.query,
+            w_g,
+            grads.as_deref_mut().map(|g| &mut *g.codes),
+        )?;
+        terms.commitment += f64::from(l_g * share);
+        let d_points = &mut scratch.d_points[..3 * n];
+        d_points.fill(0.0);
+        let qg = QueryGrads {
+            table: grads.map(|g| &mut *g.table),
+            points: if point_grads { Some(d_points) } else { None },
+        };
+        self.encoder.backward(d_input, &mut scratch.query, qg)?;
+        Ok(terms)
+    }
+}
