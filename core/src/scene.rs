@@ -13,5 +13,7 @@ mod model;
 mod optimizer;
 
 pub use grads::ModelGrads;
-pub use model::{ChunkScratch, Ray, SceneConfig, SceneError, SceneModel};
-pub use optimizer::{map_iteration, sample_batch, MapLearningRates, MapOptimizer, MapScratch};
+pub use model::{ChunkScratch, Ray, SceneConfig, SceneError, SceneModel, Stage};
+pub use optimizer::{
+    map_iteration, map_iteration_staged, sample_batch, MapLearningRates, MapOptimizer, MapScratch,
+};

@@ -171,6 +171,26 @@ pub struct Ray {
     pub depth: f32,
 }
 
+/// The stages of [`SceneModel::chunk_loss_staged`], in order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Stage {
+    /// Sample depths along every ray of a batch and count the loss normalisers.
+    Sample,
+    /// Sample points and the quantized query (quantizer, hash grid, codebook, one-blob, TSDF).
+    Encode,
+    /// Forward of `f_s` and `f_c`.
+    Networks,
+    /// Volume rendering, losses and their backward to samples.
+    Render,
+    /// Backward of both networks.
+    NetworksBackward,
+    /// Codebook commitment and the query's backward (table scatter, point gradients).
+    EncodeBackward,
+    /// Codebook diversity term and the optimiser step.
+    Optimizer,
+}
+
 /// Per-chunk working memory (one per thread).
 #[derive(Debug)]
 pub struct ChunkScratch<'a> {
@@ -422,6 +442,31 @@ impl<'a> SceneModel<'a> {
         grads: Option<&mut ModelGrads<'_>>,
         point_grads: bool,
     ) -> Result<LossTerms, SceneError> {
+        self.chunk_loss_staged(
+            rays,
+            z,
+            norm,
+            batch_points,
+            scratch,
+            grads,
+            point_grads,
+            &mut |_| {},
+        )
+    }
+
+    /// [`Self::chunk_loss`], calling `on_stage(stage)` when each [`Stage`] *ends*
+    /// (a runtime passes a clock here to profile; the core has none).
+    pub fn chunk_loss_staged(
+        &self,
+        rays: &[Ray],
+        z: &[f32],
+        norm: &LossNormalizers,
+        batch_points: usize,
+        scratch: &mut ChunkScratch<'_>,
+        grads: Option<&mut ModelGrads<'_>>,
+        point_grads: bool,
+        on_stage: &mut dyn FnMut(Stage),
+    ) -> Result<LossTerms, SceneError> {
         let r = rays.len();
         let per_ray = self.config.sampling.per_ray();
         let n = r * per_ray;
@@ -461,6 +506,7 @@ impl<'a> SceneModel<'a> {
         let input = &mut scratch.input[..sdf_in * n];
         self.encoder
             .forward(pts, n, Some(&self.tsdf), &mut scratch.query, input)?;
+        on_stage(Stage::Encode);
         let sdf_out = self
             .sdf_spec
             .forward(b, self.sdf_params, input, n, &mut scratch.sdf_mlp)?;
@@ -470,6 +516,7 @@ impl<'a> SceneModel<'a> {
         let rgb_out = self
             .rgb_spec
             .forward(b, self.rgb_params, rgb_in, n, &mut scratch.rgb_mlp)?;
+        on_stage(Stage::Networks);
 
         // Render + loss -> dL/ds, dL/dc.
         let mut terms = LossTerms::default();
@@ -496,6 +543,8 @@ impl<'a> SceneModel<'a> {
             &mut terms,
             Some(&mut scratch.rendered[..4 * r]),
         )?;
+
+        on_stage(Stage::Render);
 
         // Backward: f_c -> (geo, h); f_s -> query input; query -> table / points.
         let mut grads = grads;
@@ -528,6 +577,7 @@ impl<'a> SceneModel<'a> {
         {
             *a += g;
         }
+        on_stage(Stage::NetworksBackward);
         let share = n as f32 / batch_points.max(n) as f32;
         let w_g = self.config.loss.commitment * share;
         let l_g = self.encoder.commitment_loss(
@@ -543,6 +593,7 @@ impl<'a> SceneModel<'a> {
             points: if point_grads { Some(d_points) } else { None },
         };
         self.encoder.backward(d_input, &mut scratch.query, qg)?;
+        on_stage(Stage::EncodeBackward);
         Ok(terms)
     }
 }

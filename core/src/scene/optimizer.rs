@@ -2,7 +2,7 @@
 //! single thread.
 
 use super::grads::ModelGrads;
-use super::model::{ChunkScratch, Ray, SceneConfig, SceneError, SceneModel};
+use super::model::{ChunkScratch, Ray, SceneConfig, SceneError, SceneModel, Stage};
 use crate::arena::{Arena, ArenaPlan};
 use crate::optim::{Adam, AdamConfig};
 use crate::render::{classify, sample_ray, LossNormalizers, LossTerms, SampleZone};
@@ -189,6 +189,18 @@ pub fn map_iteration(
     scratch: &mut MapScratch<'_>,
     rng: &mut SplitMix64,
 ) -> Result<LossTerms, SceneError> {
+    map_iteration_staged(model, optimizer, rays, scratch, rng, &mut |_| {})
+}
+
+/// [`map_iteration`], reporting the end of each [`Stage`] to `on_stage`.
+pub fn map_iteration_staged(
+    model: &mut SceneModel<'_>,
+    optimizer: &mut MapOptimizer<'_>,
+    rays: &[Ray],
+    scratch: &mut MapScratch<'_>,
+    rng: &mut SplitMix64,
+    on_stage: &mut dyn FnMut(Stage),
+) -> Result<LossTerms, SceneError> {
     let per_ray = model.config().sampling.per_ray();
     let total = rays.len() * per_ray;
     if scratch.z.len() < total {
@@ -200,10 +212,11 @@ pub fn map_iteration(
     let z = &mut scratch.z[..total];
     let norm = sample_batch(model.config(), rays, z, rng)?;
     scratch.grads.zero();
+    on_stage(Stage::Sample);
     let mut terms = LossTerms::default();
     let chunk_rays = model.config().chunk_rays;
     for (chunk, zc) in rays.chunks(chunk_rays).zip(z.chunks(chunk_rays * per_ray)) {
-        let t = model.chunk_loss(
+        let t = model.chunk_loss_staged(
             chunk,
             zc,
             &norm,
@@ -211,6 +224,7 @@ pub fn map_iteration(
             &mut scratch.chunk,
             Some(&mut scratch.grads),
             false,
+            on_stage,
         )?;
         terms.add(&t);
         model.record_code_usage(&scratch.chunk);
@@ -224,5 +238,6 @@ pub fn map_iteration(
         );
     }
     optimizer.step(model, &scratch.grads)?;
+    on_stage(Stage::Optimizer);
     Ok(terms)
 }
