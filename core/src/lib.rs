@@ -15,6 +15,7 @@
 //! - [`encoding`]: the quantized query (coordinate grid, one-blob, hash grid, codebook).
 //! - [`tsdf`]: the TSDF prior volume.
 //! - [`scene`]: the scene model (query + networks + TSDF) and map optimisation.
+//! - [`slam`]: tracking, keyframe ray store, bundle adjustment.
 //! - [`render`]: ray sampling, volume rendering and the losses, with backward.
 #![no_std]
 #![deny(missing_docs)]
@@ -30,6 +31,7 @@ pub mod optim;
 pub mod render;
 pub mod rng;
 pub mod scene;
+pub mod slam;
 pub mod tsdf;
 
 pub use arena::{Arena, ArenaPlan};

@@ -1,0 +1,177 @@
+//! The SLAM loop's building blocks, allocation-free: pose optimisation in the
+//! tangent space ([`pose_adam`]), per-frame tracking ([`tracking`]), the
+//! fixed-capacity keyframe ray store ([`keyframes`]), and bundle adjustment over
+//! keyframe rays ([`bundle`]).
+//!
+//! Work that a runtime may want to parallelise (evaluating the loss and its
+//! gradients over a batch of rays) goes through the [`RayEvaluator`] trait:
+//! [`SerialEvaluator`] runs the chunks one after the other; the desktop runtime
+//! supplies a multi-threaded one.
+
+pub mod bundle;
+pub mod keyframes;
+pub mod pose_adam;
+pub mod system;
+pub mod tracking;
+
+use crate::arena::{Arena, ArenaPlan};
+use crate::glam::Vec3;
+use crate::render::{pose_gradient_about, LossNormalizers, LossTerms};
+use crate::scene::{ChunkScratch, ModelGrads, Ray, SceneConfig, SceneError, SceneModel};
+
+pub use bundle::{BundleAdjuster, BundleConfig, BundleReport};
+pub use keyframes::{KeyframeRay, KeyframeStore, KeyframeStoreConfig};
+pub use pose_adam::{PoseAdam, PoseAdamConfig};
+pub use system::{FrameReport, SlamConfig, SlamSystem};
+pub use tracking::{
+    constant_velocity, sample_frame_rays, TrackResult, Tracker, TrackingConfig,
+    MAX_TRACKING_ITERATIONS,
+};
+
+/// Pose gradients per ray group: `grads[g]` receives `[d t, d omega]` (rotation
+/// about `centres[g]`, the camera centre) summed over the rays of group `g`.
+#[derive(Debug)]
+pub struct PoseGroups<'g> {
+    /// Group of each ray (`None`: every ray is in group 0).
+    pub groups: Option<&'g [u16]>,
+    /// Rotation centre of each group.
+    pub centres: &'g [Vec3],
+    /// Gradient per group, accumulated.
+    pub grads: &'g mut [[f32; 6]],
+}
+
+/// What a batch evaluation should compute besides the loss.
+#[derive(Debug)]
+pub enum GradientRequest<'g, 'm> {
+    /// Only pose gradients (tracking).
+    Pose(PoseGroups<'g>),
+    /// Parameter gradients (accumulated into `grads`) and optionally pose gradients.
+    Map {
+        /// Parameter gradients.
+        grads: &'g mut ModelGrads<'m>,
+        /// Pose gradients, when poses are optimised too.
+        poses: Option<PoseGroups<'g>>,
+    },
+}
+
+/// Evaluates the loss of a batch of rays with its gradients.
+pub trait RayEvaluator {
+    /// `z` holds `rays.len() * per_ray` sample depths; `norm` the batch normalisers.
+    fn evaluate(
+        &mut self,
+        model: &SceneModel<'_>,
+        rays: &[Ray],
+        z: &[f32],
+        norm: &LossNormalizers,
+        request: GradientRequest<'_, '_>,
+    ) -> Result<LossTerms, SceneError>;
+}
+
+/// Runs the chunks of a batch one after the other on the calling thread.
+#[derive(Debug)]
+pub struct SerialEvaluator<'a> {
+    chunk: ChunkScratch<'a>,
+}
+
+impl<'a> SerialEvaluator<'a> {
+    /// Arena memory.
+    pub fn plan(config: &SceneConfig) -> Result<ArenaPlan, SceneError> {
+        ChunkScratch::plan(config)
+    }
+
+    /// An evaluator with its own chunk scratch.
+    pub fn new(config: &SceneConfig, arena: &mut Arena<'a>) -> Result<Self, SceneError> {
+        Ok(Self {
+            chunk: ChunkScratch::new(config, arena)?,
+        })
+    }
+}
+
+/// Evaluates `rays` chunk by chunk with `chunk`; the shared body of every evaluator
+/// (a threaded one calls it on its share of the batch).
+pub fn evaluate_chunks(
+    model: &SceneModel<'_>,
+    rays: &[Ray],
+    z: &[f32],
+    norm: &LossNormalizers,
+    batch_points: usize,
+    chunk: &mut ChunkScratch<'_>,
+    request: GradientRequest<'_, '_>,
+) -> Result<LossTerms, SceneError> {
+    let cfg = model.config();
+    let per_ray = cfg.sampling.per_ray();
+    let cr = cfg.chunk_rays;
+    let mut terms = LossTerms::default();
+    let (mut grads, poses) = match request {
+        GradientRequest::Pose(p) => (None, Some(p)),
+        GradientRequest::Map { grads, poses } => (Some(grads), poses),
+    };
+    let (groups, centres, mut pose_grads) = match poses {
+        Some(p) => (p.groups, p.centres, Some(p.grads)),
+        None => (None, &[][..], None),
+    };
+    let want_points = pose_grads.is_some();
+    for (ci, (c, zc)) in rays.chunks(cr).zip(z.chunks(cr * per_ray)).enumerate() {
+        let t = model.chunk_loss(
+            c,
+            zc,
+            norm,
+            batch_points,
+            chunk,
+            grads.as_deref_mut(),
+            want_points,
+        )?;
+        terms.add(&t);
+        let Some(out) = pose_grads.as_deref_mut() else {
+            continue;
+        };
+        let n = zc.len();
+        let (pts, g) = (chunk.points(), chunk.point_grads());
+        match groups {
+            None => {
+                let centre = centres.first().copied().unwrap_or(Vec3::ZERO);
+                let pg = pose_gradient_about(pts, g, n, centre);
+                if let Some(o) = out.first_mut() {
+                    for j in 0..6 {
+                        o[j] += pg[j];
+                    }
+                }
+            }
+            Some(ids) => {
+                // Per ray: its samples are contiguous in the chunk.
+                for r in 0..c.len() {
+                    let id = ids.get(ci * cr + r).copied().unwrap_or(0) as usize;
+                    let (Some(o), Some(&centre)) = (out.get_mut(id), centres.get(id)) else {
+                        continue;
+                    };
+                    for k in 0..per_ray {
+                        let i = r * per_ray + k;
+                        let p = Vec3::new(pts[i], pts[n + i], pts[2 * n + i]) - centre;
+                        let gv = Vec3::new(g[i], g[n + i], g[2 * n + i]);
+                        let cr = p.cross(gv);
+                        o[0] += gv.x;
+                        o[1] += gv.y;
+                        o[2] += gv.z;
+                        o[3] += cr.x;
+                        o[4] += cr.y;
+                        o[5] += cr.z;
+                    }
+                }
+            }
+        }
+    }
+    Ok(terms)
+}
+
+impl RayEvaluator for SerialEvaluator<'_> {
+    fn evaluate(
+        &mut self,
+        model: &SceneModel<'_>,
+        rays: &[Ray],
+        z: &[f32],
+        norm: &LossNormalizers,
+        request: GradientRequest<'_, '_>,
+    ) -> Result<LossTerms, SceneError> {
+        evaluate_chunks(model, rays, z, norm, z.len(), &mut self.chunk, request)
+    }
+}

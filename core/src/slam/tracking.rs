@@ -1,0 +1,239 @@
+//! Pose-only tracking of one frame against the frozen map (QQ-SLAM "Details in
+//! SLAM"): constant-velocity initial guess, a few Adam iterations on the pose
+//! over freshly sampled rays each, and the lowest-loss pose kept.
+
+use super::pose_adam::{PoseAdam, PoseAdamConfig};
+use super::{GradientRequest, PoseGroups, RayEvaluator};
+use crate::arena::{Arena, ArenaPlan};
+use crate::camera::{FrameView, Intrinsics, Pose};
+use crate::render::LossTerms;
+use crate::rng::SplitMix64;
+use crate::scene::{sample_batch, Ray, SceneConfig, SceneError, SceneModel};
+
+/// Most tracking iterations per frame (the loss record is fixed-size).
+pub const MAX_TRACKING_ITERATIONS: usize = 64;
+
+/// Tracking settings (METHOD.md: 10 iterations on 1024 rays, 20 px border, lr 1e-3).
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct TrackingConfig {
+    /// Iterations per frame (at most [`MAX_TRACKING_ITERATIONS`]).
+    pub iterations: usize,
+    /// Rays per iteration.
+    pub rays: usize,
+    /// Pixels excluded at each image border.
+    pub border: u32,
+    /// Pose optimiser.
+    pub adam: PoseAdamConfig,
+    /// Colour loss below which a frame counts as converged (2e-4).
+    pub converged_rgb: f32,
+    /// Fewer sampled rays with valid depth than this share marks the frame diverged.
+    pub min_valid_depth: f32,
+}
+
+impl Default for TrackingConfig {
+    fn default() -> Self {
+        Self {
+            iterations: 10,
+            rays: 1024,
+            border: 20,
+            adam: PoseAdamConfig::default(),
+            converged_rgb: 2e-4,
+            min_valid_depth: 0.05,
+        }
+    }
+}
+
+impl TrackingConfig {
+    /// Whether every field is in range.
+    #[must_use]
+    pub fn is_valid(&self) -> bool {
+        (1..=MAX_TRACKING_ITERATIONS).contains(&self.iterations)
+            && self.rays > 0
+            && self.adam.is_valid()
+            && self.converged_rgb.is_finite()
+            && (0.0..=1.0).contains(&self.min_valid_depth)
+    }
+}
+
+/// The outcome of tracking one frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrackResult {
+    /// The lowest-loss pose seen.
+    pub pose: Pose,
+    /// Its total loss.
+    pub best_loss: f64,
+    /// Iteration that produced it.
+    pub best_iteration: usize,
+    /// First iteration whose colour loss fell below the threshold.
+    pub converged_at: Option<usize>,
+    /// Total loss per iteration.
+    pub losses: [f32; MAX_TRACKING_ITERATIONS],
+    /// Colour loss per iteration.
+    pub rgb_losses: [f32; MAX_TRACKING_ITERATIONS],
+    /// Iterations run.
+    pub iterations: usize,
+    /// Share of sampled rays with valid depth (first iteration).
+    pub valid_depth: f32,
+    /// Too few valid depths or a non-finite loss/pose: the caller should fall back.
+    pub diverged: bool,
+}
+
+/// `T_t = T_{t-1} T_{t-2}^{-1} T_{t-1}`: the previous motion applied once more.
+#[must_use]
+pub fn constant_velocity(prev: &Pose, prev2: &Pose) -> Pose {
+    let motion = prev.compose(&prev2.inverse());
+    let p = motion.compose(prev);
+    if p.is_finite() {
+        p
+    } else {
+        *prev
+    }
+}
+
+/// Fills `out` with rays through uniformly random pixels of `frame` (excluding
+/// `border` pixels at each side) seen from `pose`; returns how many have valid
+/// depth. Rays without valid depth carry depth 0.
+pub fn sample_frame_rays(
+    frame: &FrameView<'_>,
+    k: &Intrinsics,
+    pose: &Pose,
+    border: u32,
+    rng: &mut SplitMix64,
+    out: &mut [Ray],
+) -> usize {
+    let (w, h) = (frame.depth.width(), frame.depth.height());
+    let b = border
+        .min(w.saturating_sub(1) / 2)
+        .min(h.saturating_sub(1) / 2);
+    let (uw, vh) = (w - 2 * b, h - 2 * b);
+    let mut valid = 0;
+    for ray in out.iter_mut() {
+        let u = b + rng.below(uw);
+        let v = b + rng.below(vh);
+        let depth = frame.depth.valid_at(u, v).unwrap_or(0.0);
+        valid += usize::from(depth > 0.0);
+        let rgb = frame.rgb.at(u, v).unwrap_or([0.0; 3]);
+        let dir = pose.transform_vector(k.ray_direction(u as f32, v as f32));
+        *ray = Ray {
+            origin: pose.translation.into(),
+            dir: dir.into(),
+            rgb,
+            depth,
+        };
+    }
+    valid
+}
+
+/// Tracking buffers: the rays and sample depths of one iteration.
+#[derive(Debug)]
+pub struct Tracker<'a> {
+    config: TrackingConfig,
+    rays: &'a mut [Ray],
+    z: &'a mut [f32],
+}
+
+impl<'a> Tracker<'a> {
+    /// Arena memory.
+    #[must_use]
+    pub fn plan(config: &TrackingConfig, scene: &SceneConfig) -> ArenaPlan {
+        ArenaPlan::new()
+            .with::<Ray>(config.rays)
+            .with::<f32>(config.rays.saturating_mul(scene.sampling.per_ray()))
+    }
+
+    /// A tracker with its buffers carved from `arena`.
+    pub fn new(
+        config: TrackingConfig,
+        scene: &SceneConfig,
+        arena: &mut Arena<'a>,
+    ) -> Result<Self, SceneError> {
+        if !config.is_valid() {
+            return Err(SceneError::BadConfig);
+        }
+        Ok(Self {
+            config,
+            rays: arena.alloc(config.rays)?,
+            z: arena.alloc(config.rays.saturating_mul(scene.sampling.per_ray()))?,
+        })
+    }
+
+    /// The configuration.
+    #[must_use]
+    pub fn config(&self) -> &TrackingConfig {
+        &self.config
+    }
+
+    /// Tracks `frame` starting from `initial`.
+    pub fn track(
+        &mut self,
+        model: &SceneModel<'_>,
+        frame: &FrameView<'_>,
+        k: &Intrinsics,
+        initial: Pose,
+        rng: &mut SplitMix64,
+        eval: &mut dyn RayEvaluator,
+    ) -> Result<TrackResult, SceneError> {
+        let cfg = self.config;
+        let scene = model.config();
+        let mut pose = initial;
+        let mut adam = PoseAdam::new();
+        let mut result = TrackResult {
+            pose: initial,
+            best_loss: f64::INFINITY,
+            best_iteration: 0,
+            converged_at: None,
+            losses: [0.0; MAX_TRACKING_ITERATIONS],
+            rgb_losses: [0.0; MAX_TRACKING_ITERATIONS],
+            iterations: 0,
+            valid_depth: 0.0,
+            diverged: false,
+        };
+        for it in 0..cfg.iterations {
+            let valid = sample_frame_rays(frame, k, &pose, cfg.border, rng, self.rays);
+            if it == 0 {
+                result.valid_depth = valid as f32 / self.rays.len() as f32;
+                if result.valid_depth < cfg.min_valid_depth {
+                    result.diverged = true;
+                    return Ok(result);
+                }
+            }
+            let norm = sample_batch(scene, self.rays, self.z, rng)?;
+            let mut g = [[0.0f32; 6]; 1];
+            let centres = [pose.translation];
+            let terms: LossTerms = eval.evaluate(
+                model,
+                self.rays,
+                self.z,
+                &norm,
+                GradientRequest::Pose(PoseGroups {
+                    groups: None,
+                    centres: &centres,
+                    grads: &mut g,
+                }),
+            )?;
+            let loss = terms.total(&scene.loss);
+            result.losses[it] = loss as f32;
+            result.rgb_losses[it] = terms.rgb as f32;
+            result.iterations = it + 1;
+            if !loss.is_finite() {
+                result.diverged = true;
+                break;
+            }
+            if result.converged_at.is_none() && terms.rgb < f64::from(cfg.converged_rgb) {
+                result.converged_at = Some(it);
+            }
+            if loss < result.best_loss {
+                result.best_loss = loss;
+                result.best_iteration = it;
+                result.pose = pose;
+            }
+            adam.step(&cfg.adam, &mut pose, g[0]);
+            if !pose.is_finite() {
+                result.diverged = true;
+                break;
+            }
+        }
+        Ok(result)
+    }
+}
