@@ -1,1 +1,3 @@
 //! `qqslam`: the desktop runtime around `qqslam-core`.
+
+pub mod parallel;

@@ -1,0 +1,193 @@
+//! Ray-parallel evaluation of the loss and its gradients on several threads.
+//!
+//! A batch is split into contiguous runs of whole chunks, one per thread; each
+//! thread has its own chunk scratch, parameter gradients and pose gradients, and
+//! the calling thread sums them in a fixed order, so results are deterministic for
+//! a given thread count.
+
+use qqslam_core::render::{LossNormalizers, LossTerms};
+use qqslam_core::scene::{ChunkScratch, ModelGrads, Ray, SceneConfig, SceneError, SceneModel};
+use qqslam_core::slam::{evaluate_chunks, GradientRequest, PoseGroups, RayEvaluator};
+use qqslam_core::Arena;
+
+/// Memory of one worker: owned bytes that its scratch and gradients are carved from.
+pub struct WorkerMemory {
+    bytes: Vec<u8>,
+}
+
+impl WorkerMemory {
+    /// Memory for one worker of a model with `config`.
+    pub fn new(config: &SceneConfig) -> Result<Self, SceneError> {
+        let plan = ChunkScratch::plan(config)?.then(ModelGrads::plan(config)?);
+        Ok(Self {
+            bytes: vec![0u8; plan.bytes()],
+        })
+    }
+}
+
+struct Worker<'a> {
+    chunk: ChunkScratch<'a>,
+    grads: ModelGrads<'a>,
+    pose_grads: Vec<[f32; 6]>,
+}
+
+/// A [`RayEvaluator`] over `threads` threads (the calling thread is one of them).
+pub struct ThreadedEvaluator<'a> {
+    workers: Vec<Worker<'a>>,
+}
+
+impl<'a> ThreadedEvaluator<'a> {
+    /// One worker per element of `memory`.
+    pub fn new(config: &SceneConfig, memory: &'a mut [WorkerMemory]) -> Result<Self, SceneError> {
+        let mut workers = Vec::with_capacity(memory.len());
+        for m in memory.iter_mut() {
+            let mut arena = Arena::new(&mut m.bytes);
+            let chunk = ChunkScratch::new(config, &mut arena)?;
+            let grads = ModelGrads::new(config, &mut arena)?;
+            workers.push(Worker {
+                chunk,
+                grads,
+                pose_grads: Vec::new(),
+            });
+        }
+        if workers.is_empty() {
+            return Err(SceneError::BadConfig);
+        }
+        Ok(Self { workers })
+    }
+
+    /// Threads used.
+    pub fn threads(&self) -> usize {
+        self.workers.len()
+    }
+}
+
+impl RayEvaluator for ThreadedEvaluator<'_> {
+    fn evaluate(
+        &mut self,
+        model: &SceneModel<'_>,
+        rays: &[Ray],
+        z: &[f32],
+        norm: &LossNormalizers,
+        request: GradientRequest<'_, '_>,
+    ) -> Result<LossTerms, SceneError> {
+        let cfg = model.config();
+        let per_ray = cfg.sampling.per_ray();
+        let chunks = rays.len().div_ceil(cfg.chunk_rays);
+        let threads = self.workers.len().min(chunks.max(1));
+        let batch_points = z.len();
+        let (mut grads, poses) = match request {
+            GradientRequest::Pose(p) => (None, Some(p)),
+            GradientRequest::Map { grads, poses } => (Some(grads), poses),
+        };
+        if threads <= 1 {
+            let request = match (grads, poses) {
+                (Some(g), p) => GradientRequest::Map { grads: g, poses: p },
+                (None, Some(p)) => GradientRequest::Pose(p),
+                (None, None) => return Err(SceneError::BadConfig),
+            };
+            return evaluate_chunks(
+                model,
+                rays,
+                z,
+                norm,
+                batch_points,
+                &mut self.workers[0].chunk,
+                request,
+            );
+        }
+        let groups_len = poses.as_ref().map_or(0, |p| p.grads.len());
+        let group_ids = poses.as_ref().and_then(|p| p.groups);
+        let centres = poses.as_ref().map_or(&[][..], |p| p.centres);
+        // Contiguous runs of whole chunks.
+        let per_thread = chunks.div_ceil(threads) * cfg.chunk_rays;
+        let want_params = grads.is_some();
+        let want_poses = poses.is_some();
+        // The calling thread takes the first run and accumulates straight into the
+        // caller's gradients; the others into their own, summed afterwards.
+        let mut caller_grads = grads.as_deref_mut();
+        let results: Vec<Result<LossTerms, SceneError>> = std::thread::scope(|s| {
+            let mut handles = Vec::new();
+            let mut local = None;
+            for (t, w) in self.workers.iter_mut().take(threads).enumerate() {
+                let lo = (t * per_thread).min(rays.len());
+                let hi = ((t + 1) * per_thread).min(rays.len());
+                let target = if t == 0 { caller_grads.take() } else { None };
+                let job = move || -> Result<LossTerms, SceneError> {
+                    let Worker {
+                        chunk,
+                        grads: own,
+                        pose_grads,
+                    } = w;
+                    pose_grads.clear();
+                    pose_grads.resize(groups_len, [0.0; 6]);
+                    let pg = want_poses.then(|| PoseGroups {
+                        groups: group_ids.map(|g| &g[lo.min(g.len())..hi.min(g.len())]),
+                        centres,
+                        grads: &mut pose_grads[..],
+                    });
+                    let (rays, zr) = (&rays[lo..hi], &z[lo * per_ray..hi * per_ray]);
+                    // Two arms: the caller's and a worker's gradients live in different arenas.
+                    match (want_params, target) {
+                        (true, Some(g)) => {
+                            let request = GradientRequest::Map {
+                                grads: g,
+                                poses: pg,
+                            };
+                            evaluate_chunks(model, rays, zr, norm, batch_points, chunk, request)
+                        }
+                        (true, None) => {
+                            own.zero();
+                            let request = GradientRequest::Map {
+                                grads: own,
+                                poses: pg,
+                            };
+                            evaluate_chunks(model, rays, zr, norm, batch_points, chunk, request)
+                        }
+                        (false, _) => match pg {
+                            Some(p) => evaluate_chunks(
+                                model,
+                                rays,
+                                zr,
+                                norm,
+                                batch_points,
+                                chunk,
+                                GradientRequest::Pose(p),
+                            ),
+                            None => Err(SceneError::BadConfig),
+                        },
+                    }
+                };
+                if t == 0 {
+                    local = Some(job);
+                } else {
+                    handles.push(s.spawn(job));
+                }
+            }
+            let mut out = vec![local.map_or(Ok(LossTerms::default()), |j| j())];
+            for h in handles {
+                out.push(h.join().unwrap_or(Err(SceneError::BadConfig)));
+            }
+            out
+        });
+        let mut terms = LossTerms::default();
+        for r in results {
+            terms.add(&r?);
+        }
+        if let Some(g) = grads.as_deref_mut() {
+            for w in self.workers.iter().take(threads).skip(1) {
+                g.add(&w.grads);
+            }
+        }
+        if let Some(p) = poses {
+            for w in self.workers.iter().take(threads) {
+                for (a, b) in p.grads.iter_mut().zip(&w.pose_grads) {
+                    for j in 0..6 {
+                        a[j] += b[j];
+                    }
+                }
+            }
+        }
+        Ok(terms)
+    }
+}
