@@ -174,7 +174,7 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
         for r in results {
             terms.add(&r?);
         }
-        if let Some(g) = grads.as_deref_mut() {
+        if let Some(g) = grads {
             for w in self.workers.iter().take(threads).skip(1) {
                 g.add(&w.grads);
             }
