@@ -1,1 +1,15 @@
-//! `qqslam`: the desktop runtime around `qqslam-core`.
+//! `qqslam`: the desktop runtime around `qqslam-core` — dataset readers, the
+//! synthetic scene generator, marching cubes and PLY, evaluation, configuration
+//! and the `qqslam` command-line tool.
+//!
+//! **Camera convention** (the core's, see `qqslam_core::camera`): OpenCV axes
+//! (x right, y down, z forward), pixel centres at integer coordinates, poses
+//! camera-to-world. Every loader converts into it explicitly.
+#![deny(missing_docs)]
+
+pub mod error;
+pub mod eval;
+pub mod io;
+pub mod trajectory;
+
+pub use error::{Error, Result};

@@ -1,0 +1,3 @@
+//! Evaluation: trajectory error, mesh accuracy / completion, depth L1.
+
+pub mod ate;

@@ -1,0 +1,277 @@
+//! Timestamped camera-to-world trajectories in f64, read from and written to the
+//! TUM format (`t tx ty tz qx qy qz qw`) and the NICE-SLAM Replica `traj.txt`
+//! format (16 row-major floats of the 4x4 camera-to-world matrix per line).
+
+use crate::error::{Error, Result};
+use crate::io::{write_atomic, Overwrite};
+use nalgebra::{Matrix3, Matrix4, Rotation3, UnitQuaternion, Vector3};
+use qqslam_core::camera::Pose;
+
+use std::path::Path;
+
+/// One timestamped camera-to-world pose (f64).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StampedPose {
+    /// Time, seconds.
+    pub timestamp: f64,
+    /// Camera centre in world coordinates, metres.
+    pub translation: Vector3<f64>,
+    /// Camera-to-world rotation.
+    pub rotation: UnitQuaternion<f64>,
+}
+
+impl StampedPose {
+    /// Converts to the core's f32 [`Pose`].
+    #[must_use]
+    pub fn to_pose(&self) -> Pose {
+        let q = self.rotation;
+        Pose::from_quat_translation(
+            glam::Quat::from_xyzw(q.i as f32, q.j as f32, q.k as f32, q.w as f32),
+            glam::Vec3::new(
+                self.translation.x as f32,
+                self.translation.y as f32,
+                self.translation.z as f32,
+            ),
+        )
+    }
+
+    /// From the core's f32 [`Pose`] at `timestamp`.
+    #[must_use]
+    pub fn from_pose(timestamp: f64, pose: &Pose) -> Self {
+        let r = pose.rotation;
+        let m = Matrix3::new(
+            r.x_axis.x as f64,
+            r.y_axis.x as f64,
+            r.z_axis.x as f64,
+            r.x_axis.y as f64,
+            r.y_axis.y as f64,
+            r.z_axis.y as f64,
+            r.x_axis.z as f64,
+            r.y_axis.z as f64,
+            r.z_axis.z as f64,
+        );
+        let t = pose.translation;
+        Self {
+            timestamp,
+            translation: Vector3::new(t.x as f64, t.y as f64, t.z as f64),
+            rotation: UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&m)),
+        }
+    }
+
+    /// The 4x4 homogeneous camera-to-world matrix.
+    #[must_use]
+    pub fn to_matrix(&self) -> Matrix4<f64> {
+        let mut m = self.rotation.to_homogeneous();
+        m.fixed_view_mut::<3, 1>(0, 3).copy_from(&self.translation);
+        m
+    }
+}
+
+/// A sequence of timestamped poses, in file order.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Trajectory {
+    /// The poses.
+    pub poses: Vec<StampedPose>,
+}
+
+fn parse_floats(path: &Path, line_no: usize, line: &str, n: usize) -> Result<Vec<f64>> {
+    let vals: Vec<&str> = line
+        .split(|c: char| c.is_whitespace() || c == ',')
+        .filter(|s| !s.is_empty())
+        .collect();
+    if vals.len() != n {
+        return Err(Error::parse(
+            path,
+            line_no,
+            format!(
+                "expected {n} numbers, found {} (truncated or malformed line)",
+                vals.len()
+            ),
+        ));
+    }
+    vals.iter()
+        .map(|s| {
+            s.parse::<f64>()
+                .map_err(|_| Error::parse(path, line_no, format!("`{s}` is not a number")))
+        })
+        .collect()
+}
+
+/// Lines of a text file without comments (`#`) and blank lines, with 1-based numbers.
+pub(crate) fn content_lines(text: &str) -> impl Iterator<Item = (usize, &str)> {
+    text.lines()
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.trim()))
+        .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'))
+}
+
+impl Trajectory {
+    /// Number of poses.
+    #[must_use]
+    pub fn len(&self) -> usize {
+        self.poses.len()
+    }
+
+    /// True when empty.
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self.poses.is_empty()
+    }
+
+    /// Parses TUM text (`timestamp tx ty tz qx qy qz qw`, `#` comments); `path` names errors.
+    pub fn parse_tum(text: &str, path: &Path) -> Result<Self> {
+        let mut poses = Vec::new();
+        for (line_no, line) in content_lines(text) {
+            let v = parse_floats(path, line_no, line, 8)?;
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(Error::parse(path, line_no, "non-finite value"));
+            }
+            let q = nalgebra::Quaternion::new(v[7], v[4], v[5], v[6]);
+            if q.norm() < 1e-9 {
+                return Err(Error::parse(path, line_no, "zero quaternion"));
+            }
+            poses.push(StampedPose {
+                timestamp: v[0],
+                translation: Vector3::new(v[1], v[2], v[3]),
+                rotation: UnitQuaternion::from_quaternion(q),
+            });
+        }
+        if poses.is_empty() {
+            return Err(Error::parse(path, 1, "no poses in file"));
+        }
+        Ok(Self { poses })
+    }
+
+    /// Reads a TUM trajectory file.
+    pub fn read_tum(path: &Path) -> Result<Self> {
+        Self::parse_tum(&crate::io::read_text(path)?, path)
+    }
+
+    /// Reads a NICE-SLAM Replica `traj.txt` (16 floats per line, row-major c2w);
+    /// pose `i` gets timestamp `i / fps`.
+    pub fn read_replica(path: &Path, fps: f64) -> Result<Self> {
+        let text = crate::io::read_text(path)?;
+        let mut poses = Vec::new();
+        for (line_no, line) in content_lines(&text) {
+            let v = parse_floats(path, line_no, line, 16)?;
+            let m = Matrix4::from_row_slice(&v);
+            let p = pose_from_matrix(&m)
+                .ok_or_else(|| Error::parse(path, line_no, "not a rigid transform"))?;
+            poses.push(StampedPose {
+                timestamp: poses.len() as f64 / fps,
+                ..p
+            });
+        }
+        if poses.is_empty() {
+            return Err(Error::parse(path, 1, "no poses in file"));
+        }
+        Ok(Self { poses })
+    }
+
+    /// Reads a trajectory, guessing the format from the first data line
+    /// (8 numbers: TUM; 16 numbers: Replica `traj.txt` at `fps`).
+    pub fn read_any(path: &Path, fps: f64) -> Result<Self> {
+        let text = crate::io::read_text(path)?;
+        let n = content_lines(&text)
+            .next()
+            .map(|(_, l)| l.split_whitespace().count())
+            .unwrap_or(0);
+        if n == 16 {
+            Self::read_replica(path, fps)
+        } else {
+            Self::parse_tum(&text, path)
+        }
+    }
+
+    /// TUM text of the trajectory.
+    #[must_use]
+    pub fn to_tum_string(&self) -> String {
+        let mut s = String::from("# timestamp tx ty tz qx qy qz qw\n");
+        for p in &self.poses {
+            let q = p.rotation;
+            s.push_str(&format!(
+                "{:.6} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9}\n",
+                p.timestamp, p.translation.x, p.translation.y, p.translation.z, q.i, q.j, q.k, q.w
+            ));
+        }
+        s
+    }
+
+    /// Replica `traj.txt` text (16 row-major floats per line).
+    #[must_use]
+    pub fn to_replica_string(&self) -> String {
+        let mut s = String::new();
+        for p in &self.poses {
+            let m = p.to_matrix();
+            let row: Vec<String> = (0..4)
+                .flat_map(|r| (0..4).map(move |c| (r, c)))
+                .map(|(r, c)| format!("{:.9e}", m[(r, c)]))
+                .collect();
+            s.push_str(&row.join(" "));
+            s.push('\n');
+        }
+        s
+    }
+
+    /// Writes the TUM format atomically.
+    pub fn write_tum(&self, path: &Path, overwrite: Overwrite) -> Result<()> {
+        let s = self.to_tum_string();
+        write_atomic(path, overwrite, |w| w.write_all(s.as_bytes()))
+    }
+
+    /// Writes the Replica `traj.txt` format atomically.
+    pub fn write_replica(&self, path: &Path, overwrite: Overwrite) -> Result<()> {
+        let s = self.to_replica_string();
+        write_atomic(path, overwrite, |w| w.write_all(s.as_bytes()))
+    }
+}
+
+/// A rigid pose from a 4x4 matrix (rotation re-orthonormalised by SVD), or `None`
+/// if not finite, degenerate or a reflection.
+#[must_use]
+pub fn pose_from_matrix(m: &Matrix4<f64>) -> Option<StampedPose> {
+    if m.iter().any(|x| !x.is_finite()) {
+        return None;
+    }
+    let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+    let svd = r.svd(true, true);
+    let (u, vt) = (svd.u?, svd.v_t?);
+    let rot = u * vt;
+    if rot.determinant() <= 0.5 || svd.singular_values.min() < 1e-6 {
+        return None;
+    }
+    Some(StampedPose {
+        timestamp: 0.0,
+        translation: m.fixed_view::<3, 1>(0, 3).into_owned(),
+        rotation: UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rot)),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tum_and_replica_roundtrip() {
+        let p = Path::new("x.txt");
+        let t = Trajectory::parse_tum("# c\n1.0 1 2 3 0 0 0 1\n2.0 0.5 0 0 0.2 0.1 0 0.97\n", p)
+            .unwrap();
+        let back = Trajectory::parse_tum(&t.to_tum_string(), p).unwrap();
+        assert_eq!(back.len(), 2);
+        assert!((back.poses[1].translation - t.poses[1].translation).norm() < 1e-9);
+        let dir = std::env::temp_dir().join(format!("qqslam-traj-{}", std::process::id()));
+        let f = dir.join("traj.txt");
+        t.write_replica(&f, Overwrite(true)).unwrap();
+        let r = Trajectory::read_replica(&f, 1.0).unwrap();
+        assert!(r.poses[1].rotation.angle_to(&t.poses[1].rotation) < 1e-7);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn truncated_line_names_file_and_line() {
+        let e = Trajectory::parse_tum("1 0 0 0 0 0 0 1\n2 0 0 0 0\n", Path::new("gt.txt"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("gt.txt:2:"), "{e}");
+    }
+}

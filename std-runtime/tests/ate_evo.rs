@@ -1,0 +1,49 @@
+//! ATE on real TUM trajectory pairs matches evo (`evo_ape tum GT EST -a`).
+
+use qqslam::eval::ate::{ate, EVO_MAX_DT};
+use qqslam::trajectory::Trajectory;
+use std::path::PathBuf;
+
+fn fixture(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../fixtures/tum-trajectory-pairs")
+        .join(name)
+}
+
+fn check(gt: &str, est: &str, evo: f64) {
+    let g = Trajectory::read_tum(&fixture(gt)).unwrap();
+    let e = Trajectory::read_tum(&fixture(est)).unwrap();
+    let r = ate(&g, &e, EVO_MAX_DT, true).unwrap();
+    println!(
+        "{est}: rmse {:.8} m over {} pairs (evo {evo})",
+        r.rmse, r.pairs
+    );
+    assert!(
+        (r.rmse - evo).abs() < 1e-5,
+        "{est}: {} vs evo {evo}",
+        r.rmse
+    );
+}
+
+#[test]
+fn fr1_xyz_rgbdslam_matches_evo() {
+    check(
+        "freiburg1_xyz-groundtruth.txt",
+        "freiburg1_xyz-rgbdslam.txt",
+        0.013470,
+    );
+}
+
+#[test]
+fn fr2_desk_orb_matches_evo() {
+    check("fr2_desk_groundtruth.txt", "fr2_desk_ORB.txt", 0.008119);
+}
+
+#[test]
+fn unaligned_ate_is_larger_than_aligned() {
+    let g = Trajectory::read_tum(&fixture("fr2_desk_groundtruth.txt")).unwrap();
+    let e = Trajectory::read_tum(&fixture("fr2_desk_ORB.txt")).unwrap();
+    let a = ate(&g, &e, EVO_MAX_DT, true).unwrap();
+    let u = ate(&g, &e, EVO_MAX_DT, false).unwrap();
+    assert!(u.rmse > a.rmse);
+}
