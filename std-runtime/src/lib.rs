@@ -9,7 +9,10 @@
 
 pub mod error;
 pub mod eval;
+pub mod image_io;
 pub mod io;
+pub mod mesh;
+pub mod synth;
 pub mod trajectory;
 
 pub use error::{Error, Result};
