@@ -7,6 +7,7 @@
 //! camera-to-world. Every loader converts into it explicitly.
 #![deny(missing_docs)]
 
+pub mod dataset;
 pub mod error;
 pub mod eval;
 pub mod image_io;

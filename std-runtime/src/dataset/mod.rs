@@ -1,0 +1,475 @@
+//! RGB-D dataset readers behind one trait, [`Dataset`].
+//!
+//! Supported layouts (auto-detected by [`open`], see [`Format::detect`]):
+//! TUM RGB-D ([`tum`]), Replica in the NICE-SLAM layout ([`replica`]), ScanNet
+//! ([`scannet`]), 7-Scenes ([`sevenscenes`]) and the slambook2 ICL-NUIM layout
+//! ([`icl`]).
+//!
+//! **Convention.** Every frame is delivered in the core's convention: OpenCV
+//! camera axes (x right, y down, z forward), pixel centres at integer
+//! coordinates, ground-truth poses camera-to-world, depth in metres along the
+//! optical axis with 0 for invalid pixels, colour RGB8. TUM, Replica
+//! (NICE-SLAM `traj.txt`), ScanNet and 7-Scenes poses are already OpenCV-style
+//! camera-to-world and pass through unchanged (rotations re-orthonormalised);
+//! ICL-NUIM's negative `fy` is converted explicitly in [`icl`].
+//!
+//! Optional preprocessing ([`LoadOptions`]): integer downscale (colour: box
+//! average; depth: mean of the valid depths of the block when they agree within
+//! 10 %, otherwise the nearest one, so that no depth is invented across an
+//! edge), then a border crop; intrinsics follow
+//! (`Intrinsics::downscaled`, then `Intrinsics::cropped`).
+
+pub mod icl;
+pub mod replica;
+pub mod scannet;
+pub mod sevenscenes;
+pub mod tum;
+
+use crate::error::{Error, Result};
+use crate::image_io::{depth_to_metres, read_depth_u16, read_rgb};
+use crate::trajectory::{StampedPose, Trajectory};
+use qqslam_core::camera::{CameraError, DepthView, FrameView, Intrinsics, Pose, RgbView};
+use std::path::{Path, PathBuf};
+
+/// Nominal frame rate used for timestamps of layouts that have none
+/// (Replica, ScanNet, 7-Scenes, ICL-NUIM): frame number `n` gets `n / 30` s.
+pub const NOMINAL_FPS: f64 = 30.0;
+
+/// A dataset layout.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Format {
+    /// TUM RGB-D.
+    Tum,
+    /// Replica, NICE-SLAM preprocessing.
+    Replica,
+    /// ScanNet (exported `color/ depth/ pose/ intrinsic/`).
+    Scannet,
+    /// Microsoft 7-Scenes.
+    #[serde(rename = "7scenes")]
+    #[value(name = "7scenes")]
+    SevenScenes,
+    /// ICL-NUIM in the slambook2 layout (`color/ depth/ pose.txt`).
+    Icl,
+}
+
+impl Format {
+    /// Guesses the layout of `root` from the files it contains:
+    /// `rgb.txt` + `depth.txt` → TUM; `traj.txt` + `results/` → Replica;
+    /// `color/` + `depth/` + `pose/` → ScanNet; `color/` + `depth/` + `pose.txt`
+    /// → ICL-NUIM; `frame-*.color.*` → 7-Scenes.
+    pub fn detect(root: &Path) -> Result<Self> {
+        let has = |p: &str| root.join(p).exists();
+        if !root.is_dir() {
+            return Err(Error::dataset(root, "not a folder"));
+        }
+        if has("rgb.txt") && has("depth.txt") {
+            return Ok(Self::Tum);
+        }
+        if has("traj.txt") && has("results") {
+            return Ok(Self::Replica);
+        }
+        if has("color") && has("depth") && has("pose") {
+            return Ok(Self::Scannet);
+        }
+        if has("color") && has("depth") && has("pose.txt") {
+            return Ok(Self::Icl);
+        }
+        let seven = std::fs::read_dir(root)
+            .map_err(|e| Error::io(root, e))?
+            .filter_map(|e| e.ok())
+            .any(|e| {
+                let n = e.file_name().to_string_lossy().into_owned();
+                n.starts_with("frame-") && n.contains(".color.")
+            });
+        if seven {
+            return Ok(Self::SevenScenes);
+        }
+        Err(Error::dataset(
+            root,
+            "unrecognised dataset layout (expected TUM rgb.txt/depth.txt, Replica traj.txt + results/, \
+             ScanNet color/ depth/ pose/, ICL color/ depth/ pose.txt, or 7-Scenes frame-*.color.*)",
+        ))
+    }
+}
+
+/// Preprocessing and association options of the loaders.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LoadOptions {
+    /// Force a layout instead of auto-detection.
+    pub format: Option<Format>,
+    /// Integer downscale factor (1 = full resolution).
+    pub downscale: u32,
+    /// Pixels cropped from every border after downscaling.
+    pub crop: u32,
+    /// Maximum timestamp difference when associating TUM colour, depth and poses, seconds.
+    pub max_dt: f64,
+    /// Override of the layout's depth scale (raw units per metre).
+    pub depth_scale: Option<f32>,
+}
+
+impl Default for LoadOptions {
+    fn default() -> Self {
+        Self {
+            format: None,
+            downscale: 1,
+            crop: 0,
+            max_dt: 0.02,
+            depth_scale: None,
+        }
+    }
+}
+
+/// One RGB-D frame, owned, in the core's convention.
+#[derive(Clone, Debug)]
+pub struct Frame {
+    /// Position in the sequence (0-based).
+    pub index: usize,
+    /// Timestamp, seconds.
+    pub timestamp: f64,
+    /// Image width after preprocessing.
+    pub width: u32,
+    /// Image height after preprocessing.
+    pub height: u32,
+    /// RGB8, row-major.
+    pub rgb: Vec<u8>,
+    /// Depth in metres along the optical axis, 0 = invalid, row-major.
+    pub depth: Vec<f32>,
+    /// Ground-truth camera-to-world pose, if the dataset has one for this frame.
+    pub gt_pose: Option<Pose>,
+}
+
+impl Frame {
+    /// A borrowed view for the core.
+    pub fn view(&self) -> Result<FrameView<'_>, CameraError> {
+        FrameView::new(
+            RgbView::new(self.width, self.height, &self.rgb)?,
+            DepthView::new(self.width, self.height, &self.depth)?,
+        )
+    }
+}
+
+/// A readable RGB-D sequence.
+pub trait Dataset: Send + Sync {
+    /// The layout.
+    fn format(&self) -> Format;
+    /// The dataset folder.
+    fn root(&self) -> &Path;
+    /// Intrinsics of the delivered (preprocessed) frames.
+    fn intrinsics(&self) -> Intrinsics;
+    /// Number of frames.
+    fn len(&self) -> usize;
+    /// True when there are no frames.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Loads frame `i` (`0 <= i < len()`).
+    fn frame(&self, i: usize) -> Result<Frame>;
+    /// Timestamp of frame `i` without loading images.
+    fn timestamp(&self, i: usize) -> f64;
+    /// Ground-truth pose of frame `i` without loading images.
+    fn gt_pose(&self, i: usize) -> Option<Pose>;
+    /// Iterates over all frames in order.
+    fn frames(&self) -> Box<dyn Iterator<Item = Result<Frame>> + '_> {
+        Box::new((0..self.len()).map(move |i| self.frame(i)))
+    }
+    /// The ground-truth trajectory (frames without a pose are skipped).
+    fn gt_trajectory(&self) -> Trajectory {
+        Trajectory {
+            poses: (0..self.len())
+                .filter_map(|i| {
+                    self.gt_pose(i)
+                        .map(|p| StampedPose::from_pose(self.timestamp(i), &p))
+                })
+                .collect(),
+        }
+    }
+}
+
+/// Where one frame's files are, as listed by a loader.
+#[derive(Clone, Debug)]
+pub struct FrameSource {
+    /// Colour image.
+    pub rgb: PathBuf,
+    /// Depth image.
+    pub depth: PathBuf,
+    /// Timestamp, seconds.
+    pub timestamp: f64,
+    /// Ground-truth camera-to-world pose, already in the OpenCV convention.
+    pub gt_pose: Option<Pose>,
+}
+
+/// The common loader: a list of frame files plus the layout's camera and depth encoding.
+#[derive(Clone, Debug)]
+pub struct Sequence {
+    format: Format,
+    root: PathBuf,
+    /// Intrinsics of the stored images (before preprocessing).
+    raw_intrinsics: Intrinsics,
+    sources: Vec<FrameSource>,
+    depth_scale: f32,
+    invalid_depth: Vec<u16>,
+    /// Resize colour to the depth size (ScanNet stores larger colour images).
+    resize_color: bool,
+    options: LoadOptions,
+}
+
+impl Sequence {
+    /// Assembles a sequence (used by the format modules).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        format: Format,
+        root: &Path,
+        raw_intrinsics: Intrinsics,
+        sources: Vec<FrameSource>,
+        depth_scale: f32,
+        invalid_depth: Vec<u16>,
+        resize_color: bool,
+        options: LoadOptions,
+    ) -> Result<Self> {
+        if sources.is_empty() {
+            return Err(Error::dataset(root, "no frames found"));
+        }
+        if options.downscale == 0 {
+            return Err(Error::Invalid("downscale must be at least 1".into()));
+        }
+        let k = raw_intrinsics.downscaled(options.downscale);
+        if k.width <= 2 * options.crop || k.height <= 2 * options.crop {
+            return Err(Error::Invalid(format!(
+                "crop {} leaves no pixels of a {}x{} image",
+                options.crop, k.width, k.height
+            )));
+        }
+        Ok(Self {
+            format,
+            root: root.to_path_buf(),
+            raw_intrinsics,
+            sources,
+            depth_scale: options.depth_scale.unwrap_or(depth_scale),
+            invalid_depth,
+            resize_color,
+            options,
+        })
+    }
+
+    /// The frame files.
+    #[must_use]
+    pub fn sources(&self) -> &[FrameSource] {
+        &self.sources
+    }
+}
+
+impl Dataset for Sequence {
+    fn format(&self) -> Format {
+        self.format
+    }
+    fn root(&self) -> &Path {
+        &self.root
+    }
+    fn intrinsics(&self) -> Intrinsics {
+        self.raw_intrinsics
+            .downscaled(self.options.downscale)
+            .cropped(self.options.crop)
+    }
+    fn len(&self) -> usize {
+        self.sources.len()
+    }
+    fn timestamp(&self, i: usize) -> f64 {
+        self.sources[i].timestamp
+    }
+    fn gt_pose(&self, i: usize) -> Option<Pose> {
+        self.sources[i].gt_pose
+    }
+    fn frame(&self, i: usize) -> Result<Frame> {
+        let s = &self.sources[i];
+        let (dw, dh, raw) = read_depth_u16(&s.depth)?;
+        let (mut cw, mut ch, mut rgb) = read_rgb(&s.rgb)?;
+        if self.resize_color && (cw, ch) != (dw, dh) {
+            let img = image::RgbImage::from_raw(cw, ch, rgb).expect("decoded size");
+            let r = image::imageops::resize(&img, dw, dh, image::imageops::FilterType::Triangle);
+            (cw, ch, rgb) = (dw, dh, r.into_raw());
+        }
+        if (cw, ch) != (dw, dh) {
+            return Err(Error::SizeMismatch {
+                rgb: s.rgb.clone(),
+                rgb_size: (cw, ch),
+                depth: s.depth.clone(),
+                depth_size: (dw, dh),
+            });
+        }
+        let k = self.raw_intrinsics;
+        if (dw, dh) != (k.width, k.height) {
+            return Err(Error::image(
+                &s.depth,
+                format!(
+                    "image is {dw}x{dh} but the intrinsics are for {}x{}",
+                    k.width, k.height
+                ),
+            ));
+        }
+        let depth = depth_to_metres(&raw, self.depth_scale, &self.invalid_depth);
+        let (w, h, rgb, depth) = preprocess(dw, dh, rgb, depth, &self.options);
+        Ok(Frame {
+            index: i,
+            timestamp: s.timestamp,
+            width: w,
+            height: h,
+            rgb,
+            depth,
+            gt_pose: s.gt_pose,
+        })
+    }
+}
+
+/// Downscale then crop, as documented at the top of this module.
+fn preprocess(
+    w: u32,
+    h: u32,
+    rgb: Vec<u8>,
+    depth: Vec<f32>,
+    o: &LoadOptions,
+) -> (u32, u32, Vec<u8>, Vec<f32>) {
+    let (mut w, mut h, mut rgb, mut depth) = (w, h, rgb, depth);
+    let f = o.downscale.max(1);
+    if f > 1 {
+        let (nw, nh) = ((w / f).max(1), (h / f).max(1));
+        let mut r2 = vec![0u8; 3 * (nw * nh) as usize];
+        let mut d2 = vec![0f32; (nw * nh) as usize];
+        let mut vals = Vec::with_capacity((f * f) as usize);
+        for y in 0..nh {
+            for x in 0..nw {
+                let mut acc = [0u32; 3];
+                vals.clear();
+                for dy in 0..f {
+                    for dx in 0..f {
+                        let i = ((y * f + dy) * w + x * f + dx) as usize;
+                        for c in 0..3 {
+                            acc[c] += rgb[3 * i + c] as u32;
+                        }
+                        if depth[i] > 0.0 {
+                            vals.push(depth[i]);
+                        }
+                    }
+                }
+                let o = (y * nw + x) as usize;
+                for c in 0..3 {
+                    r2[3 * o + c] = ((acc[c] + f * f / 2) / (f * f)) as u8;
+                }
+                if !vals.is_empty() {
+                    let lo = vals.iter().copied().fold(f32::INFINITY, f32::min);
+                    let hi = vals.iter().copied().fold(0.0, f32::max);
+                    d2[o] = if hi - lo <= 0.1 * lo {
+                        vals.iter().sum::<f32>() / vals.len() as f32
+                    } else {
+                        lo
+                    };
+                }
+            }
+        }
+        (w, h, rgb, depth) = (nw, nh, r2, d2);
+    }
+    let b = o.crop;
+    if b > 0 {
+        let (nw, nh) = (w - 2 * b, h - 2 * b);
+        let mut r2 = Vec::with_capacity(3 * (nw * nh) as usize);
+        let mut d2 = Vec::with_capacity((nw * nh) as usize);
+        for y in b..h - b {
+            let row = (y * w) as usize;
+            r2.extend_from_slice(&rgb[3 * (row + b as usize)..3 * (row + (w - b) as usize)]);
+            d2.extend_from_slice(&depth[row + b as usize..row + (w - b) as usize]);
+        }
+        (w, h, rgb, depth) = (nw, nh, r2, d2);
+    }
+    (w, h, rgb, depth)
+}
+
+/// Opens the dataset at `root`, detecting its layout unless `options.format` is set.
+pub fn open(root: &Path, options: LoadOptions) -> Result<Box<dyn Dataset>> {
+    let format = match options.format {
+        Some(f) => f,
+        None => Format::detect(root)?,
+    };
+    let seq = match format {
+        Format::Tum => tum::open(root, options)?,
+        Format::Replica => replica::open(root, options)?,
+        Format::Scannet => scannet::open(root, options)?,
+        Format::SevenScenes => sevenscenes::open(root, options)?,
+        Format::Icl => icl::open(root, options)?,
+    };
+    Ok(Box::new(seq))
+}
+
+/// Parses a whitespace-separated matrix of `rows x cols` numbers from a text
+/// file (blank lines and `#` comments ignored); errors name the file and line.
+pub(crate) fn read_matrix(path: &Path, rows: usize, cols: usize) -> Result<Vec<f64>> {
+    let text = crate::io::read_text(path)?;
+    let mut vals = Vec::with_capacity(rows * cols);
+    let mut last_line = 1;
+    for (line_no, line) in crate::trajectory::content_lines(&text) {
+        last_line = line_no;
+        for tok in line.split_whitespace() {
+            let v: f64 = tok
+                .parse()
+                .map_err(|_| Error::parse(path, line_no, format!("`{tok}` is not a number")))?;
+            vals.push(v);
+        }
+    }
+    if vals.len() != rows * cols {
+        return Err(Error::parse(
+            path,
+            last_line,
+            format!("expected a {rows}x{cols} matrix ({} numbers), found {}", rows * cols, vals.len()),
+        ));
+    }
+    Ok(vals)
+}
+
+/// A camera-to-world pose from a 4x4 row-major matrix file; `Ok(None)` when the
+/// matrix holds non-finite values (ScanNet marks lost frames with `-inf`).
+pub(crate) fn read_pose_file(path: &Path) -> Result<Option<Pose>> {
+    let v = read_matrix(path, 4, 4)?;
+    if v.iter().any(|x| !x.is_finite()) {
+        return Ok(None);
+    }
+    let m = nalgebra::Matrix4::from_row_slice(&v);
+    let p = crate::trajectory::pose_from_matrix(&m)
+        .ok_or_else(|| Error::parse(path, 1, "not a rigid transform"))?;
+    Ok(Some(p.to_pose()))
+}
+
+/// Intrinsics from numbers, naming `path` on failure.
+pub(crate) fn make_intrinsics(
+    path: &Path,
+    fx: f64,
+    fy: f64,
+    cx: f64,
+    cy: f64,
+    w: u32,
+    h: u32,
+) -> Result<Intrinsics> {
+    Intrinsics::new(fx as f32, fy as f32, cx as f32, cy as f32, w, h)
+        .map_err(|e| Error::dataset(path, format!("bad intrinsics: {e}")))
+}
+
+/// Size of an image file without decoding the pixels.
+pub(crate) fn image_size(path: &Path) -> Result<(u32, u32)> {
+    image::image_dimensions(path).map_err(|e| Error::image(path, e.to_string()))
+}
+
+/// Sorted `(number, path)` of the files in `dir` named `{prefix}{number}{suffix}`.
+pub(crate) fn numbered_files(dir: &Path, prefix: &str, suffix: &str) -> Result<Vec<(u64, PathBuf)>> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))? {
+        let e = e.map_err(|e| Error::io(dir, e))?;
+        let name = e.file_name().to_string_lossy().into_owned();
+        if let Some(num) = name
+            .strip_prefix(prefix)
+            .and_then(|r| r.strip_suffix(suffix))
+            .and_then(|n| n.parse::<u64>().ok())
+        {
+            out.push((num, e.path()));
+        }
+    }
+    out.sort();
+    Ok(out)
+}

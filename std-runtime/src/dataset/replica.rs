@@ -1,0 +1,76 @@
+//! Replica in the NICE-SLAM layout: `results/frameNNNNNN.jpg` (or `.png`),
+//! `results/depthNNNNNN.png` (u16 / 6553.5), `traj.txt` (one row-major 4x4
+//! camera-to-world matrix per line, OpenCV axes as NICE-SLAM stores them).
+//! Intrinsics and depth scale from `cam_params.json` (`{"camera": {w, h, fx,
+//! fy, cx, cy, scale}}`, in the folder or its parent) if present, else the
+//! standard 1200x680, fx = fy = 600, cx 599.5, cy 339.5, scale 6553.5.
+//! Timestamps: frame `i` at `i / 30` s.
+
+use super::{make_intrinsics, numbered_files, FrameSource, Format, LoadOptions, Sequence, NOMINAL_FPS};
+use crate::error::{Error, Result};
+use crate::trajectory::Trajectory;
+use std::path::Path;
+
+/// Opens a NICE-SLAM Replica sequence.
+pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
+    let results = root.join("results");
+    let mut colors = numbered_files(&results, "frame", ".jpg")?;
+    if colors.is_empty() {
+        colors = numbered_files(&results, "frame", ".png")?;
+    }
+    let traj_path = root.join("traj.txt");
+    let traj = Trajectory::read_replica(&traj_path, NOMINAL_FPS)?;
+    if traj.len() < colors.len() {
+        return Err(Error::parse(
+            &traj_path,
+            traj.len(),
+            format!(
+                "truncated: {} poses for {} frames in results/",
+                traj.len(),
+                colors.len()
+            ),
+        ));
+    }
+    let sources = colors
+        .iter()
+        .enumerate()
+        .map(|(i, (n, rgb))| FrameSource {
+            rgb: rgb.clone(),
+            depth: results.join(format!("depth{n:06}.png")),
+            timestamp: i as f64 / NOMINAL_FPS,
+            gt_pose: Some(traj.poses[i].to_pose()),
+        })
+        .collect::<Vec<_>>();
+    let mut params = (1200u32, 680u32, 600.0, 600.0, 599.5, 339.5, 6553.5f64);
+    let mut kpath = root.to_path_buf();
+    for dir in [root.to_path_buf(), root.join("..")] {
+        let f = dir.join("cam_params.json");
+        if f.exists() {
+            let text = crate::io::read_text(&f)?;
+            let j: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::Parse {
+                path: f.clone(),
+                line: e.line(),
+                msg: e.to_string(),
+            })?;
+            let c = &j["camera"];
+            let num = |k: &str| {
+                c[k].as_f64()
+                    .ok_or_else(|| Error::dataset(&f, format!("missing number camera.{k}")))
+            };
+            params = (
+                num("w")? as u32,
+                num("h")? as u32,
+                num("fx")?,
+                num("fy")?,
+                num("cx")?,
+                num("cy")?,
+                num("scale")?,
+            );
+            kpath = f;
+            break;
+        }
+    }
+    let (w, h, fx, fy, cx, cy, scale) = params;
+    let k = make_intrinsics(&kpath, fx, fy, cx, cy, w, h)?;
+    Sequence::new(Format::Replica, root, k, sources, scale as f32, vec![], false, o)
+}

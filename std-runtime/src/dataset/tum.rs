@@ -1,0 +1,130 @@
+//! TUM RGB-D: `rgb.txt` and `depth.txt` (`timestamp filename`), optional
+//! `groundtruth.txt` (`t tx ty tz qx qy qz qw`, camera-to-world of the optical
+//! frame, already OpenCV axes); depth PNG u16 / 5000.
+//!
+//! Association: every colour frame takes the nearest depth frame, which must be
+//! within `max_dt` (else an error naming `rgb.txt` and the line); the
+//! ground-truth pose is the nearest one within `max_dt`, or none.
+//! Intrinsics: `intrinsics.txt` (`fx fy cx cy [width height]`, written by
+//! `qqslam synth`) if present, else the published fr1 / fr2 / fr3 values picked
+//! from the folder name (`freiburg1`, `fr1`, ...), 640x480. Lens distortion of
+//! the real sequences is not modelled.
+
+use super::{make_intrinsics, FrameSource, Format, LoadOptions, Sequence};
+use crate::error::{Error, Result};
+use crate::trajectory::{content_lines, Trajectory};
+use std::path::{Path, PathBuf};
+
+/// Published TUM intrinsics `(fx, fy, cx, cy)` of freiburg 1, 2 and 3.
+pub const FREIBURG: [(f64, f64, f64, f64); 3] = [
+    (517.3, 516.5, 318.6, 255.3),
+    (520.9, 521.0, 325.1, 249.7),
+    (535.4, 539.2, 320.1, 247.6),
+];
+
+/// `(line, timestamp, file)` entries of a TUM list file.
+fn read_list(path: &Path) -> Result<Vec<(usize, f64, PathBuf)>> {
+    let text = crate::io::read_text(path)?;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let mut out = Vec::new();
+    for (line_no, line) in content_lines(&text) {
+        let mut it = line.split_whitespace();
+        let (Some(t), Some(f), None) = (it.next(), it.next(), it.next()) else {
+            return Err(Error::parse(path, line_no, "expected `timestamp filename`"));
+        };
+        let t: f64 = t
+            .parse()
+            .map_err(|_| Error::parse(path, line_no, format!("`{t}` is not a timestamp")))?;
+        out.push((line_no, t, dir.join(f)));
+    }
+    if out.is_empty() {
+        return Err(Error::parse(path, 1, "no entries"));
+    }
+    Ok(out)
+}
+
+fn nearest(stamps: &[f64], t: f64) -> Option<(usize, f64)> {
+    stamps
+        .iter()
+        .enumerate()
+        .map(|(i, &s)| (i, (s - t).abs()))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+}
+
+fn intrinsics(root: &Path, w: u32, h: u32) -> Result<qqslam_core::camera::Intrinsics> {
+    let f = root.join("intrinsics.txt");
+    if f.exists() {
+        let text = crate::io::read_text(&f)?;
+        let (line_no, line) = content_lines(&text)
+            .next()
+            .ok_or_else(|| Error::parse(&f, 1, "empty intrinsics file"))?;
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .map(|s| s.parse().map_err(|_| Error::parse(&f, line_no, format!("`{s}` is not a number"))))
+            .collect::<Result<_>>()?;
+        if v.len() != 4 && v.len() != 6 {
+            return Err(Error::parse(&f, line_no, "expected `fx fy cx cy [width height]`"));
+        }
+        let (w, h) = if v.len() == 6 { (v[4] as u32, v[5] as u32) } else { (w, h) };
+        return make_intrinsics(&f, v[0], v[1], v[2], v[3], w, h);
+    }
+    let name = root
+        .canonicalize()
+        .unwrap_or_else(|_| root.to_path_buf())
+        .to_string_lossy()
+        .to_lowercase();
+    for (i, k) in FREIBURG.iter().enumerate() {
+        let n = i + 1;
+        if name.contains(&format!("freiburg{n}")) || name.contains(&format!("fr{n}")) {
+            return make_intrinsics(root, k.0, k.1, k.2, k.3, w, h);
+        }
+    }
+    Err(Error::dataset(
+        root,
+        "no intrinsics.txt and the folder name does not say freiburg1/2/3",
+    ))
+}
+
+/// Opens a TUM RGB-D sequence.
+pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
+    let rgb_txt = root.join("rgb.txt");
+    let depth_txt = root.join("depth.txt");
+    let rgb = read_list(&rgb_txt)?;
+    let depth = read_list(&depth_txt)?;
+    let gt_path = root.join("groundtruth.txt");
+    let gt = if gt_path.exists() {
+        Some(Trajectory::read_tum(&gt_path)?)
+    } else {
+        None
+    };
+    let gt_stamps: Vec<f64> = gt
+        .as_ref()
+        .map(|g| g.poses.iter().map(|p| p.timestamp).collect())
+        .unwrap_or_default();
+    let depth_stamps: Vec<f64> = depth.iter().map(|d| d.1).collect();
+    let mut sources = Vec::with_capacity(rgb.len());
+    for (line, t, file) in rgb {
+        let (j, dt) = nearest(&depth_stamps, t).expect("non-empty depth list");
+        if dt > o.max_dt {
+            return Err(Error::Association {
+                path: rgb_txt.clone(),
+                line,
+                timestamp: t,
+                other: depth_txt.clone(),
+                max_dt: o.max_dt,
+            });
+        }
+        let gt_pose = nearest(&gt_stamps, t)
+            .filter(|&(_, d)| d <= o.max_dt)
+            .map(|(k, _)| gt.as_ref().unwrap().poses[k].to_pose());
+        sources.push(FrameSource {
+            rgb: file,
+            depth: depth[j].2.clone(),
+            timestamp: t,
+            gt_pose,
+        });
+    }
+    let (w, h) = super::image_size(&sources[0].depth)?;
+    let k = intrinsics(root, w, h)?;
+    Sequence::new(Format::Tum, root, k, sources, 5000.0, vec![], false, o)
+}
