@@ -7,6 +7,9 @@
 //! camera-to-world. Every loader converts into it explicitly.
 #![deny(missing_docs)]
 
+pub mod cli;
+pub mod commands;
+pub mod config;
 pub mod dataset;
 pub mod error;
 pub mod eval;

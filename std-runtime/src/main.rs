@@ -1,4 +1,12 @@
-//! The `qqslam` command-line tool.
-fn main() {
-    println!("qqslam {}", env!("CARGO_PKG_VERSION"));
+//! The `qqslam` command-line tool (see `qqslam --help`).
+use clap::Parser;
+
+fn main() -> std::process::ExitCode {
+    match qqslam::cli::run(qqslam::cli::Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
 }

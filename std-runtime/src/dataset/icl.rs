@@ -10,7 +10,9 @@
 //! rotation again) with `fy = +480`. Depth is along the optical axis and is
 //! unchanged. Timestamps: frame `N` at `N / 30` s.
 
-use super::{make_intrinsics, numbered_files, FrameSource, Format, LoadOptions, Sequence, NOMINAL_FPS};
+use super::{
+    make_intrinsics, numbered_files, Format, FrameSource, LoadOptions, Sequence, NOMINAL_FPS,
+};
 use crate::error::{Error, Result};
 use crate::trajectory::content_lines;
 use glam::{Mat3, Quat, Vec3};
@@ -40,8 +42,9 @@ pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
         let v: Vec<f32> = line
             .split_whitespace()
             .map(|s| {
-                s.parse()
-                    .map_err(|_| Error::parse(&pose_path, line_no, format!("`{s}` is not a number")))
+                s.parse().map_err(|_| {
+                    Error::parse(&pose_path, line_no, format!("`{s}` is not a number"))
+                })
             })
             .collect::<Result<_>>()?;
         if v.len() != 7 {
@@ -52,13 +55,20 @@ pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
             ));
         }
         let q = Quat::from_xyzw(v[3], v[4], v[5], v[6]).normalize();
-        poses.push(icl_to_opencv(Mat3::from_quat(q), Vec3::new(v[0], v[1], v[2])));
+        poses.push(icl_to_opencv(
+            Mat3::from_quat(q),
+            Vec3::new(v[0], v[1], v[2]),
+        ));
     }
     if poses.len() < colors.len() {
         return Err(Error::parse(
             &pose_path,
             poses.len().max(1),
-            format!("truncated: {} poses for {} frames", poses.len(), colors.len()),
+            format!(
+                "truncated: {} poses for {} frames",
+                poses.len(),
+                colors.len()
+            ),
         ));
     }
     let sources = colors

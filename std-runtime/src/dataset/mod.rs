@@ -36,7 +36,9 @@ use std::path::{Path, PathBuf};
 pub const NOMINAL_FPS: f64 = 30.0;
 
 /// A dataset layout.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Format {
     /// TUM RGB-D.
@@ -418,7 +420,11 @@ pub(crate) fn read_matrix(path: &Path, rows: usize, cols: usize) -> Result<Vec<f
         return Err(Error::parse(
             path,
             last_line,
-            format!("expected a {rows}x{cols} matrix ({} numbers), found {}", rows * cols, vals.len()),
+            format!(
+                "expected a {rows}x{cols} matrix ({} numbers), found {}",
+                rows * cols,
+                vals.len()
+            ),
         ));
     }
     Ok(vals)
@@ -457,7 +463,11 @@ pub(crate) fn image_size(path: &Path) -> Result<(u32, u32)> {
 }
 
 /// Sorted `(number, path)` of the files in `dir` named `{prefix}{number}{suffix}`.
-pub(crate) fn numbered_files(dir: &Path, prefix: &str, suffix: &str) -> Result<Vec<(u64, PathBuf)>> {
+pub(crate) fn numbered_files(
+    dir: &Path,
+    prefix: &str,
+    suffix: &str,
+) -> Result<Vec<(u64, PathBuf)>> {
     let mut out = Vec::new();
     for e in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))? {
         let e = e.map_err(|e| Error::io(dir, e))?;

@@ -6,7 +6,9 @@
 //! standard 1200x680, fx = fy = 600, cx 599.5, cy 339.5, scale 6553.5.
 //! Timestamps: frame `i` at `i / 30` s.
 
-use super::{make_intrinsics, numbered_files, FrameSource, Format, LoadOptions, Sequence, NOMINAL_FPS};
+use super::{
+    make_intrinsics, numbered_files, Format, FrameSource, LoadOptions, Sequence, NOMINAL_FPS,
+};
 use crate::error::{Error, Result};
 use crate::trajectory::Trajectory;
 use std::path::Path;
@@ -72,5 +74,14 @@ pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
     }
     let (w, h, fx, fy, cx, cy, scale) = params;
     let k = make_intrinsics(&kpath, fx, fy, cx, cy, w, h)?;
-    Sequence::new(Format::Replica, root, k, sources, scale as f32, vec![], false, o)
+    Sequence::new(
+        Format::Replica,
+        root,
+        k,
+        sources,
+        scale as f32,
+        vec![],
+        false,
+        o,
+    )
 }

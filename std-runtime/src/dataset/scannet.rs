@@ -4,7 +4,10 @@
 //! fy = m11, cx = m02, cy = m12). Colour is resized to the depth size (ScanNet
 //! colour is 1296x968, depth 640x480). Timestamps: frame `N` at `N / 30` s.
 
-use super::{make_intrinsics, numbered_files, read_matrix, read_pose_file, FrameSource, Format, LoadOptions, Sequence, NOMINAL_FPS};
+use super::{
+    make_intrinsics, numbered_files, read_matrix, read_pose_file, Format, FrameSource, LoadOptions,
+    Sequence, NOMINAL_FPS,
+};
 use crate::error::Result;
 use std::path::Path;
 

@@ -5,7 +5,10 @@
 //! cx 320, cy 240. Colour is not exactly registered to depth in the real data.
 //! Timestamps: frame `N` at `N / 30` s.
 
-use super::{make_intrinsics, read_matrix, read_pose_file, FrameSource, Format, LoadOptions, Sequence, NOMINAL_FPS};
+use super::{
+    make_intrinsics, read_matrix, read_pose_file, Format, FrameSource, LoadOptions, Sequence,
+    NOMINAL_FPS,
+};
 use crate::error::{Error, Result};
 use std::path::Path;
 
@@ -17,7 +20,10 @@ pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
         let name = e.file_name().to_string_lossy().into_owned();
         let num = name
             .strip_prefix("frame-")
-            .and_then(|r| r.strip_suffix(".color.jpg").or_else(|| r.strip_suffix(".color.png")))
+            .and_then(|r| {
+                r.strip_suffix(".color.jpg")
+                    .or_else(|| r.strip_suffix(".color.png"))
+            })
             .and_then(|n| n.parse::<u64>().ok());
         if let Some(n) = num {
             frames.push((n, e.path()));
@@ -44,5 +50,14 @@ pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
     } else {
         make_intrinsics(root, 585.0, 585.0, 320.0, 240.0, w, h)?
     };
-    Sequence::new(Format::SevenScenes, root, k, sources, 1000.0, vec![65535], false, o)
+    Sequence::new(
+        Format::SevenScenes,
+        root,
+        k,
+        sources,
+        1000.0,
+        vec![65535],
+        false,
+        o,
+    )
 }

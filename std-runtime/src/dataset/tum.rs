@@ -10,7 +10,7 @@
 //! from the folder name (`freiburg1`, `fr1`, ...), 640x480. Lens distortion of
 //! the real sequences is not modelled.
 
-use super::{make_intrinsics, FrameSource, Format, LoadOptions, Sequence};
+use super::{make_intrinsics, Format, FrameSource, LoadOptions, Sequence};
 use crate::error::{Error, Result};
 use crate::trajectory::{content_lines, Trajectory};
 use std::path::{Path, PathBuf};
@@ -60,12 +60,23 @@ fn intrinsics(root: &Path, w: u32, h: u32) -> Result<qqslam_core::camera::Intrin
             .ok_or_else(|| Error::parse(&f, 1, "empty intrinsics file"))?;
         let v: Vec<f64> = line
             .split_whitespace()
-            .map(|s| s.parse().map_err(|_| Error::parse(&f, line_no, format!("`{s}` is not a number"))))
+            .map(|s| {
+                s.parse()
+                    .map_err(|_| Error::parse(&f, line_no, format!("`{s}` is not a number")))
+            })
             .collect::<Result<_>>()?;
         if v.len() != 4 && v.len() != 6 {
-            return Err(Error::parse(&f, line_no, "expected `fx fy cx cy [width height]`"));
+            return Err(Error::parse(
+                &f,
+                line_no,
+                "expected `fx fy cx cy [width height]`",
+            ));
         }
-        let (w, h) = if v.len() == 6 { (v[4] as u32, v[5] as u32) } else { (w, h) };
+        let (w, h) = if v.len() == 6 {
+            (v[4] as u32, v[5] as u32)
+        } else {
+            (w, h)
+        };
         return make_intrinsics(&f, v[0], v[1], v[2], v[3], w, h);
     }
     let name = root

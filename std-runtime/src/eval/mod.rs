@@ -1,3 +1,8 @@
-//! Evaluation: trajectory error, mesh accuracy / completion, depth L1.
+//! Evaluation: trajectory error ([`ate`]), mesh accuracy / completion
+//! ([`mesh_metrics`]) after culling to the observed region ([`cull`]), and
+//! depth L1 ([`depth`]).
 
 pub mod ate;
+pub mod cull;
+pub mod depth;
+pub mod mesh_metrics;

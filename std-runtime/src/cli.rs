@@ -1,0 +1,177 @@
+//! The `qqslam` command line: the clap definitions. Each subcommand's work lives
+//! in [`crate::commands`]; add new subcommands (`run`, `reconstruct`, `bench`)
+//! to [`Command`] and dispatch them in [`run`].
+
+use crate::dataset::Format;
+use crate::synth::Layout;
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+
+/// qqslam: Query Quantized Neural SLAM on the CPU.
+#[derive(Debug, Parser)]
+#[command(name = "qqslam", version, about)]
+pub struct Cli {
+    /// No progress bars.
+    #[arg(long, short, global = true)]
+    pub quiet: bool,
+    /// The subcommand.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Generate a synthetic RGB-D sequence of the analytic room with ground truth.
+    Synth(SynthArgs),
+    /// Evaluate a trajectory (ATE) and/or a mesh (accuracy, completion).
+    Eval(EvalArgs),
+    /// Print the resolved configuration (preset + file + overrides) as TOML.
+    Config(ConfigArgs),
+    /// Show a dataset's layout, frame count, intrinsics and ground truth.
+    Info(InfoArgs),
+}
+
+/// `qqslam synth`.
+#[derive(Debug, Args)]
+pub struct SynthArgs {
+    /// Output folder (created; must be empty unless --force).
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Dataset layout to write.
+    #[arg(long, value_enum, default_value = "tum")]
+    pub layout: Layout,
+    /// Number of frames.
+    #[arg(long, default_value_t = 100)]
+    pub frames: usize,
+    /// Image width, pixels.
+    #[arg(long, default_value_t = 320)]
+    pub width: u32,
+    /// Image height, pixels.
+    #[arg(long, default_value_t = 240)]
+    pub height: u32,
+    /// Frame rate, Hz.
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f64,
+    /// Motion speed factor (1 = about 0.5 rad/s, 0.15 m/s).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f32,
+    /// Add Kinect-like axial depth noise.
+    #[arg(long)]
+    pub noise: bool,
+    /// Fraction of depth pixels dropped (plus grazing-angle holes) when > 0.
+    #[arg(long, default_value_t = 0.0)]
+    pub holes: f32,
+    /// Random seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Voxel size of the ground-truth mesh, metres.
+    #[arg(long, default_value_t = 0.02)]
+    pub gt_voxel: f32,
+    /// Number of exact ground-truth surface samples.
+    #[arg(long, default_value_t = 200_000)]
+    pub gt_samples: usize,
+    /// Do not write gt_mesh.ply / gt_samples.ply.
+    #[arg(long)]
+    pub no_gt: bool,
+    /// Overwrite a non-empty output folder.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// `qqslam eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Dataset folder: ground-truth poses (and intrinsics / depth for culling).
+    #[arg(long)]
+    pub dataset: Option<PathBuf>,
+    /// Dataset layout (auto-detected if omitted).
+    #[arg(long, value_enum)]
+    pub format: Option<Format>,
+    /// Ground-truth trajectory file (TUM, or Replica traj.txt), instead of --dataset.
+    #[arg(long)]
+    pub gt: Option<PathBuf>,
+    /// Estimated trajectory file (TUM, or Replica traj.txt with frame i at i/30 s).
+    #[arg(long)]
+    pub est: Option<PathBuf>,
+    /// Maximum timestamp difference for association, seconds (evo's default).
+    #[arg(long, default_value_t = crate::eval::ate::EVO_MAX_DT)]
+    pub max_dt: f64,
+    /// Compare trajectories without rigid alignment.
+    #[arg(long)]
+    pub no_align: bool,
+    /// Reconstructed mesh (PLY).
+    #[arg(long)]
+    pub mesh: Option<PathBuf>,
+    /// Ground-truth mesh (PLY with faces: sampled) or point samples (PLY without faces).
+    #[arg(long)]
+    pub gt_mesh: Option<PathBuf>,
+    /// Cull the reconstruction to the frustums of the dataset's ground-truth cameras.
+    #[arg(long)]
+    pub cull: bool,
+    /// Also require points not to lie behind the observed depth (loads depth maps).
+    #[arg(long)]
+    pub cull_depth: bool,
+    /// Use every n-th frame for culling.
+    #[arg(long, default_value_t = 1)]
+    pub cull_stride: usize,
+    /// Points sampled on each mesh.
+    #[arg(long, default_value_t = 200_000)]
+    pub samples: usize,
+    /// Completion-ratio threshold, metres.
+    #[arg(long, default_value_t = 0.05)]
+    pub threshold: f64,
+    /// Seed of the surface sampling.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Write the results as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Overwrite an existing JSON output.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// `qqslam config`.
+#[derive(Debug, Args)]
+pub struct ConfigArgs {
+    /// Start from this preset (replica, tum, scannet, 7scenes, synthetic).
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// TOML configuration file (may itself name a `preset`).
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Override one key, e.g. `--set tracking.iterations=20` (value in TOML syntax).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Write the resolved configuration here instead of printing it.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Overwrite an existing output.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// `qqslam info`.
+#[derive(Debug, Args)]
+pub struct InfoArgs {
+    /// Dataset folder.
+    pub dataset: PathBuf,
+    /// Dataset layout (auto-detected if omitted).
+    #[arg(long, value_enum)]
+    pub format: Option<Format>,
+    /// Also load the first frame and report its depth range.
+    #[arg(long)]
+    pub load: bool,
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    let q = cli.quiet;
+    match cli.command {
+        Command::Synth(a) => crate::commands::synth(&a, q),
+        Command::Eval(a) => crate::commands::eval(&a, q),
+        Command::Config(a) => crate::commands::config(&a),
+        Command::Info(a) => crate::commands::info(&a),
+    }
+}

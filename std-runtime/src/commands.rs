@@ -1,0 +1,289 @@
+//! Implementations of the `qqslam` subcommands (argument types in [`crate::cli`]).
+
+use crate::cli::{ConfigArgs, EvalArgs, InfoArgs, SynthArgs};
+use crate::config::Config;
+use crate::dataset::{self, Dataset, LoadOptions, NOMINAL_FPS};
+use crate::eval::ate::{ate, AteResult};
+use crate::eval::cull::{cull_mesh, cull_points, CullParams, View};
+use crate::eval::mesh_metrics::{mesh_metrics, MeshMetrics};
+use crate::io::{write_bytes, Overwrite};
+use crate::mesh::ply::read_ply;
+use crate::synth::{generate, SynthParams};
+use crate::trajectory::Trajectory;
+use anyhow::{bail, Context};
+use glam::Vec3;
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// A progress bar on stderr (hidden when `quiet` or stderr is not a terminal).
+#[must_use]
+pub fn progress_bar(len: u64, msg: &str, quiet: bool) -> ProgressBar {
+    if quiet {
+        return ProgressBar::hidden();
+    }
+    let pb = ProgressBar::new(len);
+    pb.set_style(
+        ProgressStyle::with_template("{msg:>12} [{bar:40}] {pos}/{len} ({eta})")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    pb.set_message(msg.to_string());
+    pb
+}
+
+/// `qqslam synth`.
+pub fn synth(a: &SynthArgs, quiet: bool) -> anyhow::Result<()> {
+    let p = SynthParams {
+        frames: a.frames,
+        width: a.width,
+        height: a.height,
+        fps: a.fps,
+        speed: a.speed,
+        noise: a.noise,
+        holes: a.holes,
+        seed: a.seed,
+        gt_voxel: a.gt_voxel,
+        gt_samples: a.gt_samples,
+        write_gt: !a.no_gt,
+    };
+    let pb = progress_bar(p.frames as u64, "rendering", quiet);
+    generate(&a.out, a.layout, &p, Overwrite(a.force), |d, _| {
+        pb.set_position(d)
+    })?;
+    pb.finish_and_clear();
+    println!(
+        "wrote {} frames ({}x{}, {:?} layout) to {}",
+        p.frames,
+        p.width,
+        p.height,
+        a.layout,
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// Everything `qqslam eval` computed.
+#[derive(Debug, serde::Serialize)]
+pub struct EvalReport {
+    /// Trajectory error, if trajectories were given.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ate: Option<AteResult>,
+    /// Mesh metrics, if meshes were given.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mesh: Option<MeshMetrics>,
+    /// Faces kept by culling / total, if culled.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub culled_faces: Option<(usize, usize)>,
+}
+
+fn samples_of(
+    path: &std::path::Path,
+    n: usize,
+    seed: u64,
+) -> anyhow::Result<(crate::mesh::Mesh, Vec<Vec3>)> {
+    let m = read_ply(path)?;
+    let pts = if m.faces.is_empty() {
+        m.vertices.clone()
+    } else {
+        m.sample_surface(n, seed)
+    };
+    Ok((m, pts))
+}
+
+/// Runs the evaluation of `a` (also used by tests).
+pub fn evaluate(a: &EvalArgs, quiet: bool) -> anyhow::Result<EvalReport> {
+    let ds: Option<Box<dyn Dataset>> = match &a.dataset {
+        Some(d) => Some(dataset::open(
+            d,
+            LoadOptions {
+                format: a.format,
+                ..LoadOptions::default()
+            },
+        )?),
+        None => None,
+    };
+    let mut report = EvalReport {
+        ate: None,
+        mesh: None,
+        culled_faces: None,
+    };
+    if let Some(est) = &a.est {
+        let reference = match (&a.gt, &ds) {
+            (Some(g), _) => Trajectory::read_any(g, NOMINAL_FPS)?,
+            (None, Some(d)) => {
+                let t = d.gt_trajectory();
+                if t.is_empty() {
+                    bail!("{}: dataset has no ground-truth poses", d.root().display());
+                }
+                t
+            }
+            (None, None) => bail!("--est needs --gt or --dataset"),
+        };
+        let estimate = Trajectory::read_any(est, NOMINAL_FPS)?;
+        report.ate = Some(
+            ate(&reference, &estimate, a.max_dt, !a.no_align)
+                .with_context(|| format!("ATE of {}", est.display()))?,
+        );
+    }
+    if let Some(rec_path) = &a.mesh {
+        let Some(gt_path) = &a.gt_mesh else {
+            bail!("--mesh needs --gt-mesh");
+        };
+        let mut rec = read_ply(rec_path)?;
+        if a.cull || a.cull_depth {
+            let Some(d) = &ds else {
+                bail!("--cull needs --dataset (cameras to cull with)");
+            };
+            let idx: Vec<usize> = (0..d.len()).step_by(a.cull_stride.max(1)).collect();
+            let pb = progress_bar(idx.len() as u64, "culling", quiet || !a.cull_depth);
+            let mut depths = Vec::new();
+            let mut poses = Vec::new();
+            for &i in &idx {
+                let Some(p) = d.gt_pose(i) else { continue };
+                poses.push(p);
+                if a.cull_depth {
+                    depths.push(d.frame(i)?.depth);
+                }
+                pb.inc(1);
+            }
+            pb.finish_and_clear();
+            let views: Vec<View<'_>> = poses
+                .iter()
+                .enumerate()
+                .map(|(j, &pose)| View {
+                    pose,
+                    depth: depths.get(j).map(|v| v.as_slice()),
+                })
+                .collect();
+            let c = CullParams {
+                intrinsics: d.intrinsics(),
+                near: 0.01,
+                far: 12.0,
+                tolerance: 0.05,
+            };
+            if rec.faces.is_empty() {
+                rec.vertices = cull_points(&rec.vertices, &views, &c);
+            } else {
+                let before = rec.faces.len();
+                rec = cull_mesh(&rec, &views, &c);
+                report.culled_faces = Some((rec.faces.len(), before));
+            }
+        }
+        let rec_pts = if rec.faces.is_empty() {
+            rec.vertices.clone()
+        } else {
+            rec.sample_surface(a.samples, a.seed)
+        };
+        let (_, gt_pts) = samples_of(gt_path, a.samples, a.seed ^ 1)?;
+        if rec_pts.is_empty() {
+            bail!(
+                "{}: no reconstruction points left to evaluate",
+                rec_path.display()
+            );
+        }
+        report.mesh = Some(mesh_metrics(&rec_pts, &gt_pts, a.threshold));
+    }
+    if report.ate.is_none() && report.mesh.is_none() {
+        bail!(
+            "nothing to evaluate: give --est (with --gt or --dataset) and/or --mesh with --gt-mesh"
+        );
+    }
+    Ok(report)
+}
+
+/// The printed table of a report.
+#[must_use]
+pub fn report_table(r: &EvalReport) -> String {
+    let mut s = format!("{:<28} {:>14}\n", "metric", "value");
+    s.push_str(&format!("{:-<28} {:->14}\n", "", ""));
+    if let Some(a) = &r.ate {
+        s.push_str(&format!("{:<28} {:>14}\n", "ATE pairs", a.pairs));
+        s.push_str(&format!("{:<28} {:>14.6}\n", "ATE RMSE [m]", a.rmse));
+        s.push_str(&format!("{:<28} {:>14.6}\n", "ATE mean [m]", a.mean));
+        s.push_str(&format!("{:<28} {:>14.6}\n", "ATE median [m]", a.median));
+        s.push_str(&format!("{:<28} {:>14.6}\n", "ATE max [m]", a.max));
+    }
+    if let Some(m) = &r.mesh {
+        s.push_str(&format!("{:<28} {:>14.6}\n", "accuracy [m]", m.accuracy));
+        s.push_str(&format!(
+            "{:<28} {:>14.6}\n",
+            "completion [m]", m.completion
+        ));
+        s.push_str(&format!(
+            "{:<28} {:>14.3}\n",
+            format!("completion ratio <{} m [%]", m.threshold),
+            100.0 * m.completion_ratio
+        ));
+    }
+    if let Some((k, n)) = r.culled_faces {
+        s.push_str(&format!(
+            "{:<28} {:>14}\n",
+            "faces kept by culling",
+            format!("{k}/{n}")
+        ));
+    }
+    s
+}
+
+/// `qqslam eval`.
+pub fn eval(a: &EvalArgs, quiet: bool) -> anyhow::Result<()> {
+    if let Some(j) = &a.json {
+        crate::io::check_writable(j, Overwrite(a.force))?;
+    }
+    let r = evaluate(a, quiet)?;
+    print!("{}", report_table(&r));
+    if let Some(j) = &a.json {
+        let text = serde_json::to_string_pretty(&r)?;
+        write_bytes(j, Overwrite(a.force), text.as_bytes())?;
+        println!("wrote {}", j.display());
+    }
+    Ok(())
+}
+
+/// `qqslam config`.
+pub fn config(a: &ConfigArgs) -> anyhow::Result<()> {
+    let c = Config::resolve(a.preset.as_deref(), a.config.as_deref(), &a.set)?;
+    let text = c.to_toml();
+    match &a.out {
+        Some(p) => {
+            write_bytes(p, Overwrite(a.force), text.as_bytes())?;
+            println!("wrote {}", p.display());
+        }
+        None => print!("{text}"),
+    }
+    Ok(())
+}
+
+/// `qqslam info`.
+pub fn info(a: &InfoArgs) -> anyhow::Result<()> {
+    let d = dataset::open(
+        &a.dataset,
+        LoadOptions {
+            format: a.format,
+            ..LoadOptions::default()
+        },
+    )?;
+    let k = d.intrinsics();
+    println!("layout      {:?}", d.format());
+    println!("frames      {}", d.len());
+    println!(
+        "intrinsics  fx {} fy {} cx {} cy {} ({}x{})",
+        k.fx, k.fy, k.cx, k.cy, k.width, k.height
+    );
+    println!(
+        "gt poses    {}",
+        (0..d.len()).filter(|&i| d.gt_pose(i).is_some()).count()
+    );
+    if a.load {
+        let f = d.frame(0)?;
+        let valid: Vec<f32> = f.depth.iter().copied().filter(|&z| z > 0.0).collect();
+        let lo = valid.iter().copied().fold(f32::INFINITY, f32::min);
+        let hi = valid.iter().copied().fold(0.0, f32::max);
+        println!(
+            "frame 0     t {:.6} depth {lo:.3}..{hi:.3} m, {} of {} valid",
+            f.timestamp,
+            valid.len(),
+            f.depth.len()
+        );
+    }
+    Ok(())
+}

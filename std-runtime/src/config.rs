@@ -1,0 +1,675 @@
+//! Run configuration: TOML files with presets, strict keys and command-line
+//! overrides.
+//!
+//! Resolution order: defaults (METHOD.md) → preset (`replica`, `tum`,
+//! `scannet`, `7scenes`, `synthetic`; chosen on the command line or by a
+//! top-level `preset = "..."` in the file) → the TOML file → `--set key=value`
+//! overrides. Every table rejects unknown keys; errors name the file (or
+//! `<command line>`), the line and the key. `qqslam config --preset tum` prints
+//! a complete, resolved file.
+//!
+//! Units: metres, seconds, pixels; learning rates are Adam step sizes.
+
+use crate::dataset::Format;
+use crate::error::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The names of the built-in presets.
+pub const PRESETS: [&str; 5] = ["replica", "tum", "scannet", "7scenes", "synthetic"];
+
+/// The complete configuration of a run.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// The preset this configuration starts from (one of [`PRESETS`]); in a file,
+    /// selects the base that the file's keys override.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub preset: Option<String>,
+    /// Seed of every random choice (ray sampling, initialisation).
+    pub seed: u64,
+    /// Input data.
+    pub dataset: DatasetConfig,
+    /// Axis-aligned scene bound in world coordinates.
+    pub bound: BoundConfig,
+    /// Quantized query encoding (coordinate grid, one-blob, hash grid).
+    pub encoding: EncodingConfig,
+    /// Vector quantization codebook.
+    pub codebook: CodebookConfig,
+    /// TSDF prior.
+    pub tsdf: TsdfConfig,
+    /// SDF and colour networks.
+    pub network: NetworkConfig,
+    /// Volume rendering along rays.
+    pub rendering: RenderingConfig,
+    /// Loss weights.
+    pub loss: LossConfig,
+    /// Camera tracking.
+    pub tracking: TrackingConfig,
+    /// Mapping / bundle adjustment and keyframes.
+    pub mapping: MappingConfig,
+    /// Mesh extraction.
+    pub mesh: MeshConfig,
+    /// Evaluation.
+    pub eval: EvalConfig,
+}
+
+/// Input data.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DatasetConfig {
+    /// Layout (`tum`, `replica`, `scannet`, `7scenes`, `icl`); auto-detected when absent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub format: Option<Format>,
+    /// Dataset folder.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub path: Option<PathBuf>,
+    /// Integer image downscale factor (1 = full resolution).
+    pub downscale: u32,
+    /// Pixels cropped from every border after downscaling.
+    pub crop: u32,
+    /// Maximum colour/depth/pose timestamp difference for TUM association, s.
+    pub max_dt: f64,
+    /// Override of the layout's depth scale (raw units per metre).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub depth_scale: Option<f32>,
+    /// Use every n-th frame (1 = all).
+    pub stride: usize,
+    /// Stop after this many frames (0 = all).
+    pub max_frames: usize,
+}
+
+impl Default for DatasetConfig {
+    fn default() -> Self {
+        Self {
+            format: None,
+            path: None,
+            downscale: 1,
+            crop: 0,
+            max_dt: 0.02,
+            depth_scale: None,
+            stride: 1,
+            max_frames: 0,
+        }
+    }
+}
+
+/// Axis-aligned scene bound, metres, world frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BoundConfig {
+    /// Lower corner `[x, y, z]`.
+    pub min: [f32; 3],
+    /// Upper corner `[x, y, z]`.
+    pub max: [f32; 3],
+}
+
+impl Default for BoundConfig {
+    fn default() -> Self {
+        // The synthetic room (qqslam synth) padded by 0.1 m.
+        Self {
+            min: [-1.7, -1.6, -0.1],
+            max: [1.7, 1.6, 2.6],
+        }
+    }
+}
+
+/// Quantized query encoding (METHOD.md, "Scene representation" 1-3).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EncodingConfig {
+    /// Snap coordinates to the fine grid before encoding.
+    pub quantize_coordinates: bool,
+    /// Vertices per axis of the coordinate quantization grid over the bound.
+    pub quantization_resolution: u32,
+    /// One-blob bins per axis.
+    pub oneblob_bins: u32,
+    /// Hash grid levels.
+    pub hash_levels: u32,
+    /// Features per hash grid level.
+    pub hash_features_per_level: u32,
+    /// log2 of the hash table size per level (16; 19 for large scenes).
+    pub hash_log2_table_size: u32,
+    /// Coarsest hash grid resolution.
+    pub hash_base_resolution: u32,
+    /// Finest hash grid voxel, metres (finest resolution = extent / voxel).
+    pub voxel: f32,
+    /// Hash table entries start uniform in `[-init_range, init_range]`.
+    pub hash_init_range: f32,
+}
+
+impl Default for EncodingConfig {
+    fn default() -> Self {
+        Self {
+            quantize_coordinates: true,
+            quantization_resolution: 12800,
+            oneblob_bins: 16,
+            hash_levels: 16,
+            hash_features_per_level: 2,
+            hash_log2_table_size: 16,
+            hash_base_resolution: 16,
+            voxel: 0.02,
+            hash_init_range: 1e-4,
+        }
+    }
+}
+
+/// Vector quantization (METHOD.md 4).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CodebookConfig {
+    /// Quantize the hash feature with the codebook (false = ablation without VQ).
+    pub enabled: bool,
+    /// Number of codes B.
+    pub size: u32,
+    /// Code dimension (must equal hash_levels * hash_features_per_level).
+    pub dim: u32,
+    /// Commitment weight lambda in L_g.
+    pub commitment: f32,
+    /// Initialise codes Bernoulli(0.5) in {0, 1} (false = uniform, the ablation).
+    pub bernoulli_init: bool,
+}
+
+impl Default for CodebookConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            size: 128,
+            dim: 32,
+            commitment: 0.1,
+            bernoulli_init: true,
+        }
+    }
+}
+
+/// TSDF prior (METHOD.md 5).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TsdfConfig {
+    /// Feed the TSDF prior to the SDF network.
+    pub enabled: bool,
+    /// Grid resolution per axis over the bound.
+    pub resolution: u32,
+    /// Truncation distance in voxels.
+    pub truncation_voxels: f32,
+    /// Apply tanh to the interpolated TSDF before the network.
+    pub tanh: bool,
+    /// Re-fuse the TSDF with refined poses after bundle adjustment.
+    pub refuse_with_refined_poses: bool,
+}
+
+impl Default for TsdfConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            resolution: 256,
+            truncation_voxels: 10.0,
+            tanh: true,
+            refuse_with_refined_poses: true,
+        }
+    }
+}
+
+/// Networks (METHOD.md 6; bias-free, ReLU hidden layers).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NetworkConfig {
+    /// Hidden width of the SDF network f_s.
+    pub sdf_hidden: u32,
+    /// Geometry feature size output by f_s (besides the SDF).
+    pub geometry_features: u32,
+    /// Hidden width of the colour network f_c.
+    pub color_hidden: u32,
+    /// Hidden layers of the colour network.
+    pub color_hidden_layers: u32,
+}
+
+impl Default for NetworkConfig {
+    fn default() -> Self {
+        Self {
+            sdf_hidden: 32,
+            geometry_features: 15,
+            color_hidden: 32,
+            color_hidden_layers: 2,
+        }
+    }
+}
+
+/// Volume rendering along rays (METHOD.md "Rendering").
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RenderingConfig {
+    /// Near plane, metres.
+    pub near: f32,
+    /// Far plane, metres.
+    pub far: f32,
+    /// Stratified samples over [near, far].
+    pub stratified_samples: u32,
+    /// Extra samples around the measured depth.
+    pub surface_samples: u32,
+    /// Half-width of the surface sampling band, metres.
+    pub surface_range: f32,
+    /// SDF truncation tr, metres.
+    pub truncation: f32,
+}
+
+impl Default for RenderingConfig {
+    fn default() -> Self {
+        Self {
+            near: 0.0,
+            far: 5.0,
+            stratified_samples: 32,
+            surface_samples: 11,
+            surface_range: 0.1,
+            truncation: 0.1,
+        }
+    }
+}
+
+/// Loss weights (METHOD.md "Losses").
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LossConfig {
+    /// Colour MSE weight.
+    pub color: f32,
+    /// Depth MSE weight.
+    pub depth: f32,
+    /// Quantization loss L_g weight.
+    pub quantization: f32,
+    /// Codebook diversity L_e weight (enters with a minus sign: maximised).
+    pub diversity: f32,
+    /// SDF loss in the truncation band.
+    pub sdf: f32,
+    /// Free-space loss.
+    pub free_space: f32,
+}
+
+impl Default for LossConfig {
+    fn default() -> Self {
+        Self {
+            color: 1.0,
+            depth: 0.02,
+            quantization: 0.06,
+            diversity: 0.0001,
+            sdf: 200.0,
+            free_space: 2.0,
+        }
+    }
+}
+
+/// Tracking (METHOD.md "SLAM loop").
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackingConfig {
+    /// Iterations per frame.
+    pub iterations: u32,
+    /// Rays per iteration.
+    pub rays: u32,
+    /// Pixels excluded at every border when sampling rays.
+    pub border: u32,
+    /// Adam step size on the rotation (se(3) tangent).
+    pub lr_rotation: f32,
+    /// Adam step size on the translation.
+    pub lr_translation: f32,
+    /// Initialise with the constant-velocity model.
+    pub constant_velocity: bool,
+}
+
+impl Default for TrackingConfig {
+    fn default() -> Self {
+        Self {
+            iterations: 10,
+            rays: 1024,
+            border: 20,
+            lr_rotation: 1e-3,
+            lr_translation: 1e-3,
+            constant_velocity: true,
+        }
+    }
+}
+
+/// Mapping, bundle adjustment and keyframes (METHOD.md "SLAM loop").
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MappingConfig {
+    /// Iterations of the first-frame map initialisation.
+    pub first_iterations: u32,
+    /// Rays per iteration of the initialisation.
+    pub first_rays: u32,
+    /// Iterations per mapping cycle.
+    pub iterations: u32,
+    /// Rays per mapping iteration.
+    pub rays: u32,
+    /// Run mapping every n frames.
+    pub every: u32,
+    /// Take a keyframe every n frames.
+    pub keyframe_every: u32,
+    /// Share of a keyframe's pixels kept as rays.
+    pub keyframe_pixel_fraction: f32,
+    /// Capacity of the keyframe ray store, rays.
+    pub keyframe_capacity: u32,
+    /// Adam step size of grid, codebook and networks.
+    pub lr: f32,
+    /// Adam step size of the keyframe poses.
+    pub lr_pose: f32,
+    /// Adam beta1.
+    pub adam_beta1: f32,
+    /// Adam beta2.
+    pub adam_beta2: f32,
+    /// Update keyframe poses every n mapping iterations.
+    pub pose_step_every: u32,
+    /// Colour loss below which an iteration counts as converged.
+    pub convergence_threshold: f32,
+}
+
+impl Default for MappingConfig {
+    fn default() -> Self {
+        Self {
+            first_iterations: 500,
+            first_rays: 2048,
+            iterations: 10,
+            rays: 2048,
+            every: 5,
+            keyframe_every: 5,
+            keyframe_pixel_fraction: 0.05,
+            keyframe_capacity: 4_000_000,
+            lr: 1e-2,
+            lr_pose: 1e-3,
+            adam_beta1: 0.9,
+            adam_beta2: 0.99,
+            pose_step_every: 5,
+            convergence_threshold: 2e-4,
+        }
+    }
+}
+
+/// Mesh extraction.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MeshConfig {
+    /// Marching-cubes voxel of the final mesh, metres.
+    pub voxel: f32,
+    /// Voxel of preview meshes, metres.
+    pub preview_voxel: f32,
+    /// Colour vertices by codebook id instead of f_c.
+    pub color_by_code: bool,
+}
+
+impl Default for MeshConfig {
+    fn default() -> Self {
+        Self {
+            voxel: 0.02,
+            preview_voxel: 0.05,
+            color_by_code: false,
+        }
+    }
+}
+
+/// Evaluation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Points sampled on each mesh.
+    pub samples: u32,
+    /// Completion-ratio threshold, metres.
+    pub threshold: f32,
+    /// Trajectory association tolerance, seconds.
+    pub max_dt: f64,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            samples: 200_000,
+            threshold: 0.05,
+            max_dt: 0.01,
+        }
+    }
+}
+
+impl Config {
+    /// A built-in preset (see [`PRESETS`]).
+    pub fn preset(name: &str) -> Result<Self> {
+        let mut c = Self {
+            preset: Some(name.to_string()),
+            ..Self::default()
+        };
+        match name {
+            // NICE-SLAM Replica, 1200x680; bound of room0 (override per scene).
+            "replica" => {
+                c.dataset.format = Some(Format::Replica);
+                c.bound = BoundConfig {
+                    min: [-2.9, -3.2, -3.5],
+                    max: [8.9, 5.5, 3.3],
+                };
+                c.rendering.far = 5.0;
+            }
+            // TUM RGB-D 640x480; bound of fr1/desk (override per scene).
+            "tum" => {
+                c.dataset.format = Some(Format::Tum);
+                c.dataset.crop = 8;
+                c.bound = BoundConfig {
+                    min: [-3.5, -3.0, -3.0],
+                    max: [3.0, 3.0, 3.0],
+                };
+                c.rendering.far = 5.0;
+            }
+            // ScanNet: large rooms, bigger hash tables; bound of scene0000_00.
+            "scannet" => {
+                c.dataset.format = Some(Format::Scannet);
+                c.dataset.crop = 10;
+                c.encoding.hash_log2_table_size = 19;
+                c.bound = BoundConfig {
+                    min: [-0.1, -0.1, -0.3],
+                    max: [8.6, 8.9, 3.3],
+                };
+                c.rendering.far = 8.0;
+            }
+            // 7-Scenes RedKitchen-like scenes.
+            "7scenes" => {
+                c.dataset.format = Some(Format::SevenScenes);
+                c.bound = BoundConfig {
+                    min: [-3.0, -3.0, -3.0],
+                    max: [3.0, 3.0, 3.0],
+                };
+                c.rendering.far = 4.0;
+            }
+            // The `qqslam synth` room.
+            "synthetic" => {
+                c.rendering.far = 6.0;
+            }
+            _ => {
+                return Err(Error::Config {
+                    path: PathBuf::from("<command line>"),
+                    msg: format!(
+                        "unknown preset `{name}` (expected one of {})",
+                        PRESETS.join(", ")
+                    ),
+                })
+            }
+        }
+        Ok(c)
+    }
+
+    /// Resolves preset, file and `key=value` overrides (see the module docs).
+    pub fn resolve(
+        preset: Option<&str>,
+        file: Option<&Path>,
+        overrides: &[String],
+    ) -> Result<Self> {
+        let cmdline = PathBuf::from("<command line>");
+        let file_table = match file {
+            Some(path) => {
+                let text = crate::io::read_text(path)?;
+                let cfg_err = |e: toml::de::Error| Error::Config {
+                    path: path.to_path_buf(),
+                    msg: e.to_string(),
+                };
+                // Strict pass over the file alone: unknown keys and bad types are
+                // reported with this file's line numbers.
+                let _: Config = toml::from_str(&text).map_err(cfg_err)?;
+                Some((path, toml::from_str::<toml::Table>(&text).map_err(cfg_err)?))
+            }
+            None => None,
+        };
+        let file_preset = file_table
+            .as_ref()
+            .and_then(|(_, t)| t.get("preset"))
+            .and_then(|v| v.as_str())
+            .map(str::to_string);
+        let base = match preset.map(str::to_string).or(file_preset) {
+            Some(p) => Self::preset(&p).map_err(|e| match (e, file) {
+                (Error::Config { msg, .. }, Some(f)) if preset.is_none() => Error::Config {
+                    path: f.to_path_buf(),
+                    msg: format!("key `preset`: {msg}"),
+                },
+                (e, _) => e,
+            })?,
+            None => Self::default(),
+        };
+        let mut value = toml::Value::try_from(&base).expect("config serialises");
+        if let Some((_, t)) = file_table {
+            merge(&mut value, toml::Value::Table(t));
+        }
+        for o in overrides {
+            let (key, val) = o.split_once('=').ok_or_else(|| Error::Config {
+                path: cmdline.clone(),
+                msg: format!("override `{o}` is not KEY=VALUE"),
+            })?;
+            let key = key.trim();
+            let parsed: toml::Value = toml::from_str::<toml::Table>(&format!("v = {}", val.trim()))
+                .map(|mut t| t.remove("v").unwrap())
+                .unwrap_or_else(|_| toml::Value::String(val.trim().to_string()));
+            let mut nested = parsed;
+            for part in key.rsplit('.') {
+                let mut t = toml::Table::new();
+                t.insert(part.to_string(), nested);
+                nested = toml::Value::Table(t);
+            }
+            let mut probe = value.clone();
+            merge(&mut probe, nested);
+            let _: Config =
+                probe
+                    .clone()
+                    .try_into()
+                    .map_err(|e: toml::de::Error| Error::Config {
+                        path: cmdline.clone(),
+                        msg: format!("override of key `{key}`: {}", e.message()),
+                    })?;
+            value = probe;
+        }
+        let cfg: Config = value
+            .try_into()
+            .map_err(|e: toml::de::Error| Error::Config {
+                path: file.map_or(cmdline.clone(), Path::to_path_buf),
+                msg: e.to_string(),
+            })?;
+        cfg.validate(file.unwrap_or(&cmdline))?;
+        Ok(cfg)
+    }
+
+    /// Loads a TOML file (with its own `preset`, if any).
+    pub fn load(path: &Path) -> Result<Self> {
+        Self::resolve(None, Some(path), &[])
+    }
+
+    /// Checks value ranges; errors name the key.
+    pub fn validate(&self, path: &Path) -> Result<()> {
+        let bad = |key: &str, msg: &str| {
+            Err(Error::Config {
+                path: path.to_path_buf(),
+                msg: format!("key `{key}`: {msg}"),
+            })
+        };
+        if self.dataset.downscale == 0 {
+            return bad("dataset.downscale", "must be at least 1");
+        }
+        if self.dataset.stride == 0 {
+            return bad("dataset.stride", "must be at least 1");
+        }
+        if (0..3).any(|i| self.bound.min[i] >= self.bound.max[i]) {
+            return bad("bound", "min must be below max on every axis");
+        }
+        if self.codebook.dim != self.encoding.hash_levels * self.encoding.hash_features_per_level {
+            return bad(
+                "codebook.dim",
+                "must equal encoding.hash_levels * encoding.hash_features_per_level",
+            );
+        }
+        if !(self.rendering.near >= 0.0 && self.rendering.far > self.rendering.near) {
+            return bad("rendering.far", "must exceed rendering.near >= 0");
+        }
+        if self.encoding.voxel <= 0.0 || self.mesh.voxel <= 0.0 {
+            return bad("encoding.voxel", "voxel sizes must be positive");
+        }
+        if !(0.0..=1.0).contains(&self.mapping.keyframe_pixel_fraction) {
+            return bad("mapping.keyframe_pixel_fraction", "must be in [0, 1]");
+        }
+        Ok(())
+    }
+
+    /// The configuration as TOML text.
+    #[must_use]
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("config serialises")
+    }
+
+    /// Loader options from the `dataset` table.
+    #[must_use]
+    pub fn load_options(&self) -> crate::dataset::LoadOptions {
+        crate::dataset::LoadOptions {
+            format: self.dataset.format,
+            downscale: self.dataset.downscale,
+            crop: self.dataset.crop,
+            max_dt: self.dataset.max_dt,
+            depth_scale: self.dataset.depth_scale,
+        }
+    }
+}
+
+/// Recursively overlays `over` onto `base` (tables merge, other values replace).
+fn merge(base: &mut toml::Value, over: toml::Value) {
+    match (base, over) {
+        (toml::Value::Table(b), toml::Value::Table(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(bv) => merge(bv, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (b, o) => *b = o,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_roundtrip_through_toml() {
+        for p in PRESETS {
+            let c = Config::preset(p).unwrap();
+            let back: Config = toml::from_str(&c.to_toml()).unwrap();
+            assert_eq!(back, c, "{p}");
+            c.validate(Path::new("x")).unwrap();
+        }
+        assert_eq!(Config::preset("tum").unwrap().dataset.crop, 8);
+    }
+
+    #[test]
+    fn overrides_apply_and_unknown_override_keys_are_named() {
+        let c = Config::resolve(Some("replica"), None, &["tracking.iterations=20".into()]).unwrap();
+        assert_eq!(c.tracking.iterations, 20);
+        assert_eq!(c.dataset.format, Some(Format::Replica));
+        let e = Config::resolve(None, None, &["tracking.iterationz=3".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("iterationz") && e.contains("<command line>"),
+            "{e}"
+        );
+    }
+}
