@@ -1,0 +1,332 @@
+//! Loader tests: the generator's fixtures in every layout, the real ICL-NUIM
+//! frames, preprocessing, and the bad-input cases (each error must name the
+//! file, line or key).
+
+mod common;
+
+use common::{copy_fixture, fixture};
+use glam::Vec3;
+use qqslam::dataset::{self, Dataset, Format, LoadOptions};
+use qqslam::synth::{intrinsics, scene::Scene, trajectory, SynthParams};
+use std::path::Path;
+
+fn open(p: &Path) -> Box<dyn Dataset> {
+    dataset::open(p, LoadOptions::default()).unwrap()
+}
+
+fn open_err(p: &Path, o: LoadOptions) -> String {
+    match dataset::open(p, o).and_then(|d| {
+        for f in d.frames() {
+            f?;
+        }
+        Ok(())
+    }) {
+        Ok(()) => panic!("{} loaded although it is broken", p.display()),
+        Err(e) => e.to_string(),
+    }
+}
+
+/// Median |sdf| of the unprojected valid depths of every frame: small only when
+/// depth scale, intrinsics and poses are all read back correctly.
+fn median_surface_error(d: &dyn Dataset) -> f32 {
+    let scene = Scene::room();
+    let k = d.intrinsics();
+    let mut errs = Vec::new();
+    for f in d.frames() {
+        let f = f.unwrap();
+        let pose = f.gt_pose.expect("synthetic frames have poses");
+        for v in (0..f.height).step_by(3) {
+            for u in (0..f.width).step_by(3) {
+                let z = f.depth[(v * f.width + u) as usize];
+                if z > 0.0 {
+                    let p = pose.transform_point(k.unproject(u as f32, v as f32, z));
+                    errs.push(scene.sdf(p).abs());
+                }
+            }
+        }
+    }
+    assert!(errs.len() > 100);
+    errs.sort_by(f32::total_cmp);
+    errs[errs.len() / 2]
+}
+
+fn check_synthetic(name: &str, format: Format, frames: usize, tol: f32) {
+    let d = open(&fixture(name));
+    assert_eq!(d.format(), format, "{name}");
+    assert_eq!(d.len(), frames, "{name}");
+    assert_eq!(d.intrinsics(), intrinsics(128, 96), "{name}");
+    let truth = trajectory(&SynthParams {
+        frames,
+        ..SynthParams::default()
+    });
+    for (i, t) in truth.iter().enumerate() {
+        let p = d.gt_pose(i).unwrap();
+        let dt = (p.translation - t.translation).length();
+        let dr = (p.rotation - t.rotation)
+            .to_cols_array()
+            .iter()
+            .map(|x| x.abs())
+            .fold(0.0, f32::max);
+        assert!(dt < 1e-5 && dr < 1e-5, "{name} frame {i}: {dt} {dr}");
+        // TUM lists keep 6 decimals.
+        assert!(
+            (d.timestamp(i) - i as f64 / 30.0).abs() < 1e-6,
+            "{name} frame {i}"
+        );
+    }
+    let f = d.frame(0).unwrap();
+    assert_eq!((f.width, f.height), (128, 96));
+    assert!(f.view().is_ok());
+    let e = median_surface_error(d.as_ref());
+    assert!(e < tol, "{name}: median surface error {e}");
+}
+
+#[test]
+fn synthetic_tum_reads_back() {
+    check_synthetic("synthetic-tum", Format::Tum, 20, 2e-4);
+}
+
+#[test]
+fn synthetic_replica_reads_back() {
+    // Depth noise of a few millimetres at 1-3 m.
+    check_synthetic("synthetic-replica", Format::Replica, 20, 0.01);
+}
+
+#[test]
+fn synthetic_scannet_reads_back() {
+    check_synthetic("synthetic-scannet", Format::Scannet, 4, 1e-3);
+}
+
+#[test]
+fn synthetic_7scenes_reads_back() {
+    check_synthetic("synthetic-7scenes", Format::SevenScenes, 4, 1e-3);
+}
+
+#[test]
+fn downscale_and_crop_keep_geometry_consistent() {
+    let o = LoadOptions {
+        downscale: 2,
+        crop: 4,
+        ..LoadOptions::default()
+    };
+    let d = dataset::open(&fixture("synthetic-tum"), o).unwrap();
+    let k = d.intrinsics();
+    assert_eq!((k.width, k.height), (56, 40));
+    let f = d.frame(3).unwrap();
+    assert_eq!((f.width, f.height), (56, 40));
+    assert_eq!(f.rgb.len(), 3 * 56 * 40);
+    let e = median_surface_error(d.as_ref());
+    assert!(e < 5e-3, "median surface error {e}");
+}
+
+/// Median |z_predicted - z_observed| of frame `a`'s points seen in frame `b`.
+fn reprojection_error(
+    da: &qqslam::dataset::Frame,
+    db: &qqslam::dataset::Frame,
+    k: &qqslam_core::camera::Intrinsics,
+    pa: qqslam_core::camera::Pose,
+    pb: qqslam_core::camera::Pose,
+) -> f32 {
+    let to_b = pb.inverse().compose(&pa);
+    let mut errs = Vec::new();
+    for v in (0..da.height).step_by(8) {
+        for u in (0..da.width).step_by(8) {
+            let z = da.depth[(v * da.width + u) as usize];
+            if z <= 0.0 {
+                continue;
+            }
+            let q = to_b.transform_point(k.unproject(u as f32, v as f32, z));
+            if let Some((x, y)) = k.project(q) {
+                let (x, y) = (x.round(), y.round());
+                if x >= 0.0 && y >= 0.0 && x < db.width as f32 && y < db.height as f32 {
+                    let zb = db.depth[(y as u32 * db.width + x as u32) as usize];
+                    if zb > 0.0 {
+                        errs.push((zb - q.z).abs());
+                    }
+                }
+            }
+        }
+    }
+    assert!(errs.len() > 500, "too little overlap");
+    errs.sort_by(f32::total_cmp);
+    errs[errs.len() / 2]
+}
+
+#[test]
+fn icl_nuim_real_frames_read_back_consistently() {
+    let d = open(&fixture("icl-nuim-livingroom-5"));
+    assert_eq!(d.format(), Format::Icl);
+    assert_eq!(d.len(), 5);
+    let k = d.intrinsics();
+    assert_eq!((k.fx, k.fy, k.cx, k.cy), (481.2, 480.0, 319.5, 239.5));
+    assert_eq!((k.width, k.height), (640, 480));
+    let frames: Vec<_> = d.frames().map(Result::unwrap).collect();
+    // pose.txt line 1: t = (0.000466347, 0.00895357, -2.24935) -> y flipped.
+    let p0 = frames[0].gt_pose.unwrap();
+    assert!((p0.translation - Vec3::new(0.000466347, -0.00895357, -2.24935)).length() < 1e-6);
+    for f in &frames {
+        let r = f.gt_pose.unwrap().rotation;
+        assert!((r.determinant() - 1.0).abs() < 1e-5);
+        let valid = f.depth.iter().filter(|&&z| z > 0.0).count();
+        assert!(valid > f.depth.len() / 2);
+        assert!(f.depth.iter().all(|&z| z == 0.0 || (0.3..8.0).contains(&z)));
+    }
+    // Multi-view consistency: frame 1's depth seen from frame 5 (the pair with
+    // the largest overlap) matches frame 5's depth.
+    let (a, b) = (&frames[0], &frames[4]);
+    let e = reprojection_error(a, b, &k, a.gt_pose.unwrap(), b.gt_pose.unwrap());
+    println!("ICL frame 1 -> 5 median reprojected depth error {e} m");
+    assert!(e < 0.015, "ICL reprojection error {e} m");
+    // A wrong conversion (ignoring the negative fy) is detectably inconsistent.
+    let naive = |i: usize| {
+        let line = std::fs::read_to_string(fixture("icl-nuim-livingroom-5/pose.txt")).unwrap();
+        let v: Vec<f32> = line
+            .lines()
+            .nth(i)
+            .unwrap()
+            .split_whitespace()
+            .map(|s| s.parse().unwrap())
+            .collect();
+        qqslam_core::camera::Pose::from_quat_translation(
+            glam::Quat::from_xyzw(v[3], v[4], v[5], v[6]),
+            Vec3::new(v[0], v[1], v[2]),
+        )
+    };
+    let wrong = reprojection_error(a, b, &k, naive(0), naive(4));
+    println!("ignoring the negative fy: {wrong} m");
+    assert!(wrong > 5.0 * e.max(1e-3), "naive {wrong} vs converted {e}");
+}
+
+#[test]
+fn real_7scenes_frames_if_present() {
+    let root = Path::new("/work/shared/data/7scenes-redkitchen-600-799");
+    if !root.exists() {
+        eprintln!("skipped: {} not present", root.display());
+        return;
+    }
+    let d = open(root);
+    assert_eq!(d.format(), Format::SevenScenes);
+    assert_eq!(d.len(), 200);
+    let k = d.intrinsics();
+    assert_eq!(
+        (k.fx, k.fy, k.cx, k.cy, k.width, k.height),
+        (585.0, 585.0, 320.0, 240.0, 640, 480)
+    );
+    assert!((d.timestamp(0) - 600.0 / 30.0).abs() < 1e-9);
+    let f = d.frame(0).unwrap();
+    assert!(
+        f.depth.iter().all(|&z| z < 65.0),
+        "65535 must be invalid, not 65.535 m"
+    );
+    assert!((f.gt_pose.unwrap().rotation.determinant() - 1.0).abs() < 1e-5);
+}
+
+// ---- bad inputs ------------------------------------------------------------
+
+#[test]
+fn missing_image_is_named() {
+    let dir = copy_fixture("synthetic-replica");
+    std::fs::remove_file(dir.path().join("results/depth000003.png")).unwrap();
+    let e = open_err(dir.path(), LoadOptions::default());
+    assert!(e.contains("depth000003.png"), "{e}");
+}
+
+#[test]
+fn corrupt_image_is_named() {
+    let dir = copy_fixture("synthetic-7scenes");
+    std::fs::write(
+        dir.path().join("frame-000002.color.png"),
+        b"not a png at all",
+    )
+    .unwrap();
+    let e = open_err(dir.path(), LoadOptions::default());
+    assert!(e.contains("frame-000002.color.png"), "{e}");
+    // A colour image where a 16-bit depth PNG belongs.
+    let dir = copy_fixture("synthetic-scannet");
+    std::fs::copy(
+        dir.path().join("color/1.jpg"),
+        dir.path().join("depth/1.png"),
+    )
+    .unwrap();
+    let e = open_err(dir.path(), LoadOptions::default());
+    assert!(e.contains("depth/1.png"), "{e}");
+}
+
+#[test]
+fn truncated_trajectories_are_named_with_line() {
+    let dir = copy_fixture("synthetic-tum");
+    let gt = dir.path().join("groundtruth.txt");
+    let text = std::fs::read_to_string(&gt).unwrap();
+    let cut = &text[..text.len() - 30];
+    std::fs::write(&gt, cut).unwrap();
+    let lines = cut.lines().count();
+    let e = open_err(dir.path(), LoadOptions::default());
+    assert!(e.contains(&format!("groundtruth.txt:{lines}:")), "{e}");
+    assert!(e.contains("truncated"), "{e}");
+
+    let dir = copy_fixture("synthetic-replica");
+    let traj = dir.path().join("traj.txt");
+    let text = std::fs::read_to_string(&traj).unwrap();
+    let keep: String = text.lines().take(12).map(|l| format!("{l}\n")).collect();
+    std::fs::write(&traj, keep).unwrap();
+    let e = open_err(dir.path(), LoadOptions::default());
+    assert!(e.contains("traj.txt:12:") && e.contains("truncated"), "{e}");
+
+    let dir = copy_fixture("synthetic-7scenes");
+    std::fs::write(
+        dir.path().join("frame-000001.pose.txt"),
+        "1 0 0 0\n0 1 0 0\n0 0 1\n",
+    )
+    .unwrap();
+    let e = open_err(dir.path(), LoadOptions::default());
+    assert!(e.contains("frame-000001.pose.txt:3:"), "{e}");
+}
+
+#[test]
+fn mismatched_sizes_name_both_files() {
+    let dir = copy_fixture("synthetic-tum");
+    let rgb_txt = std::fs::read_to_string(dir.path().join("rgb.txt")).unwrap();
+    let first = rgb_txt.lines().find(|l| !l.starts_with('#')).unwrap();
+    let file = first.split_whitespace().nth(1).unwrap();
+    let small = image::RgbImage::new(64, 48);
+    small.save(dir.path().join(file)).unwrap();
+    let e = open_err(dir.path(), LoadOptions::default());
+    assert!(
+        e.contains(file) && e.contains("depth/") && e.contains("(64, 48)"),
+        "{e}"
+    );
+}
+
+#[test]
+fn unassociable_timestamp_is_named_with_line() {
+    let dir = copy_fixture("synthetic-tum");
+    let p = dir.path().join("rgb.txt");
+    let mut text = std::fs::read_to_string(&p).unwrap();
+    let n = text.lines().count();
+    text.push_str("99.000000 rgb/0.000000.png\n");
+    std::fs::write(&p, text).unwrap();
+    let e = open_err(dir.path(), LoadOptions::default());
+    assert!(
+        e.contains(&format!("rgb.txt:{}:", n + 1)) && e.contains("99.0"),
+        "{e}"
+    );
+    assert!(e.contains("depth.txt"), "{e}");
+    // A tolerance tighter than the 2 ms colour/depth offset fails on line 2.
+    let dir = copy_fixture("synthetic-tum");
+    let o = LoadOptions {
+        max_dt: 0.001,
+        ..LoadOptions::default()
+    };
+    let e = open_err(dir.path(), o);
+    assert!(e.contains("rgb.txt:2:"), "{e}");
+}
+
+#[test]
+fn unknown_layout_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let e = open_err(dir.path(), LoadOptions::default());
+    assert!(
+        e.contains(&dir.path().display().to_string()) && e.contains("layout"),
+        "{e}"
+    );
+}
