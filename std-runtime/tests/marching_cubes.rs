@@ -75,6 +75,8 @@ fn chunking_does_not_change_the_mesh() {
     };
     let a = marching_cubes(f, &mk(4), |_, _| {});
     let b = marching_cubes(f, &mk(64), |_, _| {});
+    let c = qqslam::mesh::marching_cubes::marching_cubes_par(f, &mk(5), |_, _| {});
+    assert!((a.area() - c.area()).abs() < 1e-9);
     assert_eq!(a.faces.len(), b.faces.len());
     assert_eq!(a.vertices.len(), b.vertices.len());
     let area = |m: &qqslam::mesh::Mesh| m.area();

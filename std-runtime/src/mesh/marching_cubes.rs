@@ -60,9 +60,56 @@ impl McParams {
 /// Extracts the zero level set of `sdf` over the box of `params`. Non-finite
 /// samples are treated as "no surface here" (cells touching them are skipped).
 /// `progress(done, total)` is called after every chunk.
-pub fn marching_cubes<F>(sdf: F, params: &McParams, mut progress: impl FnMut(u64, u64)) -> Mesh
+pub fn marching_cubes<F>(sdf: F, params: &McParams, progress: impl FnMut(u64, u64)) -> Mesh
 where
     F: Fn(Vec3) -> f32,
+{
+    marching_cubes_batched(
+        |pts, out| {
+            for (o, &p) in out.iter_mut().zip(pts) {
+                *o = sdf(p);
+            }
+        },
+        params,
+        progress,
+    )
+}
+
+/// [`marching_cubes`] evaluating `sdf` on all available cores.
+pub fn marching_cubes_par<F>(sdf: F, params: &McParams, progress: impl FnMut(u64, u64)) -> Mesh
+where
+    F: Fn(Vec3) -> f32 + Sync,
+{
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    marching_cubes_batched(
+        |pts, out| {
+            let per = pts.len().div_ceil(threads).max(1);
+            std::thread::scope(|s| {
+                for (p, o) in pts.chunks(per).zip(out.chunks_mut(per)) {
+                    let sdf = &sdf;
+                    s.spawn(move || {
+                        for (o, &q) in o.iter_mut().zip(p) {
+                            *o = sdf(q);
+                        }
+                    });
+                }
+            });
+        },
+        params,
+        progress,
+    )
+}
+
+/// Marching cubes with a batched SDF: `sdf(points, values)` fills `values[i]`
+/// for `points[i]`, one call per chunk of at most `(chunk + 1)^3` points (for
+/// network evaluation in batches).
+pub fn marching_cubes_batched<F>(
+    mut sdf: F,
+    params: &McParams,
+    mut progress: impl FnMut(u64, u64),
+) -> Mesh
+where
+    F: FnMut(&[Vec3], &mut [f32]),
 {
     let n = params.grid_points();
     let cells = n - UVec3::ONE;
@@ -72,6 +119,7 @@ where
     let mut mesh = Mesh::default();
     let mut edge_vertex: HashMap<u64, u32> = HashMap::new();
     let mut values = Vec::new();
+    let mut points = Vec::new();
     let mut done = 0;
     for cz in 0..chunks.z {
         for cy in 0..chunks.y {
@@ -79,14 +127,17 @@ where
                 let lo = UVec3::new(cx, cy, cz) * c;
                 let hi = (lo + UVec3::splat(c)).min(cells); // cells lo..hi, points lo..=hi
                 let d = hi - lo + UVec3::ONE;
-                values.clear();
+                points.clear();
                 for z in 0..d.z {
                     for y in 0..d.y {
                         for x in 0..d.x {
-                            values.push(sdf(params.point(lo + UVec3::new(x, y, z))));
+                            points.push(params.point(lo + UVec3::new(x, y, z)));
                         }
                     }
                 }
+                values.clear();
+                values.resize(points.len(), 0.0);
+                sdf(&points, &mut values);
                 let at = |p: UVec3| values[((p.z * d.y + p.y) * d.x + p.x) as usize];
                 for z in 0..d.z - 1 {
                     for y in 0..d.y - 1 {

@@ -7,7 +7,7 @@ use super::{intrinsics, trajectory, SynthParams};
 use crate::error::{Error, Result};
 use crate::image_io::{encode_depth_png, encode_jpeg, encode_png_rgb};
 use crate::io::{write_bytes, Overwrite};
-use crate::mesh::marching_cubes::{marching_cubes, McParams};
+use crate::mesh::marching_cubes::{marching_cubes_par, McParams};
 use crate::mesh::ply::{write_ply, write_points, PlyFormat};
 use crate::trajectory::{StampedPose, Trajectory};
 use glam::Vec3;
@@ -231,7 +231,7 @@ pub fn gt_mesh(scene: &Scene, voxel: f32) -> crate::mesh::Mesh {
         voxel,
         chunk: 32,
     };
-    let mut m = marching_cubes(|q| scene.sdf(q), &params, |_, _| {});
+    let mut m = marching_cubes_par(|q| scene.sdf(q), &params, |_, _| {});
     m.colorize(|q| scene.color(q));
     m
 }
