@@ -73,6 +73,8 @@ pub struct DatasetConfig {
     /// Override of the layout's depth scale (raw units per metre).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub depth_scale: Option<f32>,
+    /// Drop TUM colour frames without depth within `max_dt` instead of failing.
+    pub skip_unassociated: bool,
     /// Use every n-th frame (1 = all).
     pub stride: usize,
     /// Stop after this many frames (0 = all).
@@ -88,6 +90,7 @@ impl Default for DatasetConfig {
             crop: 0,
             max_dt: 0.02,
             depth_scale: None,
+            skip_unassociated: false,
             stride: 1,
             max_frames: 0,
         }
@@ -623,6 +626,7 @@ impl Config {
             crop: self.dataset.crop,
             max_dt: self.dataset.max_dt,
             depth_scale: self.dataset.depth_scale,
+            skip_unassociated: self.dataset.skip_unassociated,
         }
     }
 }

@@ -311,6 +311,11 @@ fn unassociable_timestamp_is_named_with_line() {
         "{e}"
     );
     assert!(e.contains("depth.txt"), "{e}");
+    let o = LoadOptions {
+        skip_unassociated: true,
+        ..LoadOptions::default()
+    };
+    assert_eq!(dataset::open(dir.path(), o).unwrap().len(), 20);
     // A tolerance tighter than the 2 ms colour/depth offset fails on line 2.
     let dir = copy_fixture("synthetic-tum");
     let o = LoadOptions {

@@ -108,6 +108,9 @@ pub struct LoadOptions {
     pub max_dt: f64,
     /// Override of the layout's depth scale (raw units per metre).
     pub depth_scale: Option<f32>,
+    /// Drop TUM colour frames without a depth frame within `max_dt` instead of
+    /// failing (real sequences have a few; the default is to fail and name the line).
+    pub skip_unassociated: bool,
 }
 
 impl Default for LoadOptions {
@@ -118,6 +121,7 @@ impl Default for LoadOptions {
             crop: 0,
             max_dt: 0.02,
             depth_scale: None,
+            skip_unassociated: false,
         }
     }
 }

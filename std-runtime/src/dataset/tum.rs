@@ -3,7 +3,8 @@
 //! frame, already OpenCV axes); depth PNG u16 / 5000.
 //!
 //! Association: every colour frame takes the nearest depth frame, which must be
-//! within `max_dt` (else an error naming `rgb.txt` and the line); the
+//! within `max_dt` (else an error naming `rgb.txt` and the line, or the frame
+//! is dropped with `LoadOptions::skip_unassociated`); the
 //! ground-truth pose is the nearest one within `max_dt`, or none.
 //! Intrinsics: `intrinsics.txt` (`fx fy cx cy [width height]`, written by
 //! `qqslam synth`) if present, else the published fr1 / fr2 / fr3 values picked
@@ -116,6 +117,9 @@ pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
     let mut sources = Vec::with_capacity(rgb.len());
     for (line, t, file) in rgb {
         let (j, dt) = nearest(&depth_stamps, t).expect("non-empty depth list");
+        if dt > o.max_dt && o.skip_unassociated {
+            continue;
+        }
         if dt > o.max_dt {
             return Err(Error::Association {
                 path: rgb_txt.clone(),

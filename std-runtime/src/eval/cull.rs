@@ -78,3 +78,54 @@ pub fn cull_points(points: &[Vec3], views: &[View<'_>], c: &CullParams) -> Vec<V
         .filter(|&p| observed(p, views, c))
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frustum_range_and_depth_decide_visibility() {
+        let k = Intrinsics::new(50.0, 50.0, 31.5, 23.5, 64, 48).unwrap();
+        let depth = vec![2.0f32; 64 * 48];
+        let c = CullParams {
+            intrinsics: k,
+            near: 0.1,
+            far: 5.0,
+            tolerance: 0.05,
+        };
+        let plain = [View {
+            pose: Pose::IDENTITY,
+            depth: None,
+        }];
+        let with_depth = [View {
+            pose: Pose::IDENTITY,
+            depth: Some(&depth),
+        }];
+        assert!(observed(Vec3::new(0.0, 0.0, 1.0), &plain, &c));
+        assert!(!observed(Vec3::new(0.0, 0.0, -1.0), &plain, &c), "behind");
+        assert!(
+            !observed(Vec3::new(3.0, 0.0, 1.0), &plain, &c),
+            "outside the image"
+        );
+        assert!(
+            !observed(Vec3::new(0.0, 0.0, 6.0), &plain, &c),
+            "beyond far"
+        );
+        assert!(observed(Vec3::new(0.0, 0.0, 2.04), &with_depth, &c));
+        assert!(
+            !observed(Vec3::new(0.0, 0.0, 3.0), &with_depth, &c),
+            "occluded"
+        );
+        let moved = [View {
+            pose: Pose {
+                rotation: glam::Mat3::IDENTITY,
+                translation: Vec3::new(0.0, 0.0, 2.0),
+            },
+            depth: None,
+        }];
+        assert!(
+            !observed(Vec3::new(0.0, 0.0, 1.0), &moved, &c),
+            "behind the moved camera"
+        );
+    }
+}
