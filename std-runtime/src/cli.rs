@@ -112,6 +112,9 @@ pub struct EvalArgs {
     /// Also require points not to lie behind the observed depth (loads depth maps).
     #[arg(long)]
     pub cull_depth: bool,
+    /// Cull the ground-truth samples with the same cameras (completion over the observed region only).
+    #[arg(long)]
+    pub cull_gt: bool,
     /// Use every n-th frame for culling.
     #[arg(long, default_value_t = 1)]
     pub cull_stride: usize,

@@ -129,7 +129,8 @@ pub fn evaluate(a: &EvalArgs, quiet: bool) -> anyhow::Result<EvalReport> {
             bail!("--mesh needs --gt-mesh");
         };
         let mut rec = read_ply(rec_path)?;
-        if a.cull || a.cull_depth {
+        let (_, mut gt_pts) = samples_of(gt_path, a.samples, a.seed ^ 1)?;
+        if a.cull || a.cull_depth || a.cull_gt {
             let Some(d) = &ds else {
                 bail!("--cull needs --dataset (cameras to cull with)");
             };
@@ -160,7 +161,12 @@ pub fn evaluate(a: &EvalArgs, quiet: bool) -> anyhow::Result<EvalReport> {
                 far: 12.0,
                 tolerance: 0.05,
             };
-            if rec.faces.is_empty() {
+            if a.cull_gt {
+                gt_pts = cull_points(&gt_pts, &views, &c);
+            }
+            if !(a.cull || a.cull_depth) {
+                // only the ground truth is culled
+            } else if rec.faces.is_empty() {
                 rec.vertices = cull_points(&rec.vertices, &views, &c);
             } else {
                 let before = rec.faces.len();
@@ -173,7 +179,12 @@ pub fn evaluate(a: &EvalArgs, quiet: bool) -> anyhow::Result<EvalReport> {
         } else {
             rec.sample_surface(a.samples, a.seed)
         };
-        let (_, gt_pts) = samples_of(gt_path, a.samples, a.seed ^ 1)?;
+        if gt_pts.is_empty() {
+            bail!(
+                "{}: no ground-truth points left to evaluate",
+                gt_path.display()
+            );
+        }
         if rec_pts.is_empty() {
             bail!(
                 "{}: no reconstruction points left to evaluate",

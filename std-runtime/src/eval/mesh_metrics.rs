@@ -16,13 +16,23 @@ pub fn nearest_distances(from: &[Vec3], to: &[Vec3]) -> Vec<f64> {
     }
     let pts: Vec<[f64; 3]> = to.iter().map(|p| p.as_dvec3().to_array()).collect();
     let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&pts);
-    from.iter()
-        .map(|p| {
-            tree.nearest_one::<SquaredEuclidean>(&p.as_dvec3().to_array())
-                .distance
-                .sqrt()
-        })
-        .collect()
+    let mut out = vec![0.0; from.len()];
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let per = from.len().div_ceil(threads).max(1);
+    std::thread::scope(|s| {
+        for (f, o) in from.chunks(per).zip(out.chunks_mut(per)) {
+            let tree = &tree;
+            s.spawn(move || {
+                for (p, d) in f.iter().zip(o) {
+                    *d = tree
+                        .nearest_one::<SquaredEuclidean>(&p.as_dvec3().to_array())
+                        .distance
+                        .sqrt();
+                }
+            });
+        }
+    });
+    out
 }
 
 /// Mesh quality figures (metres, ratio in [0, 1]).
