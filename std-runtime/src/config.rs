@@ -614,7 +614,7 @@ impl Config {
     /// The configuration as TOML text.
     #[must_use]
     pub fn to_toml(&self) -> String {
-        toml::to_string_pretty(self).expect("config serialises")
+        toml::to_string(self).expect("config serialises")
     }
 
     /// Loader options from the `dataset` table.
