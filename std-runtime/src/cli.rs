@@ -135,9 +135,10 @@ pub struct EvalArgs {
     pub force: bool,
 }
 
-/// `qqslam config`.
-#[derive(Debug, Args)]
-pub struct ConfigArgs {
+/// Where a run's configuration comes from; flatten this into any subcommand
+/// that needs a [`crate::config::Config`] (`run`, `reconstruct`, `bench`).
+#[derive(Debug, Args, Clone, Default)]
+pub struct ConfigSource {
     /// Start from this preset (replica, tum, scannet, 7scenes, synthetic).
     #[arg(long)]
     pub preset: Option<String>,
@@ -147,6 +148,21 @@ pub struct ConfigArgs {
     /// Override one key, e.g. `--set tracking.iterations=20` (value in TOML syntax).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
+}
+
+impl ConfigSource {
+    /// Resolves preset, file and overrides (see [`crate::config`]).
+    pub fn resolve(&self) -> crate::Result<crate::config::Config> {
+        crate::config::Config::resolve(self.preset.as_deref(), self.config.as_deref(), &self.set)
+    }
+}
+
+/// `qqslam config`.
+#[derive(Debug, Args)]
+pub struct ConfigArgs {
+    /// Preset, file and overrides.
+    #[command(flatten)]
+    pub source: ConfigSource,
     /// Write the resolved configuration here instead of printing it.
     #[arg(long)]
     pub out: Option<PathBuf>,

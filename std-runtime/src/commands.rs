@@ -1,7 +1,6 @@
 //! Implementations of the `qqslam` subcommands (argument types in [`crate::cli`]).
 
 use crate::cli::{ConfigArgs, EvalArgs, InfoArgs, SynthArgs};
-use crate::config::Config;
 use crate::dataset::{self, Dataset, LoadOptions, NOMINAL_FPS};
 use crate::eval::ate::{ate, AteResult};
 use crate::eval::cull::{cull_mesh, cull_points, CullParams, View};
@@ -252,7 +251,7 @@ pub fn eval(a: &EvalArgs, quiet: bool) -> anyhow::Result<()> {
 
 /// `qqslam config`.
 pub fn config(a: &ConfigArgs) -> anyhow::Result<()> {
-    let c = Config::resolve(a.preset.as_deref(), a.config.as_deref(), &a.set)?;
+    let c = a.source.resolve()?;
     let text = c.to_toml();
     match &a.out {
         Some(p) => {

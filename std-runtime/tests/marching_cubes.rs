@@ -34,6 +34,10 @@ fn analytic_scene_mesh_matches_the_surface() {
         .map(|&p| scene.sdf(p).abs() as f64)
         .sum::<f64>()
         / mesh.vertices.len() as f64;
+    println!(
+        "mean |sdf| at the {} vertices: {mean_sdf:.6} m",
+        mesh.vertices.len()
+    );
     assert!(
         mean_sdf < 0.1 * voxel as f64,
         "mean |sdf| at vertices {mean_sdf}"

@@ -3,8 +3,9 @@
 //! numbered from 1. Intrinsics fx 481.2, fy -480.0, cx 319.5, cy 239.5.
 //!
 //! **Conversion.** ICL-NUIM's negative `fy` means its camera y axis points up
-//! (image rows grow downwards while y grows upwards), i.e. a left-handed camera
-//! frame, and its world frame is left-handed to match. We flip both:
+//! (image rows grow downwards while y grows upwards). With its rotations
+//! proper, camera and world frames are both mirrored relative to ours, so we
+//! flip both (flipping only the camera would leave an improper rotation):
 //! `F = diag(1, -1, 1)`, `p_cv = F p_icl` for the camera and `G = F` for the
 //! world, so the delivered pose is `R = G R_icl F`, `t = G t_icl` (a proper
 //! rotation again) with `fy = +480`. Depth is along the optical axis and is
