@@ -617,6 +617,15 @@ impl Config {
         toml::to_string(self).expect("config serialises")
     }
 
+    /// Opens `dataset.path` with the `dataset` table's options.
+    pub fn open_dataset(&self) -> Result<Box<dyn crate::dataset::Dataset>> {
+        let path = self.dataset.path.as_ref().ok_or_else(|| Error::Config {
+            path: PathBuf::from("<config>"),
+            msg: "key `dataset.path` is not set".into(),
+        })?;
+        crate::dataset::open(path, self.load_options())
+    }
+
     /// Loader options from the `dataset` table.
     #[must_use]
     pub fn load_options(&self) -> crate::dataset::LoadOptions {

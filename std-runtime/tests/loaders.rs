@@ -335,3 +335,41 @@ fn unknown_layout_is_named() {
         "{e}"
     );
 }
+
+#[test]
+fn tum_intrinsics_from_the_folder_name_when_no_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("rgbd_dataset_freiburg2_desk");
+    let src = copy_fixture("synthetic-tum");
+    std::fs::rename(src.path(), &seq).unwrap();
+    std::fs::remove_file(seq.join("intrinsics.txt")).unwrap();
+    let d = open(&seq);
+    let k = d.intrinsics();
+    assert_eq!((k.fx, k.fy, k.cx, k.cy), (520.9, 521.0, 325.1, 249.7));
+    let plain = dir.path().join("somewhere");
+    std::fs::rename(&seq, &plain).unwrap();
+    let e = open_err(&plain, LoadOptions::default());
+    assert!(
+        e.contains("intrinsics.txt") && e.contains("somewhere"),
+        "{e}"
+    );
+}
+
+#[test]
+fn config_opens_its_dataset() {
+    let c = qqslam::config::Config::resolve(
+        Some("synthetic"),
+        None,
+        &[
+            format!(
+                "dataset.path = \"{}\"",
+                fixture("synthetic-scannet").display()
+            ),
+            "dataset.downscale = 2".into(),
+        ],
+    )
+    .unwrap();
+    let d = c.open_dataset().unwrap();
+    assert_eq!(d.format(), Format::Scannet);
+    assert_eq!(d.intrinsics().width, 64);
+}

@@ -487,3 +487,33 @@ pub(crate) fn numbered_files(
     out.sort();
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn downscale_does_not_invent_depth_across_edges_and_crop_cuts_borders() {
+        // 4x2 image: left block depths 1.0 and 1.05 (agree), right block 1.0 and 3.0 (edge).
+        let depth = vec![1.0, 1.05, 1.0, 3.0, 1.0, 1.05, 0.0, 3.0];
+        let rgb: Vec<u8> = (0..24).map(|i| (i * 10) as u8).collect();
+        let o = LoadOptions {
+            downscale: 2,
+            ..LoadOptions::default()
+        };
+        let (w, h, c, d) = preprocess(4, 2, rgb.clone(), depth.clone(), &o);
+        assert_eq!((w, h), (2, 1));
+        assert!((d[0] - 1.025).abs() < 1e-6, "mean of agreeing depths");
+        assert_eq!(d[1], 1.0, "nearest depth at an edge, never 2.0");
+        // red of the first block: pixels 0, 1, 4, 5 -> (0 + 30 + 120 + 150) / 4 = 75
+        assert_eq!(c[0], 75);
+        let o = LoadOptions {
+            crop: 1,
+            ..LoadOptions::default()
+        };
+        let big: Vec<f32> = (0..16).map(|i| i as f32).collect();
+        let (w, h, _, d) = preprocess(4, 4, vec![0; 48], big, &o);
+        assert_eq!((w, h), (2, 2));
+        assert_eq!(d, vec![5.0, 6.0, 9.0, 10.0]);
+    }
+}
