@@ -1,7 +1,7 @@
 //! End-to-end tests of the `qqslam` binary: synth -> eval scores ATE 0, config
 //! errors name file and key, outputs are not overwritten without --force.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn qqslam(args: &[&str]) -> (bool, String, String) {
@@ -190,4 +190,25 @@ fn config_errors_name_file_line_and_key() {
         !ok && err.contains("rayz") && err.contains("<command line>"),
         "{err}"
     );
+}
+
+#[test]
+fn eval_of_real_tum_pair_prints_evo_figure() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../fixtures/tum-trajectory-pairs");
+    let tmp = tempfile::tempdir().unwrap();
+    let json = tmp.path().join("ate.json");
+    let (ok, stdout, err) = qqslam(&[
+        "eval",
+        "--gt",
+        s(&dir.join("fr2_desk_groundtruth.txt")),
+        "--est",
+        s(&dir.join("fr2_desk_ORB.txt")),
+        "--json",
+        s(&json),
+    ]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("0.008119"), "{stdout}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!((v["ate"]["rmse"].as_f64().unwrap() - 0.008119).abs() < 1e-5);
 }
