@@ -202,10 +202,11 @@ mod tests {
 
     #[test]
     fn too_small_is_an_error_not_a_panic() {
-        let mut storage = [0u8; 100];
+        // 256 bytes: room for one 64-byte block whatever the start alignment.
+        let mut storage = [0u8; 256];
         let mut arena = Arena::new(&mut storage);
         let err = arena.alloc::<f32>(1000).unwrap_err();
-        assert!(matches!(err, ArenaError::TooSmall { available: 100, .. }));
+        assert!(matches!(err, ArenaError::TooSmall { available: 256, .. }));
         assert_eq!(
             arena.alloc::<f32>(usize::MAX).unwrap_err(),
             ArenaError::Overflow
