@@ -1,0 +1,158 @@
+#!/usr/bin/env bash
+# Peer comparison: Open3D dense RGB-D SLAM (frame-to-model) vs qqslam on a
+# 7-Scenes-layout folder, at 30 Hz (all frames) and 10 Hz (every 3rd frame),
+# scored by evo (evo_ape tum gt est -a) and, when the binary exists, by
+# `qqslam eval`. Prints one table at the end.
+#
+#   bash bench/peer_compare.sh [DATASET]
+#
+# Environment:
+#   DATASET      folder (default /work/shared/data/7scenes-redkitchen-600-799)
+#   PEER_ARGS    extra arguments for bench/peer_open3d.py (e.g. "--voxel-size 0.02")
+#   QQSLAM       qqslam binary (default target/release/qqslam)
+#   PEER_VENV    venv folder (default target/peer-venv)
+#   OMP_NUM_THREADS  defaults to 1 (the machine is shared)
+set -euo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+DATASET="${1:-${DATASET:-/work/shared/data/7scenes-redkitchen-600-799}}"
+VENV="${PEER_VENV:-$ROOT/target/peer-venv}"
+OUT="$ROOT/target/peer"
+QQSLAM="${QQSLAM:-$ROOT/target/release/qqslam}"
+export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
+read -r -a PEER_EXTRA <<< "${PEER_ARGS:-}"
+
+say() { printf '[peer] %s\n' "$*" >&2; }
+
+if [ ! -d "$DATASET" ]; then
+  say "dataset folder not found: $DATASET"
+  exit 2
+fi
+
+# ---------------------------------------------------------------- venv
+if [ ! -x "$VENV/bin/python" ]; then
+  say "creating venv $VENV"
+  python3 -m venv "$VENV"
+fi
+if ! "$VENV/bin/python" -c 'import open3d, evo, numpy' >/dev/null 2>&1; then
+  say "installing bench/requirements-peer.txt"
+  "$VENV/bin/pip" install -q -r "$ROOT/bench/requirements-peer.txt"
+fi
+# Open3D's wheel links libusb-1.0 (for its RealSense/Kinect support), which
+# slim Debian images lack.
+if ! "$VENV/bin/python" -c 'import open3d' >/dev/null 2>&1; then
+  if "$VENV/bin/python" -c 'import open3d' 2>&1 | grep -q libusb; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+      say "installing libusb-1.0-0 (needed by the open3d wheel)"
+      (apt-get install -y -qq libusb-1.0-0 || { apt-get update -qq && apt-get install -y -qq libusb-1.0-0; }) >/dev/null
+    else
+      say "open3d needs libusb-1.0.so.0: install the libusb-1.0-0 package"
+      exit 2
+    fi
+  fi
+  "$VENV/bin/python" -c 'import open3d' >/dev/null  # fail loudly if still broken
+fi
+PY="$VENV/bin/python"
+EVO_APE="$VENV/bin/evo_ape"
+mkdir -p "$OUT"
+
+# ---------------------------------------------------------------- helpers
+ROWS=()   # "method|rate|frames|evo_cm|qq_ate|fps"
+
+# evo ATE RMSE in cm (SE(3) Umeyama alignment, default association)
+evo_rmse_cm() {  # gt est log
+  if "$EVO_APE" tum "$1" "$2" -a > "$3" 2>&1; then
+    awk '$1=="rmse"{printf "%.2f", $2*100}' "$3"
+  else
+    say "evo_ape failed, see $3"
+    echo "fail"
+  fi
+}
+
+HAVE_QQ_EVAL=0
+if [ -x "$QQSLAM" ] && "$QQSLAM" eval --help >/dev/null 2>&1; then
+  HAVE_QQ_EVAL=1
+else
+  say "qqslam eval not available ($QQSLAM eval --help failed or binary missing): skipping qqslam's own ATE"
+fi
+HAVE_QQ_RUN=0
+if [ -x "$QQSLAM" ] && "$QQSLAM" run --help >/dev/null 2>&1; then
+  HAVE_QQ_RUN=1
+else
+  say "qqslam run not available: skipping the qqslam trajectory"
+fi
+
+# qqslam's own ATE. TODO(lead): adjust the argument order/flags to the final
+# `qqslam eval` CLI; the output is kept whole in the log and the first number
+# on a line mentioning rmse/ATE is shown in the table (with its unit if any).
+qq_eval() {  # gt est log
+  if [ "$HAVE_QQ_EVAL" != 1 ]; then echo "n/a"; return; fi
+  if "$QQSLAM" eval "$1" "$2" > "$3" 2>&1; then
+    local v
+    v=$(grep -iE 'rmse|ate' "$3" | head -1 | grep -oE '[0-9]+(\.[0-9]+)?([eE][-+]?[0-9]+)? *(cm|mm|m)?\b' | head -1 | tr -d ' ')
+    echo "${v:-see-log}"
+  else
+    say "qqslam eval failed, see $3"
+    echo "fail"
+  fi
+}
+
+# ---------------------------------------------------------------- Open3D
+for stride in 1 3; do
+  rate=$((30 / stride))
+  dir="$OUT/open3d-${rate}hz"
+  say "Open3D dense SLAM at $rate Hz (stride $stride) -> $dir"
+  "$PY" "$ROOT/bench/peer_open3d.py" "$DATASET" --out "$dir" --stride "$stride" \
+    --quiet "${PEER_EXTRA[@]}" 2> >(grep -v 'Open3D WARNING' >&2) | tee "$dir.log"
+  frames=$(wc -l < "$dir/est.txt")
+  fps=$("$PY" -c 'import json,sys; print("%.2f" % json.load(open(sys.argv[1]))["fps_slam"])' "$dir/stats.json")
+  fails=$("$PY" -c 'import json,sys; print(json.load(open(sys.argv[1]))["tracking_failures"])' "$dir/stats.json")
+  [ "$fails" != 0 ] && say "Open3D: $fails frames with tracking trouble at $rate Hz (see $dir/stats.json)"
+  ate=$(evo_rmse_cm "$dir/gt.txt" "$dir/est.txt" "$dir/evo.txt")
+  say "evo ATE RMSE ($rate Hz): $ate cm"
+  qq=$(qq_eval "$dir/gt.txt" "$dir/est.txt" "$dir/qqslam-eval.txt")
+  ROWS+=("open3d|${rate} Hz|$frames|$ate|$qq|$fps")
+done
+
+# ---------------------------------------------------------------- qqslam
+# HOOK(lead): `qqslam run` is not written yet. When `qqslam run --help`
+# works this runs `qqslam run <dataset> --out target/peer/qqslam-30hz` and
+# scores target/peer/qqslam-30hz/trajectory.txt (TUM format expected, with
+# timestamps N/30 s for frame-N like peer_open3d.py writes, so that it
+# associates with the ground truth in target/peer/open3d-30hz/gt.txt).
+# Add the 10 Hz run here once qqslam has a stride option.
+if [ "$HAVE_QQ_RUN" = 1 ]; then
+  dir="$OUT/qqslam-30hz"
+  mkdir -p "$dir"
+  say "qqslam run at 30 Hz -> $dir"
+  t0=$(date +%s.%N)
+  if "$QQSLAM" run "$DATASET" --out "$dir" 2>&1 | tee "$dir.log"; then
+    t1=$(date +%s.%N)
+    est="$dir/trajectory.txt"
+    if [ -s "$est" ]; then
+      frames=$(grep -cvE '^\s*(#|$)' "$est")
+      fps=$(awk -v n="$frames" -v a="$t0" -v b="$t1" 'BEGIN{printf "%.2f", n/(b-a)}')
+      gt="$OUT/open3d-30hz/gt.txt"
+      ate=$(evo_rmse_cm "$gt" "$est" "$dir/evo.txt")
+      qq=$(qq_eval "$gt" "$est" "$dir/qqslam-eval.txt")
+      ROWS+=("qqslam|30 Hz|$frames|$ate|$qq|$fps")
+    else
+      say "qqslam run wrote no $est"
+      ROWS+=("qqslam|30 Hz|0|fail|fail|-")
+    fi
+  else
+    say "qqslam run failed, see $dir.log"
+    ROWS+=("qqslam|30 Hz|0|fail|fail|-")
+  fi
+fi
+
+# ---------------------------------------------------------------- table
+echo
+printf '%-8s | %-6s | %6s | %15s | %18s | %9s\n' method rate frames "ATE RMSE evo cm" "ATE (qqslam eval)" "frames/s"
+printf -- '---------+--------+--------+-----------------+--------------------+----------\n'
+for r in "${ROWS[@]}"; do
+  IFS='|' read -r m rt fr a q f <<< "$r"
+  printf '%-8s | %-6s | %6s | %15s | %18s | %9s\n' "$m" "$rt" "$fr" "$a" "$q" "$f"
+done
+echo "(frames/s: Open3D = tracking+integration+raycast on CPU, OMP_NUM_THREADS=$OMP_NUM_THREADS, image loading excluded; qqslam = wall time of 'qqslam run')"
