@@ -104,7 +104,7 @@ for stride in 1 3; do
   dir="$OUT/open3d-${rate}hz"
   say "Open3D dense SLAM at $rate Hz (stride $stride) -> $dir"
   "$PY" "$ROOT/bench/peer_open3d.py" "$DATASET" --out "$dir" --stride "$stride" \
-    --quiet "${PEER_EXTRA[@]}" 2> >(grep -v 'Open3D WARNING' >&2) | tee "$dir.log"
+    --quiet "${PEER_EXTRA[@]}" 2>&1 | tee "$dir.log" | grep -v 'Open3D WARNING'
   frames=$(wc -l < "$dir/est.txt")
   fps=$("$PY" -c 'import json,sys; print("%.2f" % json.load(open(sys.argv[1]))["fps_slam"])' "$dir/stats.json")
   fails=$("$PY" -c 'import json,sys; print(json.load(open(sys.argv[1]))["tracking_failures"])' "$dir/stats.json")

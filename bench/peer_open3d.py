@@ -224,6 +224,7 @@ def main():
     fitness = []
     t_io = 0.0
     t_slam = 0.0
+    t_frames = []  # per-frame SLAM seconds
     wall0 = time.perf_counter()
     for i, (num, dpath, cpath, _) in enumerate(frames):
         a = time.perf_counter()
@@ -259,6 +260,7 @@ def main():
         c = time.perf_counter()
         t_io += b - a
         t_slam += c - b
+        t_frames.append(c - b)
         if not args.quiet and (i % 20 == 0 or i == len(frames) - 1):
             err = np.linalg.norm(poses[-1][:3, 3] - gt_poses[i][:3, 3])
             print(f"{i + 1:4d}/{len(frames)} frame {num}: |t - t_gt| = "
@@ -277,6 +279,9 @@ def main():
         "frames": n,
         "fps_slam": n / t_slam if t_slam > 0 else None,
         "fps_wall": n / wall if wall > 0 else None,
+        # 1 / median per-frame time: less sensitive to other load on a
+        # shared machine than the mean
+        "fps_median": 1.0 / float(np.median(t_frames)),
         "seconds_slam": t_slam,
         "seconds_io": t_io,
         "tracking_failures": len(failures),
@@ -297,7 +302,8 @@ def main():
     }
     with open(os.path.join(args.out, "stats.json"), "w") as f:
         json.dump(stats, f, indent=2)
-    print(f"open3d: {n} frames, {stats['fps_slam']:.2f} frames/s (SLAM only), "
+    print(f"open3d: {n} frames, {stats['fps_slam']:.2f} frames/s (SLAM only; "
+          f"{stats['fps_median']:.2f} from the median frame), "
           f"{stats['fps_wall']:.2f} frames/s (with image loading), "
           f"{len(failures)} tracking failures -> {args.out}")
 
