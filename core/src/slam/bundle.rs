@@ -122,7 +122,8 @@ impl<'a> BundleAdjuster<'a> {
         &self.config
     }
 
-    /// Runs `iterations` (0: the configured number) of joint optimisation. When
+    /// Runs `iterations` (0: the configured number) of joint optimisation on `rays`
+    /// rays per iteration (0 or more than configured: the configured number). When
     /// `current` is given (a frame, its intrinsics, its keyframe slot in `store`),
     /// part of every batch comes from the whole current frame.
     #[allow(clippy::too_many_arguments)]
@@ -133,16 +134,20 @@ impl<'a> BundleAdjuster<'a> {
         store: &mut KeyframeStore<'_>,
         current: Option<(&FrameView<'_>, &Intrinsics, usize)>,
         iterations: usize,
+        rays: usize,
         optimize_poses: bool,
         rng: &mut SplitMix64,
         eval: &mut dyn RayEvaluator,
     ) -> Result<BundleReport, SceneError> {
-        let cfg = self.config;
+        let mut cfg = self.config;
         let iterations = if iterations == 0 {
             cfg.iterations
         } else {
             iterations
         };
+        if rays > 0 {
+            cfg.rays = rays.min(cfg.rays);
+        }
         let kfs = store.keyframes().min(self.max_keyframes);
         let mut report = BundleReport::default();
         self.adams[..kfs].fill(PoseAdam::new());
@@ -161,7 +166,11 @@ impl<'a> BundleAdjuster<'a> {
                     n = m;
                 }
             }
-            n += store.sample(rng, &mut self.rays[n..], &mut self.groups[n..]);
+            n += store.sample(
+                rng,
+                &mut self.rays[n..cfg.rays],
+                &mut self.groups[n..cfg.rays],
+            );
             if n == 0 {
                 break;
             }

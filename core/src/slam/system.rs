@@ -36,6 +36,10 @@ pub struct SlamConfig {
     pub keyframe_every: u32,
     /// Mapping iterations on the first frame (200).
     pub init_iterations: usize,
+    /// Rays per first-frame iteration (at most `bundle.rays`; 0: `bundle.rays`).
+    pub init_rays: usize,
+    /// Start tracking from the constant-velocity guess (else from the previous pose).
+    pub constant_velocity: bool,
     /// Fuse the TSDF prior.
     pub fuse_tsdf: bool,
     /// Optimise keyframe poses in bundle adjustment.
@@ -57,6 +61,8 @@ impl Default for SlamConfig {
             rates: MapLearningRates::default(),
             keyframe_every: 5,
             init_iterations: 200,
+            init_rays: 0,
+            constant_velocity: true,
             fuse_tsdf: true,
             optimize_keyframe_poses: true,
             divergence_ratio: 20.0,
@@ -190,18 +196,10 @@ impl<'a> SlamSystem<'a> {
         };
         let pose = if index == 0 {
             let pose = first_pose.filter(Pose::is_finite).unwrap_or(Pose::IDENTITY);
-            self.add_keyframe(
-                frame,
-                k,
-                pose,
-                index,
-                self.config.init_iterations,
-                false,
-                eval,
-                &mut report,
-            )?
+            let (it, rays) = (self.config.init_iterations, self.config.init_rays);
+            self.add_keyframe(frame, k, pose, index, it, rays, false, eval, &mut report)?
         } else {
-            let guess = if index >= 2 {
+            let guess = if index >= 2 && self.config.constant_velocity {
                 constant_velocity(&self.prev, &self.prev2)
             } else {
                 self.prev
@@ -224,7 +222,7 @@ impl<'a> SlamSystem<'a> {
             }
             if index % self.config.keyframe_every == 0 {
                 let opt = self.config.optimize_keyframe_poses;
-                self.add_keyframe(frame, k, pose, index, 0, opt, eval, &mut report)?
+                self.add_keyframe(frame, k, pose, index, 0, 0, opt, eval, &mut report)?
             } else {
                 pose
             }
@@ -242,6 +240,43 @@ impl<'a> SlamSystem<'a> {
         Ok(report)
     }
 
+    /// Reconstruction mode (known poses, no tracking): the first frame initialises
+    /// the map, every `keyframe_every`-th frame becomes a keyframe followed by
+    /// bundle adjustment with fixed poses; other frames are only recorded.
+    pub fn map_known_pose(
+        &mut self,
+        frame: &FrameView<'_>,
+        k: &Intrinsics,
+        pose: Pose,
+        eval: &mut dyn RayEvaluator,
+    ) -> Result<FrameReport, SceneError> {
+        if !pose.is_finite() {
+            return Err(SceneError::BadConfig);
+        }
+        let index = self.frames;
+        let mut report = FrameReport {
+            index,
+            pose,
+            tracking: None,
+            keyframe: None,
+            bundle: None,
+            fell_back: false,
+            reference_keyframe: self.last_keyframe,
+            relative: Pose::IDENTITY,
+        };
+        if index == 0 {
+            let (it, rays) = (self.config.init_iterations, self.config.init_rays);
+            self.add_keyframe(frame, k, pose, index, it, rays, false, eval, &mut report)?;
+        } else if index % self.config.keyframe_every == 0 {
+            self.add_keyframe(frame, k, pose, index, 0, 0, false, eval, &mut report)?;
+        }
+        report.pose = pose;
+        self.prev2 = self.prev;
+        self.prev = pose;
+        self.frames += 1;
+        Ok(report)
+    }
+
     /// Stores a keyframe, fuses it, runs bundle adjustment, re-fuses it at the
     /// refined pose; returns the refined pose.
     #[allow(clippy::too_many_arguments)]
@@ -252,6 +287,7 @@ impl<'a> SlamSystem<'a> {
         pose: Pose,
         index: u32,
         iterations: usize,
+        rays: usize,
         optimize_poses: bool,
         eval: &mut dyn RayEvaluator,
         report: &mut FrameReport,
@@ -266,6 +302,7 @@ impl<'a> SlamSystem<'a> {
             &mut self.store,
             Some((frame, k, slot)),
             iterations,
+            rays,
             optimize_poses,
             &mut self.rng,
             eval,
