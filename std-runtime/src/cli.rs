@@ -30,6 +30,44 @@ pub enum Command {
     Config(ConfigArgs),
     /// Show a dataset's layout, frame count, intrinsics and ground truth.
     Info(InfoArgs),
+    /// SLAM: track every frame and map; writes trajectory, mesh, previews, metrics.
+    Run(RunArgs),
+    /// Multi-view reconstruction with the dataset's ground-truth poses.
+    Reconstruct(RunArgs),
+}
+
+/// `qqslam run` and `qqslam reconstruct`.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Dataset folder (TUM, Replica, ScanNet, 7-Scenes or ICL-NUIM layout).
+    pub dataset: PathBuf,
+    /// Dataset layout (auto-detected if omitted).
+    #[arg(long, value_enum)]
+    pub format: Option<Format>,
+    /// Output folder (default: `out/<dataset name>`).
+    #[arg(long, short)]
+    pub out: Option<PathBuf>,
+    /// Worker threads.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Use every n-th frame (overrides `dataset.stride`).
+    #[arg(long)]
+    pub stride: Option<usize>,
+    /// Process at most n frames (overrides `dataset.max_frames`).
+    #[arg(long)]
+    pub max_frames: Option<usize>,
+    /// Do not extract a mesh.
+    #[arg(long)]
+    pub no_mesh: bool,
+    /// Start from the identity pose instead of the first ground-truth pose.
+    #[arg(long)]
+    pub identity_start: bool,
+    /// Overwrite existing outputs.
+    #[arg(long)]
+    pub force: bool,
+    /// Preset, file and overrides (the preset defaults to the dataset's layout).
+    #[command(flatten)]
+    pub source: ConfigSource,
 }
 
 /// `qqslam synth`.
@@ -192,5 +230,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval(a) => crate::commands::eval(&a, q),
         Command::Config(a) => crate::commands::config(&a),
         Command::Info(a) => crate::commands::info(&a),
+        Command::Run(a) => crate::commands::run(&a, q, crate::pipeline::Mode::Slam),
+        Command::Reconstruct(a) => crate::commands::run(&a, q, crate::pipeline::Mode::Reconstruct),
     }
 }

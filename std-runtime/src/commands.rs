@@ -297,3 +297,99 @@ pub fn info(a: &InfoArgs) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// The preset a dataset folder implies: `synthetic` for `qqslam synth` output
+/// (it writes `scene.json`), else its layout's.
+pub fn default_preset(
+    dataset: &std::path::Path,
+    format: Option<dataset::Format>,
+) -> crate::Result<&'static str> {
+    if dataset.join("scene.json").is_file() {
+        return Ok("synthetic");
+    }
+    let f = match format {
+        Some(f) => f,
+        None => dataset::Format::detect(dataset)?,
+    };
+    Ok(match f {
+        dataset::Format::Tum | dataset::Format::Icl => "tum",
+        dataset::Format::Replica => "replica",
+        dataset::Format::Scannet => "scannet",
+        dataset::Format::SevenScenes => "7scenes",
+    })
+}
+
+/// `qqslam run` / `qqslam reconstruct`.
+pub fn run(
+    a: &crate::cli::RunArgs,
+    quiet: bool,
+    mode: crate::pipeline::Mode,
+) -> anyhow::Result<()> {
+    let mut source = a.source.clone();
+    if source.preset.is_none() && source.config.is_none() {
+        source.preset = Some(default_preset(&a.dataset, a.format)?.to_string());
+    }
+    let mut cfg = source.resolve()?;
+    cfg.dataset.path = Some(a.dataset.clone());
+    if a.format.is_some() {
+        cfg.dataset.format = a.format;
+    }
+    if let Some(s) = a.stride {
+        cfg.dataset.stride = s;
+    }
+    if let Some(m) = a.max_frames {
+        cfg.dataset.max_frames = m;
+    }
+    cfg.validate(std::path::Path::new("<command line>"))?;
+    let name = a
+        .dataset
+        .file_name()
+        .map_or_else(|| "run".into(), |n| n.to_string_lossy().into_owned());
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| std::path::PathBuf::from("out").join(name));
+    let opts = crate::pipeline::RunOptions {
+        out: out.clone(),
+        threads: a.threads,
+        force: a.force,
+        quiet,
+        no_mesh: a.no_mesh,
+        identity_start: a.identity_start,
+    };
+    let s = crate::pipeline::run(&cfg, &a.dataset, mode, &opts)?;
+    println!(
+        "{} frames in {:.1} s: {:.2} frames/s on {} threads",
+        s.frames, s.loop_seconds, s.fps, s.threads
+    );
+    println!(
+        "  tracking {:.1} s over {} iterations ({:.1} ms each), mapping {:.1} s over {} iterations ({:.1} ms each)",
+        s.tracking_seconds,
+        s.tracking_evaluations,
+        1e3 * s.tracking_seconds / s.tracking_evaluations.max(1) as f64,
+        s.mapping_seconds,
+        s.mapping_evaluations,
+        1e3 * s.mapping_seconds / s.mapping_evaluations.max(1) as f64
+    );
+    if let Some(ate) = &s.ate {
+        println!(
+            "  ATE RMSE {:.2} cm over {} poses (rigid alignment)",
+            ate.rmse * 100.0,
+            ate.pairs
+        );
+    }
+    if let (Some(m), Some(c)) = (s.mean_convergence_iteration, s.converged_share) {
+        println!("  convergence (colour loss below threshold): {:.0}% of frames, at iteration {m:.2} on average", c * 100.0);
+    }
+    if let Some(d) = s.depth_l1 {
+        println!("  depth L1 at preview views {:.2} cm", d * 100.0);
+    }
+    if s.fallbacks > 0 {
+        println!(
+            "  {} frames fell back to the constant-velocity pose",
+            s.fallbacks
+        );
+    }
+    println!("  outputs in {}", out.display());
+    Ok(())
+}

@@ -105,6 +105,11 @@ pub struct BoundConfig {
     pub min: [f32; 3],
     /// Upper corner `[x, y, z]`.
     pub max: [f32; 3],
+    /// Ignore `min`/`max` and estimate the bound from the first frame: the box of
+    /// its back-projected depth and camera centre, grown by `margin` on every side.
+    pub auto: bool,
+    /// Margin of the estimated bound, metres.
+    pub margin: f32,
 }
 
 impl Default for BoundConfig {
@@ -113,6 +118,8 @@ impl Default for BoundConfig {
         Self {
             min: [-1.7, -1.6, -0.1],
             max: [1.7, 1.6, 2.6],
+            auto: false,
+            margin: 1.0,
         }
     }
 }
@@ -197,6 +204,9 @@ pub struct TsdfConfig {
     pub truncation_voxels: f32,
     /// Apply tanh to the interpolated TSDF before the network.
     pub tanh: bool,
+    /// Sample the prior at the continuous point instead of the quantized one
+    /// (the paper's ablation "w/o TSDF1").
+    pub continuous: bool,
     /// Re-fuse the TSDF with refined poses after bundle adjustment.
     pub refuse_with_refined_poses: bool,
 }
@@ -208,6 +218,7 @@ impl Default for TsdfConfig {
             resolution: 256,
             truncation_voxels: 10.0,
             tanh: true,
+            continuous: false,
             refuse_with_refined_poses: true,
         }
     }
@@ -444,6 +455,7 @@ impl Config {
                 c.bound = BoundConfig {
                     min: [-2.9, -3.2, -3.5],
                     max: [8.9, 5.5, 3.3],
+                    ..BoundConfig::default()
                 };
                 c.rendering.far = 5.0;
             }
@@ -454,6 +466,7 @@ impl Config {
                 c.bound = BoundConfig {
                     min: [-3.5, -3.0, -3.0],
                     max: [3.0, 3.0, 3.0],
+                    ..BoundConfig::default()
                 };
                 c.rendering.far = 5.0;
             }
@@ -465,15 +478,19 @@ impl Config {
                 c.bound = BoundConfig {
                     min: [-0.1, -0.1, -0.3],
                     max: [8.6, 8.9, 3.3],
+                    ..BoundConfig::default()
                 };
                 c.rendering.far = 8.0;
             }
             // 7-Scenes RedKitchen-like scenes.
             "7scenes" => {
                 c.dataset.format = Some(Format::SevenScenes);
+                // Scenes differ widely: estimate the bound from the first frame.
                 c.bound = BoundConfig {
                     min: [-3.0, -3.0, -3.0],
                     max: [3.0, 3.0, 3.0],
+                    auto: true,
+                    margin: 1.5,
                 };
                 c.rendering.far = 4.0;
             }
@@ -589,6 +606,9 @@ impl Config {
         }
         if self.dataset.stride == 0 {
             return bad("dataset.stride", "must be at least 1");
+        }
+        if !(self.bound.margin.is_finite() && self.bound.margin >= 0.0) {
+            return bad("bound.margin", "must be finite and >= 0");
         }
         if (0..3).any(|i| self.bound.min[i] >= self.bound.max[i]) {
             return bad("bound", "min must be below max on every axis");

@@ -17,6 +17,8 @@ pub mod image_io;
 pub mod io;
 pub mod mesh;
 pub mod parallel;
+pub mod pipeline;
+pub mod slam_config;
 pub mod synth;
 pub mod trajectory;
 

@@ -42,6 +42,8 @@ pub struct SlamConfig {
     pub constant_velocity: bool,
     /// Fuse the TSDF prior.
     pub fuse_tsdf: bool,
+    /// Re-fuse each keyframe at its bundle-adjusted pose.
+    pub refuse_tsdf: bool,
     /// Optimise keyframe poses in bundle adjustment.
     pub optimize_keyframe_poses: bool,
     /// A frame whose best tracking loss exceeds this multiple of the running
@@ -64,6 +66,7 @@ impl Default for SlamConfig {
             init_rays: 0,
             constant_velocity: true,
             fuse_tsdf: true,
+            refuse_tsdf: true,
             optimize_keyframe_poses: true,
             divergence_ratio: 20.0,
             seed: 1,
@@ -308,7 +311,7 @@ impl<'a> SlamSystem<'a> {
             eval,
         )?;
         let refined = self.store.pose(slot).unwrap_or(pose);
-        if self.config.fuse_tsdf && refined != pose {
+        if self.config.fuse_tsdf && self.config.refuse_tsdf && refined != pose {
             self.model
                 .tsdf_mut()
                 .refuse(&frame.depth, k, &pose, &refined)?;

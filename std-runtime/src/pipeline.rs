@@ -1,0 +1,776 @@
+//! `qqslam run` (SLAM) and `qqslam reconstruct` (known poses): load a dataset,
+//! drive the core's [`SlamSystem`] with a ray-parallel evaluator, and write the
+//! trajectory, mesh, previews and metrics.
+
+use crate::config::Config;
+use crate::dataset::{Dataset, Frame};
+use crate::eval::ate::{ate, AteResult};
+use crate::io::{write_bytes, Overwrite};
+use crate::mesh::marching_cubes::{marching_cubes_batched, McParams};
+use crate::mesh::ply::{write_ply, PlyFormat};
+use crate::mesh::Mesh;
+use crate::parallel::{ThreadedEvaluator, WorkerMemory};
+use crate::slam_config::slam_config;
+use crate::trajectory::{StampedPose, Trajectory};
+use anyhow::{bail, Context, Result};
+use glam::Vec3;
+use qqslam_core::camera::{Intrinsics, Pose};
+use qqslam_core::encoding::SceneBound;
+use qqslam_core::render::{LossNormalizers, LossTerms};
+use qqslam_core::scene::{ChunkScratch, Ray, SceneConfig, SceneError, SceneModel};
+use qqslam_core::slam::{FrameReport, GradientRequest, RayEvaluator, SlamConfig, SlamSystem};
+use qqslam_core::Arena;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+use std::time::Instant;
+
+/// Tracking (SLAM) or mapping with ground-truth poses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum Mode {
+    /// Track every frame and map (`qqslam run`).
+    Slam,
+    /// Ground-truth poses, mapping only (`qqslam reconstruct`).
+    Reconstruct,
+}
+
+/// What a run needs besides the configuration.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// Output folder.
+    pub out: PathBuf,
+    /// Worker threads.
+    pub threads: usize,
+    /// Overwrite existing outputs.
+    pub force: bool,
+    /// No progress bar.
+    pub quiet: bool,
+    /// Skip mesh extraction.
+    pub no_mesh: bool,
+    /// Start from the identity instead of the first ground-truth pose.
+    pub identity_start: bool,
+}
+
+/// One processed frame.
+#[derive(Clone, Debug, Serialize)]
+pub struct FrameRecord {
+    /// Position in the dataset.
+    pub dataset_index: usize,
+    /// Timestamp, seconds.
+    pub timestamp: f64,
+    /// Tracking iterations run (0 without tracking).
+    pub iterations: usize,
+    /// Iteration of the lowest loss.
+    pub best_iteration: usize,
+    /// First iteration with colour loss below the threshold.
+    pub converged_at: Option<usize>,
+    /// Tracking loss per iteration.
+    pub losses: Vec<f32>,
+    /// Colour loss per iteration.
+    pub rgb_losses: Vec<f32>,
+    /// Tracking diverged and the constant-velocity pose was used.
+    pub fell_back: bool,
+    /// This frame became a keyframe.
+    pub keyframe: bool,
+    /// Wall time of the frame, milliseconds.
+    pub ms: f64,
+    #[serde(skip)]
+    reference: usize,
+    #[serde(skip)]
+    relative: Pose,
+    #[serde(skip)]
+    pose_at_time: Pose,
+    #[serde(skip)]
+    gt: Option<Pose>,
+}
+
+/// Summary written to `metrics.json`.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunSummary {
+    /// SLAM or reconstruction.
+    pub mode: Mode,
+    /// Dataset folder.
+    pub dataset: PathBuf,
+    /// Frames processed.
+    pub frames: usize,
+    /// Threads used.
+    pub threads: usize,
+    /// Frames per second over the whole loop (loading overlapped).
+    pub fps: f64,
+    /// Seconds spent evaluating tracking batches.
+    pub tracking_seconds: f64,
+    /// Seconds spent evaluating mapping batches.
+    pub mapping_seconds: f64,
+    /// Seconds of the whole frame loop.
+    pub loop_seconds: f64,
+    /// Tracking evaluations (iterations) run.
+    pub tracking_evaluations: usize,
+    /// Mapping evaluations (iterations) run.
+    pub mapping_evaluations: usize,
+    /// ATE against the ground truth, if any.
+    pub ate: Option<AteResult>,
+    /// Mean iteration at which the colour loss first fell below the threshold,
+    /// over the frames that got there.
+    pub mean_convergence_iteration: Option<f64>,
+    /// Share of tracked frames that reached the threshold.
+    pub converged_share: Option<f64>,
+    /// Frames whose tracking diverged.
+    pub fallbacks: usize,
+    /// Scene bound used.
+    pub bound: [[f32; 3]; 2],
+    /// Mean depth L1 (m) of rendered views against their depth images.
+    pub depth_l1: Option<f64>,
+    /// Mesh vertices / faces.
+    pub mesh: Option<(usize, usize)>,
+}
+
+/// Wraps an evaluator and accumulates its wall time per kind of request.
+struct TimedEvaluator<'e, E: RayEvaluator> {
+    inner: &'e mut E,
+    tracking: f64,
+    mapping: f64,
+    tracking_calls: usize,
+    mapping_calls: usize,
+}
+
+impl<E: RayEvaluator> RayEvaluator for TimedEvaluator<'_, E> {
+    fn evaluate(
+        &mut self,
+        model: &SceneModel<'_>,
+        rays: &[Ray],
+        z: &[f32],
+        norm: &LossNormalizers,
+        request: GradientRequest<'_, '_>,
+    ) -> Result<LossTerms, SceneError> {
+        let map = matches!(request, GradientRequest::Map { .. });
+        let t = Instant::now();
+        let r = self.inner.evaluate(model, rays, z, norm, request);
+        let dt = t.elapsed().as_secs_f64();
+        if map {
+            self.mapping += dt;
+            self.mapping_calls += 1;
+        } else {
+            self.tracking += dt;
+            self.tracking_calls += 1;
+        }
+        r
+    }
+}
+
+/// The bound: from the configuration, or estimated from `first` seen from `pose`.
+pub fn scene_bound(cfg: &Config, first: &Frame, k: &Intrinsics, pose: &Pose) -> Result<SceneBound> {
+    if !cfg.bound.auto {
+        return Ok(SceneBound::new(cfg.bound.min, cfg.bound.max));
+    }
+    let mut lo = pose.translation;
+    let mut hi = pose.translation;
+    let mut any = false;
+    for v in (0..first.height).step_by(4) {
+        for u in (0..first.width).step_by(4) {
+            let d = first.depth[(v * first.width + u) as usize];
+            if d.is_finite() && d > 0.0 && d <= cfg.rendering.far {
+                let p = pose.transform_point(k.unproject(u as f32, v as f32, d));
+                lo = lo.min(p);
+                hi = hi.max(p);
+                any = true;
+            }
+        }
+    }
+    if !any {
+        bail!("cannot estimate the scene bound: the first frame has no valid depth (set bound.min/max)");
+    }
+    let m = Vec3::splat(cfg.bound.margin);
+    Ok(SceneBound::new((lo - m).into(), (hi + m).into()))
+}
+
+/// Frames of `dataset` to process, honouring `dataset.stride` and `dataset.max_frames`.
+pub fn frame_indices(cfg: &Config, dataset: &dyn Dataset) -> Vec<usize> {
+    let stride = cfg.dataset.stride.max(1);
+    let mut v: Vec<usize> = (0..dataset.len()).step_by(stride).collect();
+    if cfg.dataset.max_frames > 0 {
+        v.truncate(cfg.dataset.max_frames);
+    }
+    v
+}
+
+/// Runs the whole job and writes every output into `opts.out`.
+pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> Result<RunSummary> {
+    let dataset = crate::dataset::open(dataset_path, cfg.load_options())?;
+    let indices = frame_indices(cfg, dataset.as_ref());
+    if indices.is_empty() {
+        bail!("{}: the dataset has no frames", dataset_path.display());
+    }
+    let overwrite = Overwrite(opts.force);
+    let outputs = ["trajectory.txt", "metrics.json", "frames.json", "mesh.ply"];
+    for name in outputs {
+        crate::io::check_writable(&opts.out.join(name), overwrite)?;
+    }
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("creating {}", opts.out.display()))?;
+    let k = dataset.intrinsics();
+    let first = dataset.frame(indices[0])?;
+    if mode == Mode::Reconstruct && indices.iter().any(|&i| dataset.gt_pose(i).is_none()) {
+        bail!(
+            "{}: reconstruction needs a ground-truth pose for every frame",
+            dataset_path.display()
+        );
+    }
+    let first_pose = if opts.identity_start {
+        Pose::IDENTITY
+    } else {
+        first.gt_pose.unwrap_or(Pose::IDENTITY)
+    };
+    let bound = scene_bound(cfg, &first, &k, &first_pose)?;
+    let slam_cfg = slam_config(cfg, bound)?;
+    run_frames(
+        &slam_cfg,
+        dataset,
+        &indices,
+        first_pose,
+        mode,
+        opts,
+        bound,
+        cfg,
+        dataset_path,
+    )
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_frames(
+    slam_cfg: &SlamConfig,
+    dataset: Box<dyn Dataset>,
+    indices: &[usize],
+    first_pose: Pose,
+    mode: Mode,
+    opts: &RunOptions,
+    bound: SceneBound,
+    cfg: &Config,
+    dataset_path: &Path,
+) -> Result<RunSummary> {
+    let k = dataset.intrinsics();
+    let plan = SlamSystem::plan(slam_cfg)?;
+    let mut memory = vec![0u8; plan.bytes()];
+    let mut arena = Arena::new(&mut memory);
+    let mut system = SlamSystem::new(*slam_cfg, &mut arena)?;
+    let threads = opts.threads.max(1);
+    let mut worker_memory: Vec<WorkerMemory> = (0..threads)
+        .map(|_| WorkerMemory::new(&slam_cfg.scene))
+        .collect::<Result<_, _>>()?;
+    let mut threaded = ThreadedEvaluator::new(&slam_cfg.scene, &mut worker_memory)?;
+    let mut eval = TimedEvaluator {
+        inner: &mut threaded,
+        tracking: 0.0,
+        mapping: 0.0,
+        tracking_calls: 0,
+        mapping_calls: 0,
+    };
+
+    let pb = crate::commands::progress_bar(
+        indices.len() as u64,
+        if mode == Mode::Slam {
+            "run"
+        } else {
+            "reconstruct"
+        },
+        opts.quiet,
+    );
+    let mut records: Vec<FrameRecord> = Vec::with_capacity(indices.len());
+    let loop_start = Instant::now();
+    // Decode frames on a second thread while the first one computes.
+    let (tx, rx) = mpsc::sync_channel::<(usize, crate::Result<Frame>)>(3);
+    let wanted = indices.to_vec();
+    std::thread::scope(|s| -> Result<()> {
+        let ds = &dataset;
+        s.spawn(move || {
+            for i in wanted {
+                if tx.send((i, ds.frame(i))).is_err() {
+                    break;
+                }
+            }
+        });
+        for (n, (i, frame)) in rx.iter().enumerate() {
+            let frame = frame?;
+            let view = frame
+                .view()
+                .with_context(|| format!("frame {i} of {}", dataset_path.display()))?;
+            let t = Instant::now();
+            let report: FrameReport = match mode {
+                Mode::Slam => {
+                    system.process_frame(&view, &k, (n == 0).then_some(first_pose), &mut eval)?
+                }
+                Mode::Reconstruct => {
+                    let pose = frame.gt_pose.context("missing ground-truth pose")?;
+                    system.map_known_pose(&view, &k, pose, &mut eval)?
+                }
+            };
+            let ms = t.elapsed().as_secs_f64() * 1e3;
+            let (iterations, best_iteration, converged_at, losses, rgb_losses) =
+                match report.tracking {
+                    Some(t) => (
+                        t.iterations,
+                        t.best_iteration,
+                        t.converged_at,
+                        t.losses[..t.iterations].to_vec(),
+                        t.rgb_losses[..t.iterations].to_vec(),
+                    ),
+                    None => (0, 0, None, Vec::new(), Vec::new()),
+                };
+            records.push(FrameRecord {
+                dataset_index: i,
+                timestamp: frame.timestamp,
+                iterations,
+                best_iteration,
+                converged_at,
+                losses,
+                rgb_losses,
+                fell_back: report.fell_back,
+                keyframe: report.keyframe.is_some(),
+                ms,
+                reference: report.reference_keyframe,
+                relative: report.relative,
+                pose_at_time: report.pose,
+                gt: frame.gt_pose,
+            });
+            if report.fell_back && !opts.quiet {
+                pb.println(format!(
+                    "frame {i}: tracking diverged, using the constant-velocity pose"
+                ));
+            }
+            pb.inc(1);
+            if n % 10 == 9 || n + 1 == indices.len() {
+                let fps = (n + 1) as f64 / loop_start.elapsed().as_secs_f64();
+                let live = live_ate(&records, &system)
+                    .map(|a| format!(", ATE {:.2} cm", a * 100.0))
+                    .unwrap_or_default();
+                pb.set_message(format!("{fps:.2} fps{live}"));
+            }
+        }
+        Ok(())
+    })?;
+    pb.finish_and_clear();
+    let loop_seconds = loop_start.elapsed().as_secs_f64();
+
+    // Final trajectory: every frame through its keyframe's final pose.
+    let est = final_trajectory(&records, &system, mode);
+    let overwrite = Overwrite(opts.force);
+    est.write_tum(&opts.out.join("trajectory.txt"), overwrite)?;
+    let gt = Trajectory {
+        poses: records
+            .iter()
+            .filter_map(|r| r.gt.map(|p| StampedPose::from_pose(r.timestamp, &p)))
+            .collect(),
+    };
+    let ate = (gt.len() >= 3)
+        .then(|| ate(&gt, &est, crate::eval::ate::EVO_MAX_DT, true))
+        .transpose()?;
+
+    let tracked: Vec<&FrameRecord> = records.iter().filter(|r| r.iterations > 0).collect();
+    let converged: Vec<usize> = tracked.iter().filter_map(|r| r.converged_at).collect();
+    let mean_convergence_iteration = (!converged.is_empty())
+        .then(|| converged.iter().sum::<usize>() as f64 / converged.len() as f64);
+    let converged_share =
+        (!tracked.is_empty()).then(|| converged.len() as f64 / tracked.len() as f64);
+
+    // Previews and depth L1 at a few processed views.
+    let depth_l1 = previews(
+        system.model(),
+        dataset.as_ref(),
+        &records,
+        &est,
+        &k,
+        threads,
+        &opts.out,
+        overwrite,
+    )?;
+
+    let mesh = if opts.no_mesh {
+        None
+    } else {
+        let mesh = extract_mesh(
+            system.model(),
+            bound,
+            cfg.mesh.voxel,
+            threads,
+            cfg.mesh.color_by_code,
+            opts.quiet,
+        )?;
+        write_ply(
+            &opts.out.join("mesh.ply"),
+            &mesh,
+            PlyFormat::BinaryLittleEndian,
+            overwrite,
+        )?;
+        Some((mesh.vertices.len(), mesh.faces.len()))
+    };
+
+    let summary = RunSummary {
+        mode,
+        dataset: dataset_path.to_path_buf(),
+        frames: records.len(),
+        threads,
+        fps: records.len() as f64 / loop_seconds,
+        tracking_seconds: eval.tracking,
+        mapping_seconds: eval.mapping,
+        loop_seconds,
+        tracking_evaluations: eval.tracking_calls,
+        mapping_evaluations: eval.mapping_calls,
+        ate,
+        mean_convergence_iteration,
+        converged_share,
+        fallbacks: records.iter().filter(|r| r.fell_back).count(),
+        bound: [bound.min, bound.max],
+        depth_l1,
+        mesh,
+    };
+    write_bytes(
+        &opts.out.join("metrics.json"),
+        overwrite,
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
+    write_bytes(
+        &opts.out.join("frames.json"),
+        overwrite,
+        serde_json::to_string(&records)?.as_bytes(),
+    )?;
+    Ok(summary)
+}
+
+fn final_pose(r: &FrameRecord, system: &SlamSystem<'_>, mode: Mode) -> Pose {
+    if mode == Mode::Reconstruct {
+        return r.pose_at_time;
+    }
+    match system.keyframes().pose(r.reference) {
+        Some(kf) => {
+            let p = kf.compose(&r.relative);
+            if p.is_finite() {
+                p
+            } else {
+                r.pose_at_time
+            }
+        }
+        None => r.pose_at_time,
+    }
+}
+
+fn final_trajectory(records: &[FrameRecord], system: &SlamSystem<'_>, mode: Mode) -> Trajectory {
+    Trajectory {
+        poses: records
+            .iter()
+            .map(|r| StampedPose::from_pose(r.timestamp, &final_pose(r, system, mode)))
+            .collect(),
+    }
+}
+
+fn live_ate(records: &[FrameRecord], system: &SlamSystem<'_>) -> Option<f64> {
+    let est = final_trajectory(records, system, Mode::Slam);
+    let gt = Trajectory {
+        poses: records
+            .iter()
+            .filter_map(|r| r.gt.map(|p| StampedPose::from_pose(r.timestamp, &p)))
+            .collect(),
+    };
+    if gt.len() < 3 {
+        return None;
+    }
+    ate(&gt, &est, crate::eval::ate::EVO_MAX_DT, true)
+        .ok()
+        .map(|a| a.rmse)
+}
+
+/// Per-thread memory for model queries.
+struct QueryWorkers {
+    memory: Vec<Vec<u8>>,
+}
+
+impl QueryWorkers {
+    fn new(config: &SceneConfig, threads: usize) -> Result<Self> {
+        let bytes = ChunkScratch::plan(config)?.bytes();
+        Ok(Self {
+            memory: (0..threads.max(1)).map(|_| vec![0u8; bytes]).collect(),
+        })
+    }
+
+    /// SDF (and colour when `rgb`) at `points`, split over the threads.
+    fn query(
+        &mut self,
+        model: &SceneModel<'_>,
+        points: &[Vec3],
+        sdf: &mut [f32],
+        rgb: Option<&mut [[f32; 3]]>,
+    ) -> Result<()> {
+        let threads = self.memory.len();
+        let per = points.len().div_ceil(threads).max(1);
+        let cfg = *model.config();
+        let rgb_parts: Vec<Option<&mut [[f32; 3]]>> = match rgb {
+            Some(r) => r.chunks_mut(per).map(Some).collect(),
+            None => (0..threads).map(|_| None).collect(),
+        };
+        std::thread::scope(|s| -> Result<()> {
+            let mut handles = Vec::new();
+            for (((mem, pts), out), col) in self
+                .memory
+                .iter_mut()
+                .zip(points.chunks(per))
+                .zip(sdf.chunks_mut(per))
+                .zip(rgb_parts)
+            {
+                handles.push(s.spawn(move || -> Result<()> {
+                    let mut arena = Arena::new(mem);
+                    let mut scratch = ChunkScratch::new(&cfg, &mut arena)?;
+                    let cap = cfg.chunk_points();
+                    let mut soa = vec![0.0f32; 3 * cap];
+                    let mut c = vec![0.0f32; 3 * cap];
+                    let mut col = col;
+                    for (b, batch) in pts.chunks(cap).enumerate() {
+                        let n = batch.len();
+                        for (i, p) in batch.iter().enumerate() {
+                            soa[i] = p.x;
+                            soa[n + i] = p.y;
+                            soa[2 * n + i] = p.z;
+                        }
+                        let o = &mut out[b * cap..b * cap + n];
+                        match col.as_deref_mut() {
+                            Some(cc) => {
+                                model.query(
+                                    &soa[..3 * n],
+                                    n,
+                                    &mut scratch,
+                                    o,
+                                    Some(&mut c[..3 * n]),
+                                )?;
+                                for i in 0..n {
+                                    cc[b * cap + i] = [c[i], c[n + i], c[2 * n + i]];
+                                }
+                            }
+                            None => model.query(&soa[..3 * n], n, &mut scratch, o, None)?,
+                        }
+                    }
+                    Ok(())
+                }));
+            }
+            for h in handles {
+                h.join()
+                    .map_err(|_| anyhow::anyhow!("query thread panicked"))??;
+            }
+            Ok(())
+        })
+    }
+}
+
+/// Marching cubes of the model's SDF over `bound`, coloured by the colour network
+/// (or by code id).
+pub fn extract_mesh(
+    model: &SceneModel<'_>,
+    bound: SceneBound,
+    voxel: f32,
+    threads: usize,
+    by_code: bool,
+    quiet: bool,
+) -> Result<Mesh> {
+    let mut workers = QueryWorkers::new(model.config(), threads)?;
+    let params = McParams {
+        min: Vec3::from(bound.min),
+        max: Vec3::from(bound.max),
+        voxel,
+        chunk: 64,
+    };
+    let pb = crate::commands::progress_bar(1, "mesh", quiet);
+    let mut failure = None;
+    let mut mesh = marching_cubes_batched(
+        |pts, vals| {
+            if let Err(e) = workers.query(model, pts, vals, None) {
+                vals.fill(f32::NAN);
+                failure.get_or_insert(e);
+            }
+        },
+        &params,
+        |done, total| {
+            pb.set_length(total);
+            pb.set_position(done);
+        },
+    );
+    pb.finish_and_clear();
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    let mut sdf = vec![0.0f32; mesh.vertices.len()];
+    let mut rgb = vec![[0.0f32; 3]; mesh.vertices.len()];
+    workers.query(model, &mesh.vertices, &mut sdf, Some(&mut rgb))?;
+    if by_code {
+        // Code ids need the chunk scratch; colour by a hash of the feature instead is
+        // not equivalent, so keep network colours when codes are off.
+        if model.config().query.use_codebook {
+            rgb = code_colors(model, &mesh.vertices, threads)?;
+        }
+    }
+    let colors = rgb
+        .iter()
+        .map(|c| c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
+        .collect();
+    mesh.colors = Some(colors);
+    Ok(mesh)
+}
+
+fn code_colors(model: &SceneModel<'_>, points: &[Vec3], _threads: usize) -> Result<Vec<[f32; 3]>> {
+    let cfg = *model.config();
+    let mut mem = vec![0u8; ChunkScratch::plan(&cfg)?.bytes()];
+    let mut arena = Arena::new(&mut mem);
+    let mut scratch = ChunkScratch::new(&cfg, &mut arena)?;
+    let cap = cfg.chunk_points();
+    let mut soa = vec![0.0f32; 3 * cap];
+    let mut sdf = vec![0.0f32; cap];
+    let mut out = Vec::with_capacity(points.len());
+    for batch in points.chunks(cap) {
+        let n = batch.len();
+        for (i, p) in batch.iter().enumerate() {
+            soa[i] = p.x;
+            soa[n + i] = p.y;
+            soa[2 * n + i] = p.z;
+        }
+        model.query(&soa[..3 * n], n, &mut scratch, &mut sdf[..n], None)?;
+        for &id in scratch.code_ids().iter().take(n) {
+            let h = (id as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            out.push([
+                ((h >> 8) & 255) as f32 / 255.0,
+                ((h >> 24) & 255) as f32 / 255.0,
+                ((h >> 40) & 255) as f32 / 255.0,
+            ]);
+        }
+    }
+    Ok(out)
+}
+
+/// Renders colour and depth at a few processed frames (first, middle, last)
+/// using the frame's depth to place the near-surface samples (as Co-SLAM's
+/// evaluation does), writes side-by-side PNGs (observed | rendered), and returns
+/// the mean depth L1 over valid pixels.
+#[allow(clippy::too_many_arguments)]
+fn previews(
+    model: &SceneModel<'_>,
+    dataset: &dyn Dataset,
+    records: &[FrameRecord],
+    est: &Trajectory,
+    k: &Intrinsics,
+    threads: usize,
+    out: &Path,
+    overwrite: Overwrite,
+) -> Result<Option<f64>> {
+    let picks: Vec<usize> = {
+        let mut v = vec![0, records.len() / 2, records.len().saturating_sub(1)];
+        v.dedup();
+        v
+    };
+    let step = (k.width / 160).max(1);
+    let mut l1_sum = 0.0;
+    let mut l1_n = 0usize;
+    let cfg = *model.config();
+    let mut mem: Vec<Vec<u8>> = (0..threads.max(1))
+        .map(|_| vec![0u8; ChunkScratch::plan(&cfg).map(|p| p.bytes()).unwrap_or(0)])
+        .collect();
+    for &r in &picks {
+        let rec = &records[r];
+        let frame = dataset.frame(rec.dataset_index)?;
+        let pose = est.poses[r].to_pose();
+        let (w, h) = (k.width / step, k.height / step);
+        let mut rays = Vec::with_capacity((w * h) as usize);
+        for v in 0..h {
+            for u in 0..w {
+                let (pu, pv) = (u * step, v * step);
+                let d = frame.depth[(pv * frame.width + pu) as usize];
+                let dir = pose.transform_vector(k.ray_direction(pu as f32, pv as f32));
+                rays.push(Ray {
+                    origin: pose.translation.into(),
+                    dir: dir.into(),
+                    rgb: [0.0; 3],
+                    depth: if d > 0.0 { d } else { 0.0 },
+                });
+            }
+        }
+        let rendered = render_rays(model, &rays, &mut mem)?;
+        let mut img = image::RgbImage::new(2 * w, 2 * h);
+        let dmax = cfg.sampling.far;
+        for v in 0..h {
+            for u in 0..w {
+                let i = (v * w + u) as usize;
+                let (pu, pv) = (u * step, v * step);
+                let src = 3 * (pv * frame.width + pu) as usize;
+                img.put_pixel(
+                    u,
+                    v,
+                    image::Rgb([frame.rgb[src], frame.rgb[src + 1], frame.rgb[src + 2]]),
+                );
+                let c = rendered[i];
+                img.put_pixel(
+                    w + u,
+                    v,
+                    image::Rgb([c[0], c[1], c[2]].map(|x| (x.clamp(0.0, 1.0) * 255.0) as u8)),
+                );
+                let d_obs = rays[i].depth;
+                let shade = |d: f32| (255.0 * (1.0 - (d / dmax).clamp(0.0, 1.0))) as u8;
+                img.put_pixel(u, h + v, image::Rgb([shade(d_obs); 3]));
+                img.put_pixel(w + u, h + v, image::Rgb([shade(c[3]); 3]));
+                if d_obs > 0.0 {
+                    l1_sum += f64::from((c[3] - d_obs).abs());
+                    l1_n += 1;
+                }
+            }
+        }
+        let mut png = Vec::new();
+        image::DynamicImage::ImageRgb8(img)
+            .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+            .context("encoding a preview")?;
+        write_bytes(
+            &out.join(format!("preview_{:06}.png", rec.dataset_index)),
+            overwrite,
+            &png,
+        )?;
+    }
+    Ok((l1_n > 0).then(|| l1_sum / l1_n as f64))
+}
+
+/// Rendered `[r, g, b, depth]` per ray, over threads.
+fn render_rays(
+    model: &SceneModel<'_>,
+    rays: &[Ray],
+    memory: &mut [Vec<u8>],
+) -> Result<Vec<[f32; 4]>> {
+    let cfg = *model.config();
+    let per_ray = cfg.sampling.per_ray();
+    let mut out = vec![[0.0f32; 4]; rays.len()];
+    let per = rays.len().div_ceil(memory.len()).max(1);
+    std::thread::scope(|s| -> Result<()> {
+        let mut handles = Vec::new();
+        for (t, (mem, (part, dst))) in memory
+            .iter_mut()
+            .zip(rays.chunks(per).zip(out.chunks_mut(per)))
+            .enumerate()
+        {
+            handles.push(s.spawn(move || -> Result<()> {
+                let mut arena = Arena::new(mem);
+                let mut scratch = ChunkScratch::new(&cfg, &mut arena)?;
+                let mut rng = qqslam_core::rng::SplitMix64::new(0xBEEF ^ t as u64);
+                let mut z = vec![0.0f32; cfg.chunk_rays * per_ray];
+                for (c, d) in part
+                    .chunks(cfg.chunk_rays)
+                    .zip(dst.chunks_mut(cfg.chunk_rays))
+                {
+                    let zc = &mut z[..c.len() * per_ray];
+                    let norm = qqslam_core::scene::sample_batch(&cfg, c, zc, &mut rng)?;
+                    model.chunk_loss(c, zc, &norm, zc.len(), &mut scratch, None, false)?;
+                    let r = scratch.rendered();
+                    let n = c.len();
+                    for i in 0..n {
+                        d[i] = [r[i], r[n + i], r[2 * n + i], r[3 * n + i]];
+                    }
+                }
+                Ok(())
+            }));
+        }
+        for h in handles {
+            h.join()
+                .map_err(|_| anyhow::anyhow!("render thread panicked"))??;
+        }
+        Ok(())
+    })?;
+    Ok(out)
+}
