@@ -34,6 +34,28 @@ pub enum Command {
     Run(RunArgs),
     /// Multi-view reconstruction with the dataset's ground-truth poses.
     Reconstruct(RunArgs),
+    /// Time tracking and mapping iterations (the setting of torch_step_bench.py).
+    Bench(BenchArgs),
+}
+
+/// `qqslam bench`.
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Thread counts to measure.
+    #[arg(long, num_args = 1.., default_values_t = [1usize, 2])]
+    pub threads: Vec<usize>,
+    /// Timed iterations per measurement (median reported).
+    #[arg(long, default_value_t = 10)]
+    pub iters: usize,
+    /// PyTorch tracking iteration, ms (from torch_step_bench.py), to print ratios.
+    #[arg(long)]
+    pub torch_tracking_ms: Option<f64>,
+    /// PyTorch mapping iteration, ms.
+    #[arg(long)]
+    pub torch_mapping_ms: Option<f64>,
+    /// Also write the figures as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
 }
 
 /// `qqslam run` and `qqslam reconstruct`.
@@ -232,5 +254,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Info(a) => crate::commands::info(&a),
         Command::Run(a) => crate::commands::run(&a, q, crate::pipeline::Mode::Slam),
         Command::Reconstruct(a) => crate::commands::run(&a, q, crate::pipeline::Mode::Reconstruct),
+        Command::Bench(a) => {
+            let r = crate::bench::run(&a.threads, a.iters.max(1), a.torch_tracking_ms, a.torch_mapping_ms)?;
+            if let Some(p) = &a.json {
+                crate::io::write_bytes(p, crate::io::Overwrite(true), serde_json::to_string_pretty(&r)?.as_bytes())?;
+            }
+            Ok(())
+        }
     }
 }

@@ -2,9 +2,17 @@
 //! `L = L_I + 0.02 L_D + 0.06 L_g - 1e-4 L_e + 200 L_s + 2 L_s'`.
 //!
 //! `L_I` is the colour MSE over all rays and channels, `L_D` the depth MSE over
-//! rays with valid depth, `L_s` the SDF error inside the band `|d - z| < t`
-//! (`d - t <= z <= d + t`, target `(d - z) / t`, in truncation units) and `L_s'` the free-space error for
-//! `z < d - t` (target 1), each averaged over its own sample count. The codebook
+//! rays with valid depth, `L_s` the SDF error inside the band
+//! `d - t <= z <= d + t` (the network's `s` is in truncation units, its target
+//! `(d - z) / t`) and `L_s'` the free-space error for `z < d - t` (target 1), each
+//! averaged over its own sample count.
+//!
+//! **Units.** `L_s` is measured in metres, `(s t - (d - z))^2`, and `L_s'` in
+//! truncation units, `(s - 1)^2`, exactly as Co-SLAM's `get_sdf_loss`: the paper's
+//! weights are Co-SLAM's (rgb 5, depth 0.1, sdf 1000, free space 10) divided by its
+//! colour weight 5, which only balances if `L_s` is in metres. (Measuring `L_s` in
+//! truncation units instead makes it 1/t^2 = 100 times stronger, which starves the
+//! free-space term and leaves floaters in front of surfaces.) The codebook
 //! terms `L_g`, `L_e` are computed by the encoder; their weights live here so one
 //! struct holds them all.
 //!
@@ -108,7 +116,8 @@ pub struct LossNormalizers {
 pub enum SampleZone {
     /// `z < d - t`: free space, SDF target 1.
     Free,
-    /// `d - t <= z <= d + t` (inclusive, as Co-SLAM): SDF target `(d - z) / t`.
+    /// `d - t <= z <= d + t` (inclusive, as Co-SLAM): SDF target `(d - z) / t`
+    /// (error measured in metres).
     Band,
     /// `z > d + t`: behind the surface, unsupervised.
     Behind,
@@ -266,9 +275,10 @@ pub fn render_loss_chunk(
                         ds[k] += w.free_space * 2.0 * e * free_scale;
                     }
                     SampleZone::Band => {
-                        let e = s[k] - (d - zk) / truncation;
+                        // Metres: (s t - (d - z)), d/ds = t.
+                        let e = s[k] * truncation - (d - zk);
                         terms.sdf += f64::from(e * e) * f64::from(band_scale);
-                        ds[k] += w.sdf * 2.0 * e * band_scale;
+                        ds[k] += w.sdf * 2.0 * e * truncation * band_scale;
                     }
                     SampleZone::Behind => {}
                 }
