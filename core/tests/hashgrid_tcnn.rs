@@ -67,7 +67,7 @@ fn ref_corners(lv: &RefLevel, x: [f32; 3]) -> ([u32; 8], [f32; 8]) {
                 local[d] = grid[d];
             } else {
                 weight *= frac[d];
-                local[d] = grid[d] + 1;
+                local[d] = grid[d].wrapping_add(1);
             }
         }
         let index = if lv.hashed {
@@ -76,7 +76,10 @@ fn ref_corners(lv: &RefLevel, x: [f32; 3]) -> ([u32; 8], [f32; 8]) {
                 ^ (local[1].wrapping_mul(p[1]))
                 ^ (local[2].wrapping_mul(p[2]))
         } else {
-            local[0] + local[1] * lv.res + local[2] * lv.res * lv.res
+            // uint32 arithmetic, wrapping like CUDA's.
+            local[0]
+                .wrapping_add(local[1].wrapping_mul(lv.res))
+                .wrapping_add(local[2].wrapping_mul(lv.res * lv.res))
         };
         idx[c] = index % lv.size;
         w[c] = weight;
@@ -127,6 +130,9 @@ fn check_config(cfg: HashGridConfig, expect_switch: bool) {
         [0.5, 0.25, 0.999],
         [0.123_456, 0.654_321, 0.999_9],
         [1e-7, 0.999_999, 0.333_333],
+        // Outside the unit cube: negative cells wrap through (uint32_t)(int) as in tcnn.
+        [-0.05, 1.1, 0.5],
+        [-1.0, -0.3, 2.0],
     ];
     for _ in 0..61 {
         pts.push([rng.next_f32(), rng.next_f32(), rng.next_f32()]);

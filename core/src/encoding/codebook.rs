@@ -207,27 +207,36 @@ impl<'a> Codebook<'a> {
             }
             let mut best = f32x8::splat(f32::INFINITY);
             let mut best_id = f32x8::ZERO;
-            // Four codes at a time: 4 independent FMA chains over the features.
+            // Eight codes at a time: 8 independent FMA chains over the features,
+            // 8 points per lane group; the remainder one code at a time.
             let mut b = 0;
-            while b < nc {
-                let m = (nc - b).min(4);
-                let mut acc = [f32x8::ZERO; 4];
-                for (k, a) in acc.iter_mut().enumerate().take(m) {
-                    *a = f32x8::splat(sq[b + k]);
-                }
-                let base = b * dim;
+            while b + 8 <= nc {
+                let blk = &self.codes[b * dim..(b + 8) * dim];
+                let c: [&[f32]; 8] = core::array::from_fn(|k| &blk[k * dim..(k + 1) * dim]);
+                let mut acc: [f32x8; 8] = core::array::from_fn(|k| f32x8::splat(sq[b + k]));
                 for f in 0..dim {
                     let gf = gv[f];
-                    for (k, a) in acc.iter_mut().enumerate().take(m) {
-                        *a = gf.mul_add(f32x8::splat(self.codes[base + k * dim + f]), *a);
+                    for k in 0..8 {
+                        acc[k] = gf.mul_add(f32x8::splat(c[k][f]), acc[k]);
                     }
                 }
-                for (k, a) in acc.iter().enumerate().take(m) {
+                for (k, a) in acc.iter().enumerate() {
                     let better = a.simd_lt(best);
                     best = better.select(*a, best);
                     best_id = better.select(f32x8::splat((b + k) as f32), best_id);
                 }
-                b += m;
+                b += 8;
+            }
+            while b < nc {
+                let c = &self.codes[b * dim..(b + 1) * dim];
+                let mut a = f32x8::splat(sq[b]);
+                for f in 0..dim {
+                    a = gv[f].mul_add(f32x8::splat(c[f]), a);
+                }
+                let better = a.simd_lt(best);
+                best = better.select(a, best);
+                best_id = better.select(f32x8::splat(b as f32), best_id);
+                b += 1;
             }
             let idv = best_id.to_array();
             for j in 0..lanes {

@@ -25,7 +25,7 @@ use super::EncodingError;
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::check_len;
 use crate::rng::SplitMix64;
-use wide::{f32x8, i32x8};
+use wide::{f32x8, i32x8, u32x8};
 
 /// Most levels a grid may have.
 pub const MAX_LEVELS: usize = 24;
@@ -240,26 +240,50 @@ fn corners(level: &Level, u: [f32x8; 3]) -> Corners {
     let s = f32x8::splat(level.scale);
     let half = f32x8::splat(0.5);
     let mut frac = [f32x8::ZERO; 3];
-    let mut base = [[0u32; 8]; 3];
+    let mut base = [u32x8::ZERO; 3];
     for d in 0..3 {
         let p = u[d].mul_add(s, half);
         let f = p.floor();
         frac[d] = p - f;
+        // tiny-cuda-nn: (uint32_t)(int)floorf(pos).
         let gi: i32x8 = f.trunc_int();
-        let a = gi.to_array();
-        for j in 0..8 {
-            base[d][j] = a[j] as u32;
-        }
+        base[d] = bytemuck::cast(gi);
     }
+    let one = u32x8::splat(1);
+    let xs = [base[0], base[0] + one];
+    let (ys, zs) = if level.dense {
+        let r = u32x8::splat(level.resolution);
+        let r2 = u32x8::splat(level.resolution.wrapping_mul(level.resolution));
+        (
+            [base[1] * r, (base[1] + one) * r],
+            [base[2] * r2, (base[2] + one) * r2],
+        )
+    } else {
+        let p1 = u32x8::splat(PRIMES[1]);
+        let p2 = u32x8::splat(PRIMES[2]);
+        (
+            [base[1] * p1, (base[1] + one) * p1],
+            [base[2] * p2, (base[2] + one) * p2],
+        )
+    };
+    let size = level.size.max(1);
+    let pow2 = size.is_power_of_two();
+    let mask = u32x8::splat(size - 1);
     let mut idx = [[0u32; 8]; 8];
     for (c, row) in idx.iter_mut().enumerate() {
-        let (bx, by, bz) = ((c & 1) as u32, ((c >> 1) & 1) as u32, ((c >> 2) & 1) as u32);
-        for j in 0..8 {
-            row[j] = level.index(
-                base[0][j].wrapping_add(bx),
-                base[1][j].wrapping_add(by),
-                base[2][j].wrapping_add(bz),
-            );
+        let (x, y, z) = (xs[c & 1], ys[(c >> 1) & 1], zs[(c >> 2) & 1]);
+        let v = if level.dense { x + y + z } else { x ^ y ^ z };
+        if pow2 {
+            *row = (v & mask).to_array();
+        } else {
+            *row = v.to_array();
+            // Dense levels of non-power-of-two size: only corners past the far
+            // face (u = 1) exceed the level; wrap them as tiny-cuda-nn does.
+            for i in row.iter_mut() {
+                if *i >= size {
+                    *i %= size;
+                }
+            }
         }
     }
     Corners { idx, frac }
@@ -366,6 +390,7 @@ impl<'a> HashGrid<'a> {
         for (l, level) in self.levels().iter().enumerate() {
             let lt =
                 &self.table[2 * level.offset as usize..2 * (level.offset + level.size) as usize];
+            let lt: &[[f32; 2]] = bytemuck::cast_slice(lt);
             let (r0, r1) = out.split_at_mut((2 * l + 1) * n);
             let o0 = &mut r0[2 * l * n..];
             let o1 = &mut r1[..n];
@@ -383,9 +408,9 @@ impl<'a> HashGrid<'a> {
                 for k in 0..8 {
                     let (mut f0, mut f1) = ([0.0f32; 8], [0.0f32; 8]);
                     for j in 0..8 {
-                        let e = 2 * c.idx[k][j] as usize;
-                        f0[j] = lt[e];
-                        f1[j] = lt[e + 1];
+                        let [x0, x1] = lt[c.idx[k][j] as usize];
+                        f0[j] = x0;
+                        f1[j] = x1;
                     }
                     a0 = w[k].mul_add(f32x8::new(f0), a0);
                     a1 = w[k].mul_add(f32x8::new(f1), a1);
@@ -419,8 +444,10 @@ impl<'a> HashGrid<'a> {
         }
         for (l, level) in self.levels().iter().enumerate() {
             let range = 2 * level.offset as usize..2 * (level.offset + level.size) as usize;
-            let lt = &self.table[range.clone()];
-            let mut lg = table_grad.as_deref_mut().map(|g| &mut g[range.clone()]);
+            let lt: &[[f32; 2]] = bytemuck::cast_slice(&self.table[range.clone()]);
+            let mut lg = table_grad
+                .as_deref_mut()
+                .map(|g| bytemuck::cast_slice_mut::<f32, [f32; 2]>(&mut g[range.clone()]));
             let d0 = &d_out[2 * l * n..(2 * l + 1) * n];
             let d1 = &d_out[(2 * l + 1) * n..(2 * l + 2) * n];
             let s = f32x8::splat(level.scale);
@@ -441,9 +468,9 @@ impl<'a> HashGrid<'a> {
                         let a0 = (w[k] * g0).to_array();
                         let a1 = (w[k] * g1).to_array();
                         for j in 0..lanes {
-                            let e = 2 * c.idx[k][j] as usize;
-                            lg[e] += a0[j];
-                            lg[e + 1] += a1[j];
+                            let e = &mut lg[c.idx[k][j] as usize];
+                            e[0] += a0[j];
+                            e[1] += a1[j];
                         }
                     }
                 }
@@ -458,9 +485,9 @@ impl<'a> HashGrid<'a> {
                     for k in 0..8 {
                         let (mut f0, mut f1) = ([0.0f32; 8], [0.0f32; 8]);
                         for j in 0..8 {
-                            let e = 2 * c.idx[k][j] as usize;
-                            f0[j] = lt[e];
-                            f1[j] = lt[e + 1];
+                            let [x0, x1] = lt[c.idx[k][j] as usize];
+                            f0[j] = x0;
+                            f1[j] = x1;
                         }
                         let dot = g0.mul_add(f32x8::new(f0), g1 * f32x8::new(f1));
                         let (bx, by, bz) = (k & 1, (k >> 1) & 1, (k >> 2) & 1);

@@ -1,0 +1,244 @@
+//! Throughput of the quantized query for one tracking batch (1024 rays x 43
+//! samples = 44 032 points): forward, forward + backward, per-stage times and
+//! the share spent in hash-grid gather/scatter.
+//!
+//! Run: `cargo bench -p qqslam-core --bench encoding`
+
+use qqslam_core::camera::{DepthView, Intrinsics, Pose};
+use qqslam_core::encoding::hashgrid::{normalize_features, normalize_features_backward};
+use qqslam_core::encoding::{QueryConfig, QueryEncoder, QueryGrads, QueryScratch, SceneBound};
+use qqslam_core::rng::SplitMix64;
+use qqslam_core::tsdf::{TsdfConfig, TsdfVolume};
+use qqslam_core::Arena;
+use std::hint::black_box;
+use std::time::Instant;
+
+const N: usize = 1024 * 43;
+
+/// Median wall time (seconds) of `reps` runs after 2 warm-ups.
+fn time(reps: usize, mut f: impl FnMut()) -> f64 {
+    for _ in 0..2 {
+        f();
+    }
+    let mut ts: Vec<f64> = (0..reps)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64()
+        })
+        .collect();
+    ts.sort_by(f64::total_cmp);
+    ts[reps / 2]
+}
+
+fn main() {
+    let reps: usize = std::env::var("QQ_BENCH_REPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(15);
+    // Replica-like room bound, 2 cm finest hash voxels, TSDF 256^3 fixed-point.
+    let bound = SceneBound::new([-4.0, -3.0, -2.0], [4.0, 3.0, 2.0]);
+    let cfg = QueryConfig::for_bound(bound, 0.02);
+    let tcfg = TsdfConfig::default();
+    let mut mbuf = vec![0u8; QueryEncoder::plan(&cfg).bytes()];
+    let mut sbuf = vec![0u8; QueryScratch::plan(&cfg, N).bytes()];
+    let mut tbuf = vec![0u8; TsdfVolume::plan(&tcfg).bytes()];
+    let mut marena = Arena::new(&mut mbuf);
+    let mut sarena = Arena::new(&mut sbuf);
+    let mut tarena = Arena::new(&mut tbuf);
+    let mut enc = QueryEncoder::new(cfg, &mut marena).unwrap();
+    let mut scratch = QueryScratch::new(&cfg, N, &mut sarena).unwrap();
+    let mut vol = TsdfVolume::new(tcfg, bound, &mut tarena).unwrap();
+
+    // Some structure in the table, as after a few mapping iterations.
+    let mut rng = SplitMix64::new(7);
+    for v in enc.grid_mut().table_mut() {
+        *v = rng.uniform(-0.1, 0.1);
+    }
+
+    // A 640x480 frame of a wall 2.5 m away, fused once (also timed).
+    let k = Intrinsics::new(600.0, 600.0, 319.5, 239.5, 640, 480).unwrap();
+    let depth: Vec<f32> = (0..640 * 480)
+        .map(|i| 2.5 + 0.3 * ((i % 640) as f32 / 640.0))
+        .collect();
+    let dv = DepthView::new(640, 480, &depth).unwrap();
+    let pose = Pose::IDENTITY;
+    let t_fuse = time(3, || {
+        vol.fuse(&dv, &k, &pose).unwrap();
+    });
+
+    // Ray samples: 1024 rays from the camera, 32 stratified in [0.1, 4] + 11 around the depth.
+    let mut pts = vec![0f32; 3 * N];
+    for r in 0..1024 {
+        let (u, v) = (rng.uniform(20.0, 620.0), rng.uniform(20.0, 460.0));
+        let dir = k.ray_direction(u, v);
+        let d = 2.5 + 0.3 * (u / 640.0);
+        for s in 0..43 {
+            let z = if s < 32 {
+                0.1 + (s as f32 + rng.next_f32()) * (3.9 / 32.0)
+            } else {
+                d - 0.1 + 0.2 * (s - 32) as f32 / 10.0
+            };
+            let p = pose.transform_point(dir * z);
+            let i = r * 43 + s;
+            pts[i] = p.x;
+            pts[N + i] = p.y;
+            pts[2 * N + i] = p.z;
+        }
+    }
+    let dim = cfg.input_dim();
+    let mut out = vec![0f32; dim * N];
+    let d_in: Vec<f32> = (0..dim * N).map(|_| rng.uniform(-1e-3, 1e-3)).collect();
+    let mut table_grad = vec![0f32; enc.grid().table().len()];
+    let mut code_grad = vec![0f32; enc.codebook().codes().len()];
+    let mut d_points = vec![0f32; 3 * N];
+
+    let t_fwd = time(reps, || {
+        enc.forward(&pts, N, Some(&vol), &mut scratch, &mut out)
+            .unwrap();
+        black_box(&out);
+    });
+    let t_map = time(reps, || {
+        enc.forward(&pts, N, Some(&vol), &mut scratch, &mut out)
+            .unwrap();
+        enc.commitment_loss(&mut scratch, 0.06, Some(&mut code_grad))
+            .unwrap();
+        enc.backward(
+            &d_in,
+            &mut scratch,
+            QueryGrads {
+                table: Some(&mut table_grad),
+                points: Some(&mut d_points),
+            },
+        )
+        .unwrap();
+        black_box(&table_grad);
+    });
+    let t_track = time(reps, || {
+        enc.forward(&pts, N, Some(&vol), &mut scratch, &mut out)
+            .unwrap();
+        enc.backward(
+            &d_in,
+            &mut scratch,
+            QueryGrads {
+                table: None,
+                points: Some(&mut d_points),
+            },
+        )
+        .unwrap();
+        black_box(&d_points);
+    });
+    let t_div = time(reps, || {
+        black_box(enc.diversity_loss(-1e-4, Some(&mut code_grad)).unwrap());
+    });
+
+    // Stages on the same batch.
+    enc.forward(&pts, N, Some(&vol), &mut scratch, &mut out)
+        .unwrap();
+    let uq = scratch.quantized_coords().to_vec();
+    let fd = cfg.feature_dim();
+    let mut u = vec![0f32; 3 * N];
+    let mut uq2 = vec![0f32; 3 * N];
+    let mut g = vec![0f32; fd * N];
+    let mut norms = vec![0f32; N];
+    let mut e = vec![0f32; fd * N];
+    let mut ids = vec![0u32; N];
+    let mut ob = vec![0f32; enc.oneblob().dim() * N];
+    let mut t = vec![0f32; N];
+    let mut tg = vec![0f32; 3 * N];
+    let mut du = vec![0f32; 3 * N];
+    let t_quant = time(reps, || {
+        enc.quantizer().forward(&pts, N, &mut u, &mut uq2).unwrap()
+    });
+    let t_hash_f = time(reps, || enc.grid().forward(&uq, N, &mut g).unwrap());
+    let t_norm = time(reps, || {
+        enc.grid().forward(&uq, N, &mut g).unwrap();
+        normalize_features(&mut g, fd, N, &mut norms).unwrap();
+    }) - t_hash_f;
+    let t_cb = time(reps, || {
+        enc.codebook().forward(&g, N, &mut e, &mut ids).unwrap()
+    });
+    let t_ob_f = time(reps, || enc.oneblob().forward(&uq, N, &mut ob).unwrap());
+    let t_tsdf = time(reps, || {
+        vol.lookup(&uq, N, true, &mut t, Some(&mut tg)).unwrap()
+    });
+    let d_g: Vec<f32> = d_in[..fd * N].to_vec();
+    let t_hash_b_table = time(reps, || {
+        enc.grid()
+            .backward(&uq, N, &d_g, Some(&mut table_grad), None)
+            .unwrap();
+    });
+    let t_hash_b_both = time(reps, || {
+        enc.grid()
+            .backward(&uq, N, &d_g, Some(&mut table_grad), Some(&mut du))
+            .unwrap();
+    });
+    let t_hash_b_du = time(reps, || {
+        enc.grid()
+            .backward(&uq, N, &d_g, None, Some(&mut du))
+            .unwrap();
+    });
+    let mut dgn = d_g.clone();
+    let t_norm_b = time(reps, || {
+        dgn.copy_from_slice(&d_g);
+        normalize_features_backward(&g, fd, N, &norms, &mut dgn).unwrap();
+    });
+    let t_ob_b = time(reps, || {
+        enc.oneblob()
+            .backward(&uq, N, &d_in[fd * N..(fd + 48) * N], &mut du)
+            .unwrap();
+    });
+
+    let mp = |s: f64| N as f64 / s / 1e6;
+    println!("qqslam-core encoding benchmark: {N} points (1024 rays x 43), median of {reps}");
+    println!(
+        "config: bound 8x6x4 m, hash 16 levels x 2, T=2^{}, finest {:.0}, {} codes, TSDF {}^3 {:?}",
+        cfg.grid.log2_table_size,
+        cfg.bound.max_extent() / 0.02,
+        cfg.codebook.codes,
+        tcfg.resolution,
+        tcfg.storage
+    );
+    println!(
+        "full query forward            {:8.2} ms  {:7.2} Mpoints/s",
+        t_fwd * 1e3,
+        mp(t_fwd)
+    );
+    println!(
+        "forward+backward (mapping)    {:8.2} ms  {:7.2} Mpoints/s  (table + point grads, L_g)",
+        t_map * 1e3,
+        mp(t_map)
+    );
+    println!(
+        "forward+backward (tracking)   {:8.2} ms  {:7.2} Mpoints/s  (point grads only)",
+        t_track * 1e3,
+        mp(t_track)
+    );
+    println!("stages (forward):");
+    println!("  quantize                    {:8.3} ms", t_quant * 1e3);
+    println!("  hash grid gather            {:8.3} ms", t_hash_f * 1e3);
+    println!("  normalise                   {:8.3} ms", t_norm * 1e3);
+    println!("  codebook search (128 codes) {:8.3} ms", t_cb * 1e3);
+    println!("  one-blob                    {:8.3} ms", t_ob_f * 1e3);
+    println!("  TSDF lookup + tanh + grad   {:8.3} ms", t_tsdf * 1e3);
+    println!("stages (backward):");
+    println!(
+        "  hash scatter (table only)   {:8.3} ms",
+        t_hash_b_table * 1e3
+    );
+    println!("  hash backward (d_u only)    {:8.3} ms", t_hash_b_du * 1e3);
+    println!(
+        "  hash backward (table + d_u) {:8.3} ms",
+        t_hash_b_both * 1e3
+    );
+    println!("  normalise backward          {:8.3} ms", t_norm_b * 1e3);
+    println!("  one-blob backward           {:8.3} ms", t_ob_b * 1e3);
+    println!("diversity loss + grad (B=128) {:8.3} ms", t_div * 1e3);
+    println!("TSDF fusion 640x480 into 256^3 {:7.2} ms", t_fuse * 1e3);
+    println!(
+        "hash gather share of forward: {:.0}%; hash gather+scatter share of mapping fwd+bwd: {:.0}%; of tracking: {:.0}%",
+        100.0 * t_hash_f / t_fwd,
+        100.0 * (t_hash_f + t_hash_b_both) / t_map,
+        100.0 * (t_hash_f + t_hash_b_du) / t_track
+    );
+}
