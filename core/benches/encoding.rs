@@ -15,7 +15,9 @@ use std::time::Instant;
 
 const N: usize = 1024 * 43;
 
-/// Median wall time (seconds) of `reps` runs after 2 warm-ups.
+/// Wall time (seconds) of `reps` runs after 2 warm-ups: the minimum, which is
+/// the figure least disturbed by other processes on a shared machine (set
+/// `QQ_BENCH_MEDIAN=1` for the median).
 fn time(reps: usize, mut f: impl FnMut()) -> f64 {
     for _ in 0..2 {
         f();
@@ -28,7 +30,11 @@ fn time(reps: usize, mut f: impl FnMut()) -> f64 {
         })
         .collect();
     ts.sort_by(f64::total_cmp);
-    ts[reps / 2]
+    if std::env::var("QQ_BENCH_MEDIAN").is_ok() {
+        ts[reps / 2]
+    } else {
+        ts[0]
+    }
 }
 
 fn main() {
@@ -190,7 +196,14 @@ fn main() {
     });
 
     let mp = |s: f64| N as f64 / s / 1e6;
-    println!("qqslam-core encoding benchmark: {N} points (1024 rays x 43), median of {reps}");
+    println!(
+        "qqslam-core encoding benchmark: {N} points (1024 rays x 43), {} of {reps} runs, 1 thread",
+        if std::env::var("QQ_BENCH_MEDIAN").is_ok() {
+            "median"
+        } else {
+            "minimum"
+        }
+    );
     println!(
         "config: bound 8x6x4 m, hash 16 levels x 2, T=2^{}, finest {:.0}, {} codes, TSDF {}^3 {:?}",
         cfg.grid.log2_table_size,

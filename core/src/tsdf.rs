@@ -139,11 +139,11 @@ impl From<ArenaError> for TsdfError {
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct FuseStats {
     /// Vertices visited (inside the frustum's bounding box).
-    pub visited: u32,
+    pub visited: u64,
     /// Vertices that received (or lost) a contribution.
-    pub updated: u32,
+    pub updated: u64,
     /// Contributions skipped because a count would overflow (or underflow).
-    pub saturated: u32,
+    pub saturated: u64,
 }
 
 #[derive(Debug)]

@@ -213,7 +213,10 @@ impl<'a> Codebook<'a> {
             while b + 8 <= nc {
                 let blk = &self.codes[b * dim..(b + 8) * dim];
                 let c: [&[f32]; 8] = core::array::from_fn(|k| &blk[k * dim..(k + 1) * dim]);
-                let mut acc: [f32x8; 8] = core::array::from_fn(|k| f32x8::splat(sq[b + k]));
+                let mut acc = [f32x8::ZERO; 8];
+                for k in 0..8 {
+                    acc[k] = f32x8::splat(sq[b + k]);
+                }
                 for f in 0..dim {
                     let gf = gv[f];
                     for k in 0..8 {

@@ -125,8 +125,9 @@ impl HashGridConfig {
     fn level_no_offset(&self, l: u32, offset: u32) -> Level {
         let log2_b = libm::log2f(self.per_level_scale);
         let scale = libm::exp2f(l as f32 * log2_b) * self.base_resolution as f32 - 1.0;
-        let res = libm::ceilf(scale) as u32 + 1;
-        let cells = u64::from(res).pow(3);
+        // Saturating: absurd configurations must reach validate() without overflow.
+        let res = (libm::ceilf(scale) as u32).saturating_add(1);
+        let cells = u64::from(res).saturating_pow(3);
         let t = 1u64 << self.log2_table_size.min(31);
         let size = cells.div_ceil(8).saturating_mul(8).min(t) as u32;
         Level {
@@ -598,5 +599,18 @@ mod tests {
         assert_eq!(c.level(0).size, 4096);
         assert_eq!(c.level(15).size, 65536);
         assert!(c.validate().is_ok());
+    }
+
+    #[test]
+    fn absurd_configurations_are_errors_not_panics() {
+        let mut c = HashGridConfig::with_finest(16, 16, 16, 1e30);
+        assert_eq!(c.validate(), Err(EncodingError::BadGrid));
+        c.per_level_scale = f32::INFINITY;
+        assert_eq!(c.validate(), Err(EncodingError::BadGrid));
+        c = HashGridConfig::with_finest(0, 16, 16, 100.0);
+        assert_eq!(c.validate(), Err(EncodingError::BadGrid));
+        c = HashGridConfig::with_finest(24, 40, 16, 100.0);
+        assert_eq!(c.validate(), Err(EncodingError::BadGrid));
+        let _ = HashGridConfig::with_finest(30, 16, u32::MAX, f32::MAX).param_count();
     }
 }
