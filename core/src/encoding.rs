@@ -57,8 +57,10 @@ pub enum EncodingError {
     },
     /// A backward pass was called without a matching forward pass.
     NoForward,
-    /// The TSDF volume's bound differs from the query's.
+    /// The TSDF volume's bound differs from the query's (or no volume was given).
     TsdfMismatch,
+    /// The TSDF volume configuration is out of range.
+    BadTsdf,
 }
 
 impl fmt::Display for EncodingError {
@@ -78,7 +80,10 @@ impl fmt::Display for EncodingError {
                 )
             }
             Self::NoForward => f.write_str("backward called without a matching forward"),
-            Self::TsdfMismatch => f.write_str("TSDF volume bound differs from the query bound"),
+            Self::TsdfMismatch => {
+                f.write_str("TSDF volume missing or its bound differs from the query bound")
+            }
+            Self::BadTsdf => f.write_str("TSDF volume configuration out of range"),
         }
     }
 }

@@ -17,7 +17,7 @@ use super::oneblob::OneBlob;
 use super::EncodingError;
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::check_len;
-use crate::tsdf::TsdfVolume;
+use crate::tsdf::{TsdfConfig, TsdfVolume};
 use core::ops::Range;
 
 /// Network input width with the default configuration (32 + 48 + 1).
@@ -59,6 +59,10 @@ pub struct QueryConfig {
     pub tsdf: TsdfMode,
     /// `t <- tanh(t)` augmentation (`false`: ablation "w/o tanh").
     pub tsdf_tanh: bool,
+    /// The TSDF volume to build for the prior (256^3, truncation 10 voxels,
+    /// fixed-point storage); the runtime creates it with
+    /// [`TsdfVolume::new`]`(config.tsdf_volume, config.bound, arena)`.
+    pub tsdf_volume: TsdfConfig,
     /// Seed of the table and codebook initialisation.
     pub seed: u64,
 }
@@ -87,6 +91,7 @@ impl QueryConfig {
             codebook: CodebookConfig::default(),
             tsdf: TsdfMode::Quantized,
             tsdf_tanh: true,
+            tsdf_volume: TsdfConfig::default(),
             seed: 0x5EED_0001,
         }
     }
@@ -100,6 +105,9 @@ impl QueryConfig {
         if self.codebook.dim as usize != self.grid.dim() {
             return Err(EncodingError::BadCodebook);
         }
+        self.tsdf_volume
+            .validate()
+            .map_err(|_| EncodingError::BadTsdf)?;
         Ok(())
     }
 
@@ -482,5 +490,54 @@ impl<'a> QueryEncoder<'a> {
             self.quantizer.backward(du, n, dp)?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::encoding::CodeInit;
+    use crate::tsdf::TsdfStorage;
+
+    #[test]
+    fn default_config_is_method_md() {
+        let c = QueryConfig::default();
+        assert!(c.validate().is_ok());
+        assert_eq!((c.input_dim(), c.tsdf_row()), (INPUT_DIM, 80));
+        assert_eq!((c.feature_rows(), c.oneblob_rows()), (0..32, 32..80));
+        assert_eq!(
+            (c.coord_resolution, c.quantize_coords, c.oneblob_bins),
+            (12_800, true, 16)
+        );
+        assert_eq!(
+            (
+                c.grid.levels,
+                c.grid.log2_table_size,
+                c.grid.base_resolution
+            ),
+            (16, 16, 16)
+        );
+        assert!(
+            (c.grid.per_level_scale - libm::expf(libm::logf(600.0 / 16.0) / 15.0)).abs() < 1e-6
+        );
+        assert_eq!(c.grid.init_range, 1e-4);
+        assert!(c.normalize_features && c.use_codebook && c.tsdf_tanh);
+        assert_eq!(
+            (c.codebook.codes, c.codebook.dim, c.codebook.init),
+            (128, 32, CodeInit::Bernoulli)
+        );
+        assert_eq!(c.codebook.lambda, 0.1);
+        assert_eq!(c.tsdf, TsdfMode::Quantized);
+        let t = c.tsdf_volume;
+        assert_eq!(
+            (t.resolution, t.truncation_voxels, t.storage),
+            (256, 10.0, TsdfStorage::Fixed)
+        );
+        let mut bad = c;
+        bad.codebook.dim = 16;
+        assert_eq!(bad.validate(), Err(EncodingError::BadCodebook));
+        bad = c;
+        bad.tsdf_volume.resolution = 1;
+        assert_eq!(bad.validate(), Err(EncodingError::BadTsdf));
     }
 }
