@@ -78,6 +78,64 @@ impl CodebookConfig {
     }
 }
 
+/// Nearest code of `8 G` points (`gv[grp][f]` holds `-2 g_f` of lane group
+/// `grp`) by `min_b ||e_b||^2 - 2 e_b . g`, `K` codes per block; returns the ids
+/// as exact floats. Ties keep the lower id; NaN scores never win (id 0 stays).
+#[inline(always)]
+fn search<const G: usize, const K: usize>(
+    codes: &[f32],
+    sq: &[f32],
+    dim: usize,
+    gv: &[[f32x8; MAX_CODE_DIM]; G],
+) -> [f32x8; G] {
+    let nc = sq.len();
+    let dim = dim.min(MAX_CODE_DIM);
+    let mut best = [f32x8::splat(f32::INFINITY); G];
+    let mut best_id = [f32x8::ZERO; G];
+    let mut b = 0;
+    while b + K <= nc {
+        let blk = &codes[b * dim..(b + K) * dim];
+        let c: [&[f32]; K] = core::array::from_fn(|k| &blk[k * dim..(k + 1) * dim]);
+        let mut acc = [[f32x8::ZERO; K]; G];
+        for row in acc.iter_mut() {
+            for (k, a) in row.iter_mut().enumerate() {
+                *a = f32x8::splat(sq[b + k]);
+            }
+        }
+        for f in 0..dim {
+            for k in 0..K {
+                let ck = f32x8::splat(c[k][f]);
+                for grp in 0..G {
+                    acc[grp][k] = gv[grp][f].mul_add(ck, acc[grp][k]);
+                }
+            }
+        }
+        for grp in 0..G {
+            for k in 0..K {
+                let a = acc[grp][k];
+                let better = a.simd_lt(best[grp]);
+                best[grp] = better.select(a, best[grp]);
+                best_id[grp] = better.select(f32x8::splat((b + k) as f32), best_id[grp]);
+            }
+        }
+        b += K;
+    }
+    while b < nc {
+        let c = &codes[b * dim..(b + 1) * dim];
+        for grp in 0..G {
+            let mut a = f32x8::splat(sq[b]);
+            for f in 0..dim {
+                a = gv[grp][f].mul_add(f32x8::splat(c[f]), a);
+            }
+            let better = a.simd_lt(best[grp]);
+            best[grp] = better.select(a, best[grp]);
+            best_id[grp] = better.select(f32x8::splat(b as f32), best_id[grp]);
+        }
+        b += 1;
+    }
+    best_id
+}
+
 /// The codebook: codes and per-code usage counts, in arena memory.
 #[derive(Debug)]
 pub struct Codebook<'a> {
@@ -198,58 +256,39 @@ impl<'a> Codebook<'a> {
         for (s, c) in sq.iter_mut().zip(self.codes.chunks_exact(dim)) {
             *s = c.iter().map(|x| x * x).sum();
         }
-        let mut gv = [f32x8::ZERO; MAX_CODE_DIM];
-        let mut i = 0;
-        while i < n {
-            let lanes = (n - i).min(8);
-            for (f, v) in gv.iter_mut().enumerate().take(dim) {
-                *v = load(&g[f * n + i..f * n + i + lanes]) * f32x8::splat(-2.0);
-            }
-            let mut best = f32x8::splat(f32::INFINITY);
-            let mut best_id = f32x8::ZERO;
-            // Eight codes at a time: 8 independent FMA chains over the features,
-            // 8 points per lane group; the remainder one code at a time.
-            let mut b = 0;
-            while b + 8 <= nc {
-                let blk = &self.codes[b * dim..(b + 8) * dim];
-                let c: [&[f32]; 8] = core::array::from_fn(|k| &blk[k * dim..(k + 1) * dim]);
-                let mut acc = [f32x8::ZERO; 8];
-                for k in 0..8 {
-                    acc[k] = f32x8::splat(sq[b + k]);
-                }
-                for f in 0..dim {
-                    let gf = gv[f];
-                    for k in 0..8 {
-                        acc[k] = gf.mul_add(f32x8::splat(c[k][f]), acc[k]);
-                    }
-                }
-                for (k, a) in acc.iter().enumerate() {
-                    let better = a.simd_lt(best);
-                    best = better.select(*a, best);
-                    best_id = better.select(f32x8::splat((b + k) as f32), best_id);
-                }
-                b += 8;
-            }
-            while b < nc {
-                let c = &self.codes[b * dim..(b + 1) * dim];
-                let mut a = f32x8::splat(sq[b]);
-                for f in 0..dim {
-                    a = gv[f].mul_add(f32x8::splat(c[f]), a);
-                }
-                let better = a.simd_lt(best);
-                best = better.select(a, best);
-                best_id = better.select(f32x8::splat(b as f32), best_id);
-                b += 1;
-            }
-            let idv = best_id.to_array();
+        let codes: &[f32] = self.codes;
+        let sq = &sq[..nc];
+        let write = |i: usize, lanes: usize, id: [f32x8; 2], e: &mut [f32], ids: &mut [u32]| {
             for j in 0..lanes {
-                let id = idv[j] as usize;
+                let id = id[j / 8].as_array()[j % 8] as usize;
                 ids[i + j] = id as u32;
-                let code = &self.codes[id * dim..(id + 1) * dim];
+                let code = &codes[id * dim..(id + 1) * dim];
                 for (f, &v) in code.iter().enumerate() {
                     e[f * n + i + j] = v;
                 }
             }
+        };
+        let mut gv = [[f32x8::ZERO; MAX_CODE_DIM]; 2];
+        let mut i = 0;
+        // 16 points (two lane groups) x 4 codes per block: 8 accumulators share
+        // each code broadcast, 0.75 loads per FMA.
+        while i + 16 <= n {
+            for f in 0..dim {
+                gv[0][f] = load(&g[f * n + i..f * n + i + 8]) * f32x8::splat(-2.0);
+                gv[1][f] = load(&g[f * n + i + 8..f * n + i + 16]) * f32x8::splat(-2.0);
+            }
+            let id = search::<2, 4>(codes, sq, dim, &gv);
+            write(i, 16, id, e, ids);
+            i += 16;
+        }
+        while i < n {
+            let lanes = (n - i).min(8);
+            for f in 0..dim {
+                gv[0][f] = load(&g[f * n + i..f * n + i + lanes]) * f32x8::splat(-2.0);
+            }
+            let gv1 = [gv[0]];
+            let id = search::<1, 8>(codes, sq, dim, &gv1);
+            write(i, lanes, [id[0], f32x8::ZERO], e, ids);
             i += lanes;
         }
         Ok(())
