@@ -463,30 +463,32 @@ impl<'a> HashGrid<'a> {
                 let c = corners(level, uu);
                 let g0 = load(&d0[i..i + lanes]);
                 let g1 = load(&d1[i..i + lanes]);
-                if let Some(lg) = lg.as_deref_mut() {
-                    let w = weights(&c.frac);
-                    for k in 0..8 {
+                // One pass over the corners: scatter-add into the gradient table and
+                // gather features for dL/du, sharing the index computation.
+                let want_du = d_u.is_some();
+                let w = weights(&c.frac);
+                let one = f32x8::ONE;
+                let fr = &c.frac;
+                let wx = [one - fr[0], fr[0]];
+                let wy = [one - fr[1], fr[1]];
+                let wz = [one - fr[2], fr[2]];
+                let mut acc = [f32x8::ZERO; 3];
+                for k in 0..8 {
+                    let row = &c.idx[k];
+                    if let Some(lg) = lg.as_deref_mut() {
                         let a0 = (w[k] * g0).to_array();
                         let a1 = (w[k] * g1).to_array();
                         for j in 0..lanes {
-                            let e = &mut lg[c.idx[k][j] as usize];
+                            let e = &mut lg[row[j] as usize];
                             e[0] += a0[j];
                             e[1] += a1[j];
                         }
                     }
-                }
-                if let Some(du) = d_u.as_deref_mut() {
-                    // dL/dfrac_d = sum_c (d w_c / d frac_d) (g . feat_c).
-                    let one = f32x8::ONE;
-                    let fr = &c.frac;
-                    let wx = [one - fr[0], fr[0]];
-                    let wy = [one - fr[1], fr[1]];
-                    let wz = [one - fr[2], fr[2]];
-                    let mut acc = [f32x8::ZERO; 3];
-                    for k in 0..8 {
+                    if want_du {
+                        // dL/dfrac_d = sum_c (d w_c / d frac_d) (g . feat_c).
                         let (mut f0, mut f1) = ([0.0f32; 8], [0.0f32; 8]);
                         for j in 0..8 {
-                            let [x0, x1] = lt[c.idx[k][j] as usize];
+                            let [x0, x1] = lt[row[j] as usize];
                             f0[j] = x0;
                             f1[j] = x1;
                         }
@@ -499,6 +501,8 @@ impl<'a> HashGrid<'a> {
                         acc[1] = (wx[bx] * wz[bz]).mul_add(sy, acc[1]);
                         acc[2] = (wx[bx] * wy[by]).mul_add(sz, acc[2]);
                     }
+                }
+                if let Some(du) = d_u.as_deref_mut() {
                     for (d, a) in acc.iter().enumerate() {
                         let dst = &mut du[d * n + i..d * n + i + lanes];
                         let prev = load(dst);
