@@ -104,6 +104,13 @@ fn hashgrid_gradients_match_finite_differences() {
     let mut du = vec![0f32; 3 * n];
     grid.backward(&u, n, &r, Some(&mut tg), Some(&mut du))
         .unwrap();
+    // Table-only and input-only passes give the same numbers as the joint pass.
+    let mut tg_only = vec![0f32; grid.table().len()];
+    let mut du_only = vec![0f32; 3 * n];
+    grid.backward(&u, n, &r, Some(&mut tg_only), None).unwrap();
+    grid.backward(&u, n, &r, None, Some(&mut du_only)).unwrap();
+    assert_eq!(tg_only, tg);
+    assert_eq!(du_only, du);
     let loss = |g: &HashGrid, u: &[f32]| {
         let mut out = vec![0f32; dim * n];
         g.forward(u, n, &mut out).unwrap();
