@@ -15,6 +15,31 @@ use std::time::Instant;
 
 const N: usize = 1024 * 43;
 
+/// (busy seconds of the whole machine, CPU seconds of this process) from /proc.
+fn cpu_counters() -> Option<(f64, f64)> {
+    let hz = 100.0; // USER_HZ on Linux
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let v: Vec<f64> = stat
+        .lines()
+        .next()?
+        .split_whitespace()
+        .skip(1)
+        .filter_map(|x| x.parse().ok())
+        .collect();
+    // user nice system irq softirq steal
+    let busy =
+        (v.first()? + v.get(1)? + v.get(2)? + v.get(5)? + v.get(6)? + v.get(7).unwrap_or(&0.0))
+            / hz;
+    let me = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let rest = me.rsplit(')').next()?;
+    let f: Vec<f64> = rest
+        .split_whitespace()
+        .filter_map(|x| x.parse().ok())
+        .collect();
+    // Fields after the command: state is not numeric, so utime/stime are f[10], f[11].
+    Some((busy, (f.get(10)? + f.get(11)?) / hz))
+}
+
 /// Wall time (seconds) of `reps` runs after 2 warm-ups: the minimum, which is
 /// the figure least disturbed by other processes on a shared machine (set
 /// `QQ_BENCH_MEDIAN=1` for the median).
@@ -38,6 +63,8 @@ fn time(reps: usize, mut f: impl FnMut()) -> f64 {
 }
 
 fn main() {
+    let t_start = Instant::now();
+    let c_start = cpu_counters();
     let reps: usize = std::env::var("QQ_BENCH_REPS")
         .ok()
         .and_then(|s| s.parse().ok())
@@ -248,6 +275,15 @@ fn main() {
     println!("  one-blob backward           {:8.3} ms", t_ob_b * 1e3);
     println!("diversity loss + grad (B=128) {:8.3} ms", t_div * 1e3);
     println!("TSDF fusion 640x480 into 256^3 {:7.2} ms", t_fuse * 1e3);
+    if let (Some(a), Some(b)) = (c_start, cpu_counters()) {
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
+        let wall = t_start.elapsed().as_secs_f64();
+        let other = ((b.0 - a.0) - (b.1 - a.1)).max(0.0) / (wall * cpus);
+        println!(
+            "other processes used {:.0}% of the {cpus} CPUs during the run",
+            100.0 * other
+        );
+    }
     println!(
         "hash gather share of forward: {:.0}%; hash gather+scatter share of mapping fwd+bwd: {:.0}%; of tracking: {:.0}%",
         100.0 * t_hash_f / t_fwd,
