@@ -210,3 +210,69 @@ fn misuse_is_an_error() {
     )
     .unwrap();
 }
+
+/// `L_g`'s gradient reaches the hash table through the normalisation: compare
+/// with central differences of `w ||sg[e] - g(table)||^2` (codes held fixed).
+#[test]
+fn commitment_gradient_reaches_the_table() {
+    let mut cfg = QueryConfig::for_bound(bound(), 0.05);
+    cfg.tsdf = TsdfMode::Off;
+    cfg.grid.log2_table_size = 12;
+    let mut mbuf = vec![0u8; QueryEncoder::plan(&cfg).bytes()];
+    let mut sbuf = vec![0u8; QueryScratch::plan(&cfg, N).bytes()];
+    let mut ma = Arena::new(&mut mbuf);
+    let mut sa = Arena::new(&mut sbuf);
+    let mut enc = QueryEncoder::new(cfg, &mut ma).unwrap();
+    let mut scratch = QueryScratch::new(&cfg, N, &mut sa).unwrap();
+    let mut rng = SplitMix64::new(77);
+    for v in enc.grid_mut().table_mut() {
+        *v = rng.uniform(-0.5, 0.5);
+    }
+    let p = points();
+    let mut out = vec![0f32; cfg.input_dim() * N];
+    let w = 0.06f32;
+    enc.forward(&p, N, None, &mut scratch, &mut out).unwrap();
+    let ids = scratch.code_ids().to_vec();
+    enc.commitment_loss(&mut scratch, w, None).unwrap();
+    let zeros = vec![0f32; cfg.input_dim() * N];
+    let mut tg = vec![0f32; enc.grid().table().len()];
+    enc.backward(
+        &zeros,
+        &mut scratch,
+        QueryGrads {
+            table: Some(&mut tg),
+            points: None,
+        },
+    )
+    .unwrap();
+    let codes = enc.codebook().codes().to_vec();
+    let mut value = |enc: &QueryEncoder, scratch: &mut QueryScratch| -> f64 {
+        enc.forward(&p, N, None, scratch, &mut out).unwrap();
+        let g = scratch.features();
+        let mut s = 0.0f64;
+        for i in 0..N {
+            for f in 0..32 {
+                let e = f64::from(codes[ids[i] as usize * 32 + f]);
+                s += (e - f64::from(g[f * N + i])).powi(2);
+            }
+        }
+        f64::from(w) * s / N as f64
+    };
+    let touched: Vec<usize> = (0..tg.len()).filter(|&k| tg[k] != 0.0).collect();
+    assert!(touched.len() > 50);
+    for &k in touched.iter().step_by(11) {
+        let old = enc.grid().table()[k];
+        let mut diff = |h: f32| {
+            enc.grid_mut().table_mut()[k] = old + h;
+            let lp = value(&enc, &mut scratch);
+            enc.grid_mut().table_mut()[k] = old - h;
+            let lm = value(&enc, &mut scratch);
+            enc.grid_mut().table_mut()[k] = old;
+            (lp - lm) / (f64::from(old + h) - f64::from(old - h))
+        };
+        // Richardson: (4 D(h) - D(2h)) / 3.
+        let fd = (4.0 * diff(0.02) - diff(0.04)) / 3.0;
+        let err = (fd - f64::from(tg[k])).abs() / fd.abs().max(1e-4);
+        assert!(err < 1e-3, "table[{k}]: fd {fd} vs {}", tg[k]);
+    }
+}

@@ -148,6 +148,8 @@ pub struct QueryScratch<'a> {
     capacity: usize,
     n: usize,
     ready: bool,
+    /// `dg` holds accumulated loss gradients of the current batch.
+    dg_live: bool,
     u: &'a mut [f32],
     uq: &'a mut [f32],
     g: &'a mut [f32],
@@ -187,6 +189,7 @@ impl<'a> QueryScratch<'a> {
             capacity: n,
             n: 0,
             ready: false,
+            dg_live: false,
             u: arena.alloc(3 * n)?,
             uq: arena.alloc(3 * n)?,
             g: arena.alloc(fd * n)?,
@@ -384,7 +387,7 @@ impl<'a> QueryEncoder<'a> {
                     .map_err(|_| EncodingError::TsdfMismatch)?;
             }
         }
-        scratch.dg[..fd * n].fill(0.0);
+        scratch.dg_live = false;
         scratch.ready = true;
         Ok(())
     }
@@ -406,12 +409,17 @@ impl<'a> QueryEncoder<'a> {
         }
         let n = scratch.n;
         let fd = self.config.feature_dim();
+        let dg = &mut scratch.dg[..fd * n];
+        if !scratch.dg_live {
+            dg.fill(0.0);
+            scratch.dg_live = true;
+        }
         self.codebook.commitment_loss(
             &scratch.g[..fd * n],
             &scratch.ids[..n],
             n,
             weight,
-            Some(&mut scratch.dg[..fd * n]),
+            Some(dg),
             d_codes,
         )
     }
@@ -457,10 +465,16 @@ impl<'a> QueryEncoder<'a> {
         let (d_feat, rest) = d_in.split_at(fd * n);
         let (d_ob, d_t) = rest.split_at(self.oneblob.dim() * n);
         let dg = &mut scratch.dg[..fd * n];
-        // Straight-through (codebook on) or identity (off): the same addition.
-        for (a, &b) in dg.iter_mut().zip(d_feat) {
-            *a += b;
+        // Straight-through (codebook on) or identity (off): dL/dg = dL/de (+ the
+        // loss gradients accumulated since forward).
+        if scratch.dg_live {
+            for (a, &b) in dg.iter_mut().zip(d_feat) {
+                *a += b;
+            }
+        } else {
+            dg.copy_from_slice(d_feat);
         }
+        scratch.dg_live = false;
         if c.normalize_features {
             normalize_features_backward(&scratch.g[..fd * n], fd, n, &scratch.norms[..n], dg)?;
         }
