@@ -82,6 +82,15 @@ impl OneBlob {
         3 * self.bins as usize
     }
 
+    /// Whether every coordinate lies in `[2/n, 1 - 2/n]`, where the wrapped
+    /// kernel terms `F(v - 1)` and `F(v + 1)` are exactly 0 and 1 (their
+    /// arguments are at least two bin widths outside the kernel support).
+    #[inline(always)]
+    fn interior(&self, xs: &[f32]) -> bool {
+        let m = 2.0 / self.bins as f32;
+        xs.iter().all(|&x| x >= m && x <= 1.0 - m)
+    }
+
     /// Encodes `u` (SoA `3 * n`) into `out` (`3 * bins * n`, row `d * bins + k`).
     pub fn forward(&self, u: &[f32], n: usize, out: &mut [f32]) -> Result<(), EncodingError> {
         check_len(u, 3 * n)?;
@@ -92,7 +101,20 @@ impl OneBlob {
         while i < n {
             let lanes = (n - i).min(8);
             for d in 0..3 {
-                let x = load(&u[d * n + i..d * n + i + lanes]);
+                let xs = &u[d * n + i..d * n + i + lanes];
+                let x = load(xs);
+                if self.interior(xs) {
+                    // Wrap terms are exactly 0 and 1 here: same result, a third of the work.
+                    let mut left = cdf8(f32x8::ZERO - x, nf) + f32x8::ONE;
+                    for k in 0..nb {
+                        let b = f32x8::splat((k + 1) as f32 / nb as f32);
+                        let right = cdf8(b - x, nf) + f32x8::ONE;
+                        let row = (d * nb + k) * n + i;
+                        store(&mut out[row..row + lanes], right - left);
+                        left = right;
+                    }
+                    continue;
+                }
                 let mut left = wrapped(f32x8::ZERO - x, nf, cdf8);
                 for k in 0..nb {
                     let b = f32x8::splat((k + 1) as f32 / nb as f32);
@@ -124,13 +146,20 @@ impl OneBlob {
         while i < n {
             let lanes = (n - i).min(8);
             for d in 0..3 {
-                let x = load(&u[d * n + i..d * n + i + lanes]);
+                let xs = &u[d * n + i..d * n + i + lanes];
+                let x = load(xs);
+                // Interior points: the wrapped densities are exactly 0.
+                let pdf: fn(f32x8, f32x8) -> f32x8 = if self.interior(xs) {
+                    pdf8
+                } else {
+                    wrapped_pdf8
+                };
                 // d bin_k / dx = C'(k/n - x) - C'((k+1)/n - x).
-                let mut left = wrapped(f32x8::ZERO - x, nf, pdf8);
+                let mut left = pdf(f32x8::ZERO - x, nf);
                 let mut acc = f32x8::ZERO;
                 for k in 0..nb {
                     let b = f32x8::splat((k + 1) as f32 / nb as f32);
-                    let right = wrapped(b - x, nf, pdf8);
+                    let right = pdf(b - x, nf);
                     let row = (d * nb + k) * n + i;
                     let g = load(&d_out[row..row + lanes]);
                     acc = g.mul_add(left - right, acc);
@@ -144,6 +173,11 @@ impl OneBlob {
         }
         Ok(())
     }
+}
+
+#[inline(always)]
+fn wrapped_pdf8(v: f32x8, n: f32x8) -> f32x8 {
+    wrapped(v, n, pdf8)
 }
 
 #[inline(always)]
@@ -203,6 +237,50 @@ mod tests {
                     s += v;
                 }
                 assert!((s - 1.0).abs() < 1e-5, "bins sum to {s}");
+            }
+        }
+    }
+
+    #[test]
+    fn interior_fast_path_is_bitwise_the_general_formula() {
+        let ob = OneBlob::new(16).unwrap();
+        let n = 8;
+        let nf = f32x8::splat(16.0);
+        for start in [0.125f32, 0.3, 0.5, 0.8, 0.874] {
+            let mut u = [0.0f32; 24];
+            for (j, v) in u.iter_mut().enumerate() {
+                *v = (start + 0.0003 * j as f32).min(0.875);
+            }
+            assert!(ob.interior(&u));
+            let mut out = [0.0f32; 48 * 8];
+            ob.forward(&u, n, &mut out).unwrap();
+            let mut d_out = [0.0f32; 48 * 8];
+            for (j, g) in d_out.iter_mut().enumerate() {
+                *g = ((j * 13 % 7) as f32 - 3.0) * 0.25;
+            }
+            let mut d_u = [0.0f32; 24];
+            ob.backward(&u, n, &d_out, &mut d_u).unwrap();
+            for d in 0..3 {
+                let x = load(&u[d * n..d * n + 8]);
+                let mut acc = f32x8::ZERO;
+                let mut left = wrapped(f32x8::ZERO - x, nf, cdf8);
+                let mut lp = wrapped(f32x8::ZERO - x, nf, pdf8);
+                for k in 0..16 {
+                    let b = f32x8::splat((k + 1) as f32 / 16.0);
+                    let right = wrapped(b - x, nf, cdf8);
+                    let rp = wrapped(b - x, nf, pdf8);
+                    let want = (right - left).to_array();
+                    let g = load(&d_out[(d * 16 + k) * n..(d * 16 + k) * n + 8]);
+                    acc = g.mul_add(lp - rp, acc);
+                    for j in 0..8 {
+                        assert_eq!(out[(d * 16 + k) * n + j].to_bits(), want[j].to_bits());
+                    }
+                    left = right;
+                    lp = rp;
+                }
+                for j in 0..8 {
+                    assert_eq!(d_u[d * n + j].to_bits(), acc.to_array()[j].to_bits());
+                }
             }
         }
     }
