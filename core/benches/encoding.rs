@@ -70,7 +70,8 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(15);
     // Replica-like room bound, 2 cm finest hash voxels, TSDF 256^3 fixed-point.
-    let bound = SceneBound::new([-4.0, -3.0, -2.0], [4.0, 3.0, 2.0]);
+    // The camera sits at the origin looking along +z; rays reach 4 m.
+    let bound = SceneBound::new([-4.0, -3.0, -1.0], [4.0, 3.0, 5.0]);
     let cfg = QueryConfig::for_bound(bound, 0.02);
     let tcfg = TsdfConfig::default();
     let mut mbuf = vec![0u8; QueryEncoder::plan(&cfg).bytes()];
@@ -232,7 +233,7 @@ fn main() {
         }
     );
     println!(
-        "config: bound 8x6x4 m, hash 16 levels x 2, T=2^{}, finest {:.0}, {} codes, TSDF {}^3 {:?}",
+        "config: bound 8x6x6 m, hash 16 levels x 2, T=2^{}, finest {:.0}, {} codes, TSDF {}^3 {:?}",
         cfg.grid.log2_table_size,
         cfg.bound.max_extent() / 0.02,
         cfg.codebook.codes,

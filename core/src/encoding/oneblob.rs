@@ -188,6 +188,9 @@ fn wrapped(v: f32x8, n: f32x8, f: fn(f32x8, f32x8) -> f32x8) -> f32x8 {
 /// Loads up to 8 floats, zero-padding.
 #[inline(always)]
 pub(crate) fn load(s: &[f32]) -> f32x8 {
+    if let Ok(a) = <[f32; 8]>::try_from(s) {
+        return f32x8::new(a);
+    }
     let mut a = [0.0f32; 8];
     for (d, &x) in a.iter_mut().zip(s) {
         *d = x;
@@ -198,6 +201,10 @@ pub(crate) fn load(s: &[f32]) -> f32x8 {
 /// Stores the first `s.len()` (at most 8) lanes.
 #[inline(always)]
 pub(crate) fn store(s: &mut [f32], v: f32x8) {
+    if let Ok(d) = <&mut [f32; 8]>::try_from(&mut *s) {
+        *d = v.to_array();
+        return;
+    }
     for (d, &x) in s.iter_mut().zip(v.as_array()) {
         *d = x;
     }
