@@ -27,9 +27,28 @@ use crate::encoding::SceneBound;
 use crate::error::{check_len, ArenaError, ShapeError};
 use crate::math;
 use glam::Vec3;
+use wide::f32x8;
 
 /// Scale of the fixed-point values: `+-1` is stored as `+-32767`.
 pub const FIXED_ONE: f32 = 32_767.0;
+
+/// A value in `[-1, 1]` as i16 fixed point (`x * 32767`, rounded).
+#[inline]
+fn quantize(x: f32) -> i16 {
+    math::round(x.clamp(-1.0, 1.0) * FIXED_ONE) as i16
+}
+
+/// `round(sum / count)` in exact integer arithmetic (ties away from zero).
+#[inline]
+fn average_q(sum: i32, count: u16) -> i16 {
+    let (s, c) = (i64::from(sum), i64::from(count.max(1)));
+    let q = if s >= 0 {
+        (2 * s + c) / (2 * c)
+    } else {
+        -((-2 * s + c) / (2 * c))
+    };
+    q.clamp(-32_767, 32_767) as i16
+}
 
 /// How the per-vertex sums are stored.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -37,8 +56,9 @@ pub const FIXED_ONE: f32 = 32_767.0;
 pub enum TsdfStorage {
     /// f32 sum + f32 count (8 bytes per vertex).
     F32,
-    /// i32 sum of i16-quantised values + u16 count (6 bytes per vertex); exact
-    /// re-fusion; at most 65 535 frames per vertex (further frames are skipped).
+    /// i32 sum of i16-quantised values + u16 count, plus the i16 average the
+    /// lookups read (8 bytes per vertex); exact re-fusion; at most 65 535 frames
+    /// per vertex (further frames are skipped and counted as saturated).
     Fixed,
 }
 
@@ -155,6 +175,9 @@ enum Storage<'a> {
     Fixed {
         sum: &'a mut [i32],
         count: &'a mut [u16],
+        /// `round(sum / count)` (or the empty value), kept in step with the sums so
+        /// that lookups touch 2 bytes per vertex.
+        value: &'a mut [i16],
     },
 }
 
@@ -175,7 +198,10 @@ impl<'a> TsdfVolume<'a> {
         let n = config.voxel_count();
         match config.storage {
             TsdfStorage::F32 => ArenaPlan::new().with::<f32>(n).with::<f32>(n),
-            TsdfStorage::Fixed => ArenaPlan::new().with::<i32>(n).with::<u16>(n),
+            TsdfStorage::Fixed => ArenaPlan::new()
+                .with::<i32>(n)
+                .with::<u16>(n)
+                .with::<i16>(n),
         }
     }
 
@@ -196,6 +222,7 @@ impl<'a> TsdfVolume<'a> {
             TsdfStorage::Fixed => Storage::Fixed {
                 sum: arena.alloc::<i32>(n)?,
                 count: arena.alloc::<u16>(n)?,
+                value: arena.alloc_filled::<i16>(n, quantize(config.empty_value))?,
             },
         };
         let e = bound.extent();
@@ -246,9 +273,10 @@ impl<'a> TsdfVolume<'a> {
                 sum.fill(0.0);
                 count.fill(0.0);
             }
-            Storage::Fixed { sum, count } => {
+            Storage::Fixed { sum, count, value } => {
                 sum.fill(0);
                 count.fill(0);
+                value.fill(quantize(self.config.empty_value));
             }
         }
     }
@@ -282,6 +310,22 @@ impl<'a> TsdfVolume<'a> {
         Some(self.value_count(idx))
     }
 
+    /// TSDF value of vertex `idx` (what lookups read).
+    #[inline(always)]
+    fn value_at(&self, idx: usize) -> f32 {
+        match &self.storage {
+            Storage::F32 { sum, count } => {
+                let c = count[idx];
+                if c > 0.0 {
+                    sum[idx] / c
+                } else {
+                    self.config.empty_value
+                }
+            }
+            Storage::Fixed { value, .. } => f32::from(value[idx]) / FIXED_ONE,
+        }
+    }
+
     #[inline(always)]
     fn value_count(&self, idx: usize) -> (f32, u32) {
         match &self.storage {
@@ -293,13 +337,8 @@ impl<'a> TsdfVolume<'a> {
                     (self.config.empty_value, 0)
                 }
             }
-            Storage::Fixed { sum, count } => {
-                let c = count[idx];
-                if c > 0 {
-                    (sum[idx] as f32 / (f32::from(c) * FIXED_ONE), u32::from(c))
-                } else {
-                    (self.config.empty_value, 0)
-                }
+            Storage::Fixed { count, value, .. } => {
+                (f32::from(value[idx]) / FIXED_ONE, u32::from(count[idx]))
             }
         }
     }
@@ -409,6 +448,7 @@ impl<'a> TsdfVolume<'a> {
         let inv = pose.inverse();
         let step_x = inv.rotation * Vec3::new(self.voxel[0], 0.0, 0.0);
         let inv_trunc = 1.0 / trunc;
+        let empty_q = quantize(self.config.empty_value);
         let (wpx, hpx) = (k.width as f32, k.height as f32);
         for kz in lo[2]..hi[2] {
             for jy in lo[1]..hi[1] {
@@ -449,7 +489,7 @@ impl<'a> TsdfVolume<'a> {
                                 count[idx] += 1.0;
                             }
                         }
-                        Storage::Fixed { sum, count } => {
+                        Storage::Fixed { sum, count, value } => {
                             let q = math::round(t * FIXED_ONE) as i32;
                             if remove {
                                 if count[idx] == 0 {
@@ -466,6 +506,11 @@ impl<'a> TsdfVolume<'a> {
                                 sum[idx] += q;
                                 count[idx] += 1;
                             }
+                            value[idx] = if count[idx] == 0 {
+                                empty_q
+                            } else {
+                                average_q(sum[idx], count[idx])
+                            };
                         }
                     }
                     stats.updated += 1;
@@ -475,63 +520,51 @@ impl<'a> TsdfVolume<'a> {
         Ok(stats)
     }
 
-    /// Trilinear TSDF at normalised coordinate `u` (clamped to the bound) and its
-    /// gradient w.r.t. `u` (zero on clamped axes).
-    #[must_use]
-    pub fn sample(&self, u: [f32; 3]) -> (f32, [f32; 3]) {
+    /// Cell of normalised coordinate `u`: base vertex, fractions, and the
+    /// derivative scale per axis (`resolution - 1`, or 0 where `u` was clamped).
+    #[inline(always)]
+    fn cell(&self, u: [f32; 3]) -> ([usize; 3], [f32; 3], [f32; 3]) {
         let r1 = (self.config.resolution - 1) as f32;
         let mut base = [0usize; 3];
         let mut fr = [0.0f32; 3];
         let mut live = [0.0f32; 3];
         for d in 0..3 {
             let x = u[d] * r1;
-            // NaN compares false and lands at 0 via clamp below.
+            // NaN lands at 0 with a zero derivative.
             let xc = if x.is_nan() { 0.0 } else { x.clamp(0.0, r1) };
             live[d] = if x.is_nan() || x != xc { 0.0 } else { r1 };
             let b = math::floor(xc).min(r1 - 1.0);
             base[d] = b as usize;
             fr[d] = xc - b;
         }
+        (base, fr, live)
+    }
+
+    /// Values of the 8 vertices of the cell at `base` (corner bit 0 = x, 1 = y, 2 = z).
+    #[inline(always)]
+    fn cell_values(&self, base: [usize; 3]) -> [f32; 8] {
+        let i0 = self.index(base[0], base[1], base[2]);
+        let r = self.config.resolution as usize;
         let mut v = [0.0f32; 8];
         for (c, vc) in v.iter_mut().enumerate() {
-            let idx = self.index(
-                base[0] + (c & 1),
-                base[1] + ((c >> 1) & 1),
-                base[2] + ((c >> 2) & 1),
-            );
-            *vc = self.value_count(idx).0;
+            *vc = self.value_at(i0 + (c & 1) + r * (((c >> 1) & 1) + r * ((c >> 2) & 1)));
         }
-        // Nested lerps (exact for constant fields) with their derivatives.
-        let lerp = |a: f32, b: f32, f: f32| a + f * (b - a);
-        let mut cx = [[0.0f32; 2]; 2];
-        let mut dx = [[0.0f32; 2]; 2];
-        for by in 0..2 {
-            for bz in 0..2 {
-                let (a, b) = (v[2 * by + 4 * bz], v[1 + 2 * by + 4 * bz]);
-                cx[by][bz] = lerp(a, b, fr[0]);
-                dx[by][bz] = b - a;
-            }
-        }
-        let mut cxy = [0.0f32; 2];
-        let mut dxy = [0.0f32; 2];
-        let mut dyy = [0.0f32; 2];
-        for bz in 0..2 {
-            cxy[bz] = lerp(cx[0][bz], cx[1][bz], fr[1]);
-            dyy[bz] = cx[1][bz] - cx[0][bz];
-            dxy[bz] = lerp(dx[0][bz], dx[1][bz], fr[1]);
-        }
-        let t = lerp(cxy[0], cxy[1], fr[2]);
-        let g = [
-            lerp(dxy[0], dxy[1], fr[2]),
-            lerp(dyy[0], dyy[1], fr[2]),
-            cxy[1] - cxy[0],
-        ];
+        v
+    }
+
+    /// Trilinear TSDF at normalised coordinate `u` (clamped to the bound) and its
+    /// gradient w.r.t. `u` (zero on clamped axes).
+    #[must_use]
+    pub fn sample(&self, u: [f32; 3]) -> (f32, [f32; 3]) {
+        let (base, fr, live) = self.cell(u);
+        let (t, g) = trilinear(self.cell_values(base), fr);
         (t, [g[0] * live[0], g[1] * live[1], g[2] * live[2]])
     }
 
     /// Batch lookup at `u` (SoA `3 * n`): writes `t` (or `tanh(t)` when
     /// `apply_tanh`) into `out` (`n`) and, if given, `d out / d u` into `grad`
-    /// (SoA `3 * n`, overwritten) for the backward pass.
+    /// (SoA `3 * n`, overwritten) for the backward pass. Gathers are scalar, the
+    /// interpolation and `tanh` run on 8 points at a time.
     pub fn lookup(
         &self,
         u: &[f32],
@@ -545,22 +578,87 @@ impl<'a> TsdfVolume<'a> {
         if let Some(g) = grad.as_deref() {
             check_len(g, 3 * n)?;
         }
-        for i in 0..n {
-            let (mut t, mut g) = self.sample([u[i], u[n + i], u[2 * n + i]]);
+        let mut i = 0;
+        while i < n {
+            let lanes = (n - i).min(8);
+            let mut v = [[0.0f32; 8]; 8];
+            let mut fr = [[0.0f32; 8]; 3];
+            let mut live = [[0.0f32; 8]; 3];
+            for j in 0..lanes {
+                let p = i + j;
+                let (base, f, l) = self.cell([u[p], u[n + p], u[2 * n + p]]);
+                let vals = self.cell_values(base);
+                for c in 0..8 {
+                    v[c][j] = vals[c];
+                }
+                for d in 0..3 {
+                    fr[d][j] = f[d];
+                    live[d][j] = l[d];
+                }
+            }
+            let (mut t, g) = trilinear(v.map(f32x8::new), fr.map(f32x8::new));
+            let mut g = [
+                g[0] * f32x8::new(live[0]),
+                g[1] * f32x8::new(live[1]),
+                g[2] * f32x8::new(live[2]),
+            ];
             if apply_tanh {
-                t = math::tanh(t);
-                let s = 1.0 - t * t;
+                t = t.tanh();
+                let s = f32x8::ONE - t * t;
                 g = [g[0] * s, g[1] * s, g[2] * s];
             }
-            out[i] = t;
+            store8(&mut out[i..i + lanes], t);
             if let Some(gr) = grad.as_deref_mut() {
-                gr[i] = g[0];
-                gr[n + i] = g[1];
-                gr[2 * n + i] = g[2];
+                for (d, gd) in g.iter().enumerate() {
+                    store8(&mut gr[d * n + i..d * n + i + lanes], *gd);
+                }
             }
+            i += lanes;
         }
         Ok(())
     }
+}
+
+/// Stores the first `s.len()` lanes of `v`.
+#[inline(always)]
+fn store8(s: &mut [f32], v: f32x8) {
+    for (d, &x) in s.iter_mut().zip(v.as_array()) {
+        *d = x;
+    }
+}
+
+/// Trilinear interpolation of corner values `v` (bit 0 = x, 1 = y, 2 = z) at
+/// fractions `f`, as nested lerps (exact for constant fields), with its
+/// gradient w.r.t. the fractions.
+#[inline(always)]
+fn trilinear<T>(v: [T; 8], f: [T; 3]) -> (T, [T; 3])
+where
+    T: Copy + core::ops::Add<Output = T> + core::ops::Sub<Output = T> + core::ops::Mul<Output = T>,
+{
+    let lerp = |a: T, b: T, t: T| a + t * (b - a);
+    let cx = [
+        [lerp(v[0], v[1], f[0]), lerp(v[4], v[5], f[0])],
+        [lerp(v[2], v[3], f[0]), lerp(v[6], v[7], f[0])],
+    ];
+    let dx = [[v[1] - v[0], v[5] - v[4]], [v[3] - v[2], v[7] - v[6]]];
+    let cxy = [
+        lerp(cx[0][0], cx[1][0], f[1]),
+        lerp(cx[0][1], cx[1][1], f[1]),
+    ];
+    let dyy = [cx[1][0] - cx[0][0], cx[1][1] - cx[0][1]];
+    let dxy = [
+        lerp(dx[0][0], dx[1][0], f[1]),
+        lerp(dx[0][1], dx[1][1], f[1]),
+    ];
+    let t = lerp(cxy[0], cxy[1], f[2]);
+    (
+        t,
+        [
+            lerp(dxy[0], dxy[1], f[2]),
+            lerp(dyy[0], dyy[1], f[2]),
+            cxy[1] - cxy[0],
+        ],
+    )
 }
 
 #[cfg(test)]
