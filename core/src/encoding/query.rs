@@ -8,7 +8,11 @@
 //!
 //! Call order per batch: [`QueryEncoder::forward`], optionally
 //! [`QueryEncoder::commitment_loss`] (adds `dL_g/dg` into the scratch), then
-//! [`QueryEncoder::backward`] once with `dL/d input`.
+//! [`QueryEncoder::backward`] once with `dL/d input`. The colour network also
+//! reads `h`: add its `dL/dh` into rows `32..80` of `dL/d input` before the
+//! backward call. Tracking passes only `QueryGrads::points`; mapping passes
+//! `table` (and `points` when keyframe poses are optimised); code gradients come
+//! from the two loss functions (the straight-through path gives none).
 
 use super::codebook::{Codebook, CodebookConfig};
 use super::coord::{CoordQuantizer, SceneBound};
