@@ -83,3 +83,33 @@ pub fn sigmoid(x: f32) -> f32 {
         e / (1.0 + e)
     }
 }
+
+// --- Added for the encodings (issue 3). ---
+
+/// Base-2 logarithm.
+#[inline]
+#[must_use]
+pub fn log2(x: f32) -> f32 {
+    libm::log2f(x)
+}
+
+/// Fused multiply-add `a * b + c` with one rounding (tiny-cuda-nn's `fmaf`).
+#[inline]
+#[must_use]
+pub fn fma(a: f32, b: f32, c: f32) -> f32 {
+    libm::fmaf(a, b, c)
+}
+
+/// e^x in double precision.
+#[inline]
+#[must_use]
+pub fn exp_f64(x: f64) -> f64 {
+    libm::exp(x)
+}
+
+/// Natural logarithm in double precision.
+#[inline]
+#[must_use]
+pub fn ln_f64(x: f64) -> f64 {
+    libm::log(x)
+}

@@ -70,8 +70,9 @@ impl HashGridConfig {
         finest: f32,
     ) -> Self {
         let per_level_scale = if levels > 1 && base_resolution > 0 {
-            libm::exp(
-                libm::log(f64::from(finest) / f64::from(base_resolution)) / f64::from(levels - 1),
+            crate::math::exp_f64(
+                crate::math::ln_f64(f64::from(finest) / f64::from(base_resolution))
+                    / f64::from(levels - 1),
             ) as f32
         } else {
             1.0
@@ -123,10 +124,10 @@ impl HashGridConfig {
     }
 
     fn level_no_offset(&self, l: u32, offset: u32) -> Level {
-        let log2_b = libm::log2f(self.per_level_scale);
-        let scale = libm::exp2f(l as f32 * log2_b) * self.base_resolution as f32 - 1.0;
+        let log2_b = crate::math::log2(self.per_level_scale);
+        let scale = crate::math::exp2(l as f32 * log2_b) * self.base_resolution as f32 - 1.0;
         // Saturating: absurd configurations must reach validate() without overflow.
-        let res = (libm::ceilf(scale) as u32).saturating_add(1);
+        let res = (crate::math::ceil(scale) as u32).saturating_add(1);
         let cells = u64::from(res).saturating_pow(3);
         let t = 1u64 << self.log2_table_size.min(31);
         let size = cells.div_ceil(8).saturating_mul(8).min(t) as u32;
@@ -197,7 +198,7 @@ impl Level {
         let mut g = [0u32; 3];
         let mut fr = [0.0f32; 3];
         for d in 0..3 {
-            let p = libm::fmaf(u[d], self.scale, 0.5);
+            let p = crate::math::fma(u[d], self.scale, 0.5);
             let f = crate::math::floor(p);
             fr[d] = p - f;
             g[d] = f as i32 as u32;
