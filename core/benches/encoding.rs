@@ -185,10 +185,10 @@ fn main() {
         enc.quantizer().forward(&pts, N, &mut u, &mut uq2).unwrap()
     });
     let t_hash_f = time(reps, || enc.grid().forward(&uq, N, &mut g).unwrap());
+    // Re-normalising already unit vectors is the same work as the first pass.
     let t_norm = time(reps, || {
-        enc.grid().forward(&uq, N, &mut g).unwrap();
-        normalize_features(&mut g, fd, N, &mut norms).unwrap();
-    }) - t_hash_f;
+        normalize_features(&mut g, fd, N, &mut norms).unwrap()
+    });
     let t_cb = time(reps, || {
         enc.codebook().forward(&g, N, &mut e, &mut ids).unwrap()
     });
