@@ -249,3 +249,62 @@ fn refusion_with_corrected_pose_equals_fusion_from_scratch() {
         }
     }
 }
+
+/// Garbage in (NaN/inf depths, degenerate intrinsics built without `new`,
+/// far-away poses, bad lookups) gives errors or no-ops, never a panic.
+#[test]
+fn pathological_inputs_do_not_panic() {
+    let mut buf = Vec::new();
+    let mut vol = volume(&mut buf, TsdfStorage::Fixed);
+    let k = intrinsics();
+    let mut depth = vec![1.0f32; (W * W) as usize];
+    for (i, d) in depth.iter_mut().enumerate() {
+        *d = match i % 5 {
+            0 => f32::NAN,
+            1 => f32::INFINITY,
+            2 => -1.0,
+            3 => 1e30,
+            _ => 0.7,
+        };
+    }
+    let dv = DepthView::new(W, W, &depth).unwrap();
+    let pose = look_at(Vec3::new(1.0, 1.0, -0.5), Vec3::new(1.0, 1.0, 1.0));
+    vol.fuse(&dv, &k, &pose).unwrap();
+    for bad_k in [
+        Intrinsics { fx: f32::NAN, ..k },
+        Intrinsics {
+            fx: 0.0,
+            fy: 0.0,
+            ..k
+        },
+        Intrinsics { cx: 1e30, ..k },
+    ] {
+        vol.fuse(&dv, &bad_k, &pose).unwrap();
+    }
+    let far = Pose {
+        translation: Vec3::splat(1e30),
+        ..pose
+    };
+    vol.fuse(&dv, &k, &far).unwrap();
+    let nan_pose = Pose {
+        translation: Vec3::NAN,
+        ..pose
+    };
+    assert!(vol.fuse(&dv, &k, &nan_pose).is_err());
+    let small = Intrinsics {
+        width: 4,
+        height: 4,
+        ..k
+    };
+    assert!(vol.fuse(&dv, &small, &pose).is_err());
+    // Unfusing a frame that was never fused is counted, not applied.
+    let mut buf2 = Vec::new();
+    let mut empty = volume(&mut buf2, TsdfStorage::Fixed);
+    let stats = empty.unfuse(&dv, &k, &pose).unwrap();
+    assert!(stats.saturated > 0 && stats.updated == 0);
+    let u = [f32::NAN, f32::INFINITY, -1e30, 0.5, 2.0, 0.5];
+    let mut t = [0f32; 2];
+    let mut g = [0f32; 6];
+    vol.lookup(&u, 2, true, &mut t, Some(&mut g)).unwrap();
+    assert!(t.iter().all(|x| x.is_finite()));
+}
