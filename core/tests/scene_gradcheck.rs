@@ -23,14 +23,14 @@ fn config() -> SceneConfig {
     let bound = SceneBound::new([-1.5, -1.5, -0.5], [1.5, 1.5, 3.5]);
     let mut query = QueryConfig::for_bound(bound, 0.1);
     query.grid.log2_table_size = 12;
+    query.tsdf_volume = TsdfConfig {
+        resolution: 40,
+        ..TsdfConfig::default()
+    };
     query.quantize_coords = false;
     query.use_codebook = false;
     SceneConfig {
         query,
-        tsdf: TsdfConfig {
-            resolution: 40,
-            ..TsdfConfig::default()
-        },
         sampling: SamplingConfig {
             near: 0.3,
             far: 3.2,

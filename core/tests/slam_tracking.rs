@@ -21,7 +21,7 @@ fn config() -> SlamConfig {
     query.grid.log2_table_size = 14;
     let mut c = SlamConfig::default();
     c.scene.query = query;
-    c.scene.tsdf = TsdfConfig {
+    c.scene.query.tsdf_volume = TsdfConfig {
         resolution: 64,
         ..TsdfConfig::default()
     };

@@ -10,7 +10,9 @@ use qqslam_core::camera::Pose;
 use qqslam_core::encoding::{QueryConfig, SceneBound};
 use qqslam_core::glam::Vec3;
 use qqslam_core::rng::SplitMix64;
-use qqslam_core::scene::{sample_batch, MapLearningRates, MapOptimizer, ModelGrads, Ray, SceneConfig, SceneModel};
+use qqslam_core::scene::{
+    sample_batch, MapLearningRates, MapOptimizer, ModelGrads, Ray, SceneConfig, SceneModel,
+};
 use qqslam_core::slam::{GradientRequest, PoseAdam, PoseAdamConfig, PoseGroups, RayEvaluator};
 use qqslam_core::Arena;
 use serde::Serialize;
@@ -32,9 +34,19 @@ fn rays(n: usize, rng: &mut SplitMix64) -> Vec<Ray> {
     (0..n)
         .map(|_| {
             let (u, v) = (rng.uniform(0.0, 640.0), rng.uniform(0.0, 480.0));
-            let dir = pose.transform_vector(Vec3::new((u - 320.0) / 600.0, (v - 240.0) / 600.0, 1.0));
-            let depth = if rng.next_f32() < 0.05 { 0.0 } else { rng.uniform(0.5, 3.5) };
-            Ray { origin: pose.translation.into(), dir: dir.into(), rgb: [rng.next_f32(), rng.next_f32(), rng.next_f32()], depth }
+            let dir =
+                pose.transform_vector(Vec3::new((u - 320.0) / 600.0, (v - 240.0) / 600.0, 1.0));
+            let depth = if rng.next_f32() < 0.05 {
+                0.0
+            } else {
+                rng.uniform(0.5, 3.5)
+            };
+            Ray {
+                origin: pose.translation.into(),
+                dir: dir.into(),
+                rgb: [rng.next_f32(), rng.next_f32(), rng.next_f32()],
+                depth,
+            }
         })
         .collect()
 }
@@ -47,19 +59,26 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// The benchmark's scene configuration.
 pub fn bench_config() -> SceneConfig {
     let bound = SceneBound::new([-6.0; 3], [6.0; 3]);
-    SceneConfig { query: QueryConfig::for_bound(bound, 12.0 / 400.0), ..SceneConfig::default() }
+    SceneConfig {
+        query: QueryConfig::for_bound(bound, 12.0 / 400.0),
+        ..SceneConfig::default()
+    }
 }
 
 /// Times `iters` tracking and mapping iterations on `threads` threads.
 pub fn step_times(threads: usize, iters: usize) -> Result<StepTimes> {
     let cfg = bench_config();
-    let plan = SceneModel::plan(&cfg)?.then(MapOptimizer::plan(&cfg)?).then(ModelGrads::plan(&cfg)?);
+    let plan = SceneModel::plan(&cfg)?
+        .then(MapOptimizer::plan(&cfg)?)
+        .then(ModelGrads::plan(&cfg)?);
     let mut buf = vec![0u8; plan.bytes()];
     let mut arena = Arena::new(&mut buf);
     let mut model = SceneModel::new(cfg, &mut arena)?;
     let mut opt = MapOptimizer::new(&cfg, MapLearningRates::default(), &mut arena)?;
     let mut grads = ModelGrads::new(&cfg, &mut arena)?;
-    let mut mem: Vec<WorkerMemory> = (0..threads).map(|_| WorkerMemory::new(&cfg)).collect::<Result<_, _>>()?;
+    let mut mem: Vec<WorkerMemory> = (0..threads)
+        .map(|_| WorkerMemory::new(&cfg))
+        .collect::<Result<_, _>>()?;
     let mut eval = ThreadedEvaluator::new(&cfg, &mut mem)?;
     let mut rng = SplitMix64::new(1234);
     let per_ray = cfg.sampling.per_ray();
@@ -77,9 +96,24 @@ pub fn step_times(threads: usize, iters: usize) -> Result<StepTimes> {
         let mut pose_g = [[0.0f32; 6]; 1];
         let centres = [Vec3::ZERO];
         let groups = vec![0u16; b.len()];
-        let poses = Some(PoseGroups { groups: Some(&groups), centres: &centres, grads: &mut pose_g });
-        eval.evaluate(&model, b, zb, &norm, GradientRequest::Map { grads: &mut grads, poses })?;
-        model.encoder().diversity_loss(-cfg.loss.diversity, Some(grads.codes))?;
+        let poses = Some(PoseGroups {
+            groups: Some(&groups),
+            centres: &centres,
+            grads: &mut pose_g,
+        });
+        eval.evaluate(
+            &model,
+            b,
+            zb,
+            &norm,
+            GradientRequest::Map {
+                grads: &mut grads,
+                poses,
+            },
+        )?;
+        model
+            .encoder()
+            .diversity_loss(-cfg.loss.diversity, Some(grads.codes))?;
         opt.step(&mut model, &grads)?;
         if it >= 2 {
             map_ms.push(t.elapsed().as_secs_f64() * 1e3);
@@ -95,23 +129,48 @@ pub fn step_times(threads: usize, iters: usize) -> Result<StepTimes> {
         let norm = sample_batch(&cfg, b, zb, &mut rng)?;
         let mut g = [[0.0f32; 6]; 1];
         let centres = [Vec3::ZERO];
-        eval.evaluate(&model, b, zb, &norm, GradientRequest::Pose(PoseGroups { groups: None, centres: &centres, grads: &mut g }))?;
+        eval.evaluate(
+            &model,
+            b,
+            zb,
+            &norm,
+            GradientRequest::Pose(PoseGroups {
+                groups: None,
+                centres: &centres,
+                grads: &mut g,
+            }),
+        )?;
         adam.step(&PoseAdamConfig::default(), &mut pose, g[0]);
         if it >= 2 {
             track_ms.push(t.elapsed().as_secs_f64() * 1e3);
         }
     }
-    Ok(StepTimes { threads, tracking_ms: median(track_ms), mapping_ms: median(map_ms) })
+    Ok(StepTimes {
+        threads,
+        tracking_ms: median(track_ms),
+        mapping_ms: median(map_ms),
+    })
 }
 
 /// Runs the benchmark and prints a table (and, with reference times, the ratios).
-pub fn run(threads: &[usize], iters: usize, torch_tracking_ms: Option<f64>, torch_mapping_ms: Option<f64>) -> Result<Vec<StepTimes>> {
+pub fn run(
+    threads: &[usize],
+    iters: usize,
+    torch_tracking_ms: Option<f64>,
+    torch_mapping_ms: Option<f64>,
+) -> Result<Vec<StepTimes>> {
     println!("qqslam step benchmark (torch_step_bench.py setting), median of {iters} iterations");
-    println!("{:>7} {:>14} {:>14}", "threads", "tracking ms", "mapping ms");
+    println!(
+        "{:>7} {:>14} {:>14}",
+        "threads", "tracking ms", "mapping ms"
+    );
     let mut out = Vec::new();
     for &t in threads {
         let s = step_times(t, iters)?;
-        println!("{:>7} {:>14.1} {:>14.1}", s.threads, s.tracking_ms, s.mapping_ms);
+        println!(
+            "{:>7} {:>14.1} {:>14.1}",
+            s.threads, s.tracking_ms, s.mapping_ms
+        );
         out.push(s);
     }
     if let (Some(tt), Some(tm)) = (torch_tracking_ms, torch_mapping_ms) {

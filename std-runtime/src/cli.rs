@@ -255,9 +255,18 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Run(a) => crate::commands::run(&a, q, crate::pipeline::Mode::Slam),
         Command::Reconstruct(a) => crate::commands::run(&a, q, crate::pipeline::Mode::Reconstruct),
         Command::Bench(a) => {
-            let r = crate::bench::run(&a.threads, a.iters.max(1), a.torch_tracking_ms, a.torch_mapping_ms)?;
+            let r = crate::bench::run(
+                &a.threads,
+                a.iters.max(1),
+                a.torch_tracking_ms,
+                a.torch_mapping_ms,
+            )?;
             if let Some(p) = &a.json {
-                crate::io::write_bytes(p, crate::io::Overwrite(true), serde_json::to_string_pretty(&r)?.as_bytes())?;
+                crate::io::write_bytes(
+                    p,
+                    crate::io::Overwrite(true),
+                    serde_json::to_string_pretty(&r)?.as_bytes(),
+                )?;
             }
             Ok(())
         }

@@ -59,16 +59,16 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
         (true, true) => TsdfMode::Continuous,
     };
     query.tsdf_tanh = cfg.tsdf.tanh;
+    query.tsdf_volume = TsdfConfig {
+        resolution: cfg.tsdf.resolution,
+        truncation_voxels: cfg.tsdf.truncation_voxels,
+        storage: TsdfStorage::Fixed,
+        ..TsdfConfig::default()
+    };
     query.seed = cfg.seed ^ 0x5EED_0001;
     let r = &cfg.rendering;
     let scene = SceneConfig {
         query,
-        tsdf: TsdfConfig {
-            resolution: cfg.tsdf.resolution,
-            truncation_voxels: cfg.tsdf.truncation_voxels,
-            storage: TsdfStorage::Fixed,
-            ..TsdfConfig::default()
-        },
         sampling: SamplingConfig {
             stratified: r.stratified_samples as usize,
             surface: r.surface_samples as usize,

@@ -14,12 +14,12 @@ fn config() -> SceneConfig {
     let bound = SceneBound::new([-2.0; 3], [2.0; 3]);
     let mut query = QueryConfig::for_bound(bound, 0.05);
     query.grid.log2_table_size = 12;
+    query.tsdf_volume = TsdfConfig {
+        resolution: 32,
+        ..TsdfConfig::default()
+    };
     SceneConfig {
         query,
-        tsdf: TsdfConfig {
-            resolution: 32,
-            ..TsdfConfig::default()
-        },
         chunk_rays: 8,
         ..SceneConfig::default()
     }

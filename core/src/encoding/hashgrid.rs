@@ -25,7 +25,7 @@ use super::EncodingError;
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::check_len;
 use crate::rng::SplitMix64;
-use wide::{f32x8, i32x8};
+use wide::{f32x8, i32x8, u32x8};
 
 /// Most levels a grid may have.
 pub const MAX_LEVELS: usize = 24;
@@ -70,8 +70,9 @@ impl HashGridConfig {
         finest: f32,
     ) -> Self {
         let per_level_scale = if levels > 1 && base_resolution > 0 {
-            libm::exp(
-                libm::log(f64::from(finest) / f64::from(base_resolution)) / f64::from(levels - 1),
+            crate::math::exp_f64(
+                crate::math::ln_f64(f64::from(finest) / f64::from(base_resolution))
+                    / f64::from(levels - 1),
             ) as f32
         } else {
             1.0
@@ -123,10 +124,11 @@ impl HashGridConfig {
     }
 
     fn level_no_offset(&self, l: u32, offset: u32) -> Level {
-        let log2_b = libm::log2f(self.per_level_scale);
-        let scale = libm::exp2f(l as f32 * log2_b) * self.base_resolution as f32 - 1.0;
-        let res = libm::ceilf(scale) as u32 + 1;
-        let cells = u64::from(res).pow(3);
+        let log2_b = crate::math::log2(self.per_level_scale);
+        let scale = crate::math::exp2(l as f32 * log2_b) * self.base_resolution as f32 - 1.0;
+        // Saturating: absurd configurations must reach validate() without overflow.
+        let res = (crate::math::ceil(scale) as u32).saturating_add(1);
+        let cells = u64::from(res).saturating_pow(3);
         let t = 1u64 << self.log2_table_size.min(31);
         let size = cells.div_ceil(8).saturating_mul(8).min(t) as u32;
         Level {
@@ -196,7 +198,7 @@ impl Level {
         let mut g = [0u32; 3];
         let mut fr = [0.0f32; 3];
         for d in 0..3 {
-            let p = libm::fmaf(u[d], self.scale, 0.5);
+            let p = crate::math::fma(u[d], self.scale, 0.5);
             let f = crate::math::floor(p);
             fr[d] = p - f;
             g[d] = f as i32 as u32;
@@ -240,26 +242,50 @@ fn corners(level: &Level, u: [f32x8; 3]) -> Corners {
     let s = f32x8::splat(level.scale);
     let half = f32x8::splat(0.5);
     let mut frac = [f32x8::ZERO; 3];
-    let mut base = [[0u32; 8]; 3];
+    let mut base = [u32x8::ZERO; 3];
     for d in 0..3 {
         let p = u[d].mul_add(s, half);
         let f = p.floor();
         frac[d] = p - f;
+        // tiny-cuda-nn: (uint32_t)(int)floorf(pos).
         let gi: i32x8 = f.trunc_int();
-        let a = gi.to_array();
-        for j in 0..8 {
-            base[d][j] = a[j] as u32;
-        }
+        base[d] = bytemuck::cast(gi);
     }
+    let one = u32x8::splat(1);
+    let xs = [base[0], base[0] + one];
+    let (ys, zs) = if level.dense {
+        let r = u32x8::splat(level.resolution);
+        let r2 = u32x8::splat(level.resolution.wrapping_mul(level.resolution));
+        (
+            [base[1] * r, (base[1] + one) * r],
+            [base[2] * r2, (base[2] + one) * r2],
+        )
+    } else {
+        let p1 = u32x8::splat(PRIMES[1]);
+        let p2 = u32x8::splat(PRIMES[2]);
+        (
+            [base[1] * p1, (base[1] + one) * p1],
+            [base[2] * p2, (base[2] + one) * p2],
+        )
+    };
+    let size = level.size.max(1);
+    let pow2 = size.is_power_of_two();
+    let mask = u32x8::splat(size - 1);
     let mut idx = [[0u32; 8]; 8];
     for (c, row) in idx.iter_mut().enumerate() {
-        let (bx, by, bz) = ((c & 1) as u32, ((c >> 1) & 1) as u32, ((c >> 2) & 1) as u32);
-        for j in 0..8 {
-            row[j] = level.index(
-                base[0][j].wrapping_add(bx),
-                base[1][j].wrapping_add(by),
-                base[2][j].wrapping_add(bz),
-            );
+        let (x, y, z) = (xs[c & 1], ys[(c >> 1) & 1], zs[(c >> 2) & 1]);
+        let v = if level.dense { x + y + z } else { x ^ y ^ z };
+        if pow2 {
+            *row = (v & mask).to_array();
+        } else {
+            *row = v.to_array();
+            // Dense levels of non-power-of-two size: only corners past the far
+            // face (u = 1) exceed the level; wrap them as tiny-cuda-nn does.
+            for i in row.iter_mut() {
+                if *i >= size {
+                    *i %= size;
+                }
+            }
         }
     }
     Corners { idx, frac }
@@ -366,6 +392,7 @@ impl<'a> HashGrid<'a> {
         for (l, level) in self.levels().iter().enumerate() {
             let lt =
                 &self.table[2 * level.offset as usize..2 * (level.offset + level.size) as usize];
+            let lt: &[[f32; 2]] = bytemuck::cast_slice(lt);
             let (r0, r1) = out.split_at_mut((2 * l + 1) * n);
             let o0 = &mut r0[2 * l * n..];
             let o1 = &mut r1[..n];
@@ -383,9 +410,9 @@ impl<'a> HashGrid<'a> {
                 for k in 0..8 {
                     let (mut f0, mut f1) = ([0.0f32; 8], [0.0f32; 8]);
                     for j in 0..8 {
-                        let e = 2 * c.idx[k][j] as usize;
-                        f0[j] = lt[e];
-                        f1[j] = lt[e + 1];
+                        let [x0, x1] = lt[c.idx[k][j] as usize];
+                        f0[j] = x0;
+                        f1[j] = x1;
                     }
                     a0 = w[k].mul_add(f32x8::new(f0), a0);
                     a1 = w[k].mul_add(f32x8::new(f1), a1);
@@ -419,8 +446,10 @@ impl<'a> HashGrid<'a> {
         }
         for (l, level) in self.levels().iter().enumerate() {
             let range = 2 * level.offset as usize..2 * (level.offset + level.size) as usize;
-            let lt = &self.table[range.clone()];
-            let mut lg = table_grad.as_deref_mut().map(|g| &mut g[range.clone()]);
+            let lt: &[[f32; 2]] = bytemuck::cast_slice(&self.table[range.clone()]);
+            let mut lg = table_grad
+                .as_deref_mut()
+                .map(|g| bytemuck::cast_slice_mut::<f32, [f32; 2]>(&mut g[range.clone()]));
             let d0 = &d_out[2 * l * n..(2 * l + 1) * n];
             let d1 = &d_out[(2 * l + 1) * n..(2 * l + 2) * n];
             let s = f32x8::splat(level.scale);
@@ -435,32 +464,34 @@ impl<'a> HashGrid<'a> {
                 let c = corners(level, uu);
                 let g0 = load(&d0[i..i + lanes]);
                 let g1 = load(&d1[i..i + lanes]);
-                if let Some(lg) = lg.as_deref_mut() {
-                    let w = weights(&c.frac);
-                    for k in 0..8 {
+                // One pass over the corners: scatter-add into the gradient table and
+                // gather features for dL/du, sharing the index computation.
+                let want_du = d_u.is_some();
+                let w = weights(&c.frac);
+                let one = f32x8::ONE;
+                let fr = &c.frac;
+                let wx = [one - fr[0], fr[0]];
+                let wy = [one - fr[1], fr[1]];
+                let wz = [one - fr[2], fr[2]];
+                let mut acc = [f32x8::ZERO; 3];
+                for k in 0..8 {
+                    let row = &c.idx[k];
+                    if let Some(lg) = lg.as_deref_mut() {
                         let a0 = (w[k] * g0).to_array();
                         let a1 = (w[k] * g1).to_array();
                         for j in 0..lanes {
-                            let e = 2 * c.idx[k][j] as usize;
-                            lg[e] += a0[j];
-                            lg[e + 1] += a1[j];
+                            let e = &mut lg[row[j] as usize];
+                            e[0] += a0[j];
+                            e[1] += a1[j];
                         }
                     }
-                }
-                if let Some(du) = d_u.as_deref_mut() {
-                    // dL/dfrac_d = sum_c (d w_c / d frac_d) (g . feat_c).
-                    let one = f32x8::ONE;
-                    let fr = &c.frac;
-                    let wx = [one - fr[0], fr[0]];
-                    let wy = [one - fr[1], fr[1]];
-                    let wz = [one - fr[2], fr[2]];
-                    let mut acc = [f32x8::ZERO; 3];
-                    for k in 0..8 {
+                    if want_du {
+                        // dL/dfrac_d = sum_c (d w_c / d frac_d) (g . feat_c).
                         let (mut f0, mut f1) = ([0.0f32; 8], [0.0f32; 8]);
                         for j in 0..8 {
-                            let e = 2 * c.idx[k][j] as usize;
-                            f0[j] = lt[e];
-                            f1[j] = lt[e + 1];
+                            let [x0, x1] = lt[row[j] as usize];
+                            f0[j] = x0;
+                            f1[j] = x1;
                         }
                         let dot = g0.mul_add(f32x8::new(f0), g1 * f32x8::new(f1));
                         let (bx, by, bz) = (k & 1, (k >> 1) & 1, (k >> 2) & 1);
@@ -471,6 +502,8 @@ impl<'a> HashGrid<'a> {
                         acc[1] = (wx[bx] * wz[bz]).mul_add(sy, acc[1]);
                         acc[2] = (wx[bx] * wy[by]).mul_add(sz, acc[2]);
                     }
+                }
+                if let Some(du) = d_u.as_deref_mut() {
                     for (d, a) in acc.iter().enumerate() {
                         let dst = &mut du[d * n + i..d * n + i + lanes];
                         let prev = load(dst);
@@ -571,5 +604,18 @@ mod tests {
         assert_eq!(c.level(0).size, 4096);
         assert_eq!(c.level(15).size, 65536);
         assert!(c.validate().is_ok());
+    }
+
+    #[test]
+    fn absurd_configurations_are_errors_not_panics() {
+        let mut c = HashGridConfig::with_finest(16, 16, 16, 1e30);
+        assert_eq!(c.validate(), Err(EncodingError::BadGrid));
+        c.per_level_scale = f32::INFINITY;
+        assert_eq!(c.validate(), Err(EncodingError::BadGrid));
+        c = HashGridConfig::with_finest(0, 16, 16, 100.0);
+        assert_eq!(c.validate(), Err(EncodingError::BadGrid));
+        c = HashGridConfig::with_finest(24, 40, 16, 100.0);
+        assert_eq!(c.validate(), Err(EncodingError::BadGrid));
+        let _ = HashGridConfig::with_finest(30, 16, u32::MAX, f32::MAX).param_count();
     }
 }

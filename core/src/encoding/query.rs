@@ -8,7 +8,11 @@
 //!
 //! Call order per batch: [`QueryEncoder::forward`], optionally
 //! [`QueryEncoder::commitment_loss`] (adds `dL_g/dg` into the scratch), then
-//! [`QueryEncoder::backward`] once with `dL/d input`.
+//! [`QueryEncoder::backward`] once with `dL/d input`. The colour network also
+//! reads `h`: add its `dL/dh` into rows `32..80` of `dL/d input` before the
+//! backward call. Tracking passes only `QueryGrads::points`; mapping passes
+//! `table` (and `points` when keyframe poses are optimised); code gradients come
+//! from the two loss functions (the straight-through path gives none).
 
 use super::codebook::{Codebook, CodebookConfig};
 use super::coord::{CoordQuantizer, SceneBound};
@@ -17,7 +21,7 @@ use super::oneblob::OneBlob;
 use super::EncodingError;
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::check_len;
-use crate::tsdf::TsdfVolume;
+use crate::tsdf::{TsdfConfig, TsdfVolume};
 use core::ops::Range;
 
 /// Network input width with the default configuration (32 + 48 + 1).
@@ -59,6 +63,10 @@ pub struct QueryConfig {
     pub tsdf: TsdfMode,
     /// `t <- tanh(t)` augmentation (`false`: ablation "w/o tanh").
     pub tsdf_tanh: bool,
+    /// The TSDF volume to build for the prior (256^3, truncation 10 voxels,
+    /// fixed-point storage); the runtime creates it with
+    /// [`TsdfVolume::new`]`(config.tsdf_volume, config.bound, arena)`.
+    pub tsdf_volume: TsdfConfig,
     /// Seed of the table and codebook initialisation.
     pub seed: u64,
 }
@@ -87,6 +95,7 @@ impl QueryConfig {
             codebook: CodebookConfig::default(),
             tsdf: TsdfMode::Quantized,
             tsdf_tanh: true,
+            tsdf_volume: TsdfConfig::default(),
             seed: 0x5EED_0001,
         }
     }
@@ -100,6 +109,9 @@ impl QueryConfig {
         if self.codebook.dim as usize != self.grid.dim() {
             return Err(EncodingError::BadCodebook);
         }
+        self.tsdf_volume
+            .validate()
+            .map_err(|_| EncodingError::BadTsdf)?;
         Ok(())
     }
 
@@ -140,6 +152,8 @@ pub struct QueryScratch<'a> {
     capacity: usize,
     n: usize,
     ready: bool,
+    /// `dg` holds accumulated loss gradients of the current batch.
+    dg_live: bool,
     u: &'a mut [f32],
     uq: &'a mut [f32],
     g: &'a mut [f32],
@@ -179,6 +193,7 @@ impl<'a> QueryScratch<'a> {
             capacity: n,
             n: 0,
             ready: false,
+            dg_live: false,
             u: arena.alloc(3 * n)?,
             uq: arena.alloc(3 * n)?,
             g: arena.alloc(fd * n)?,
@@ -376,7 +391,7 @@ impl<'a> QueryEncoder<'a> {
                     .map_err(|_| EncodingError::TsdfMismatch)?;
             }
         }
-        scratch.dg[..fd * n].fill(0.0);
+        scratch.dg_live = false;
         scratch.ready = true;
         Ok(())
     }
@@ -398,12 +413,17 @@ impl<'a> QueryEncoder<'a> {
         }
         let n = scratch.n;
         let fd = self.config.feature_dim();
+        let dg = &mut scratch.dg[..fd * n];
+        if !scratch.dg_live {
+            dg.fill(0.0);
+            scratch.dg_live = true;
+        }
         self.codebook.commitment_loss(
             &scratch.g[..fd * n],
             &scratch.ids[..n],
             n,
             weight,
-            Some(&mut scratch.dg[..fd * n]),
+            Some(dg),
             d_codes,
         )
     }
@@ -449,10 +469,16 @@ impl<'a> QueryEncoder<'a> {
         let (d_feat, rest) = d_in.split_at(fd * n);
         let (d_ob, d_t) = rest.split_at(self.oneblob.dim() * n);
         let dg = &mut scratch.dg[..fd * n];
-        // Straight-through (codebook on) or identity (off): the same addition.
-        for (a, &b) in dg.iter_mut().zip(d_feat) {
-            *a += b;
+        // Straight-through (codebook on) or identity (off): dL/dg = dL/de (+ the
+        // loss gradients accumulated since forward).
+        if scratch.dg_live {
+            for (a, &b) in dg.iter_mut().zip(d_feat) {
+                *a += b;
+            }
+        } else {
+            dg.copy_from_slice(d_feat);
         }
+        scratch.dg_live = false;
         if c.normalize_features {
             normalize_features_backward(&scratch.g[..fd * n], fd, n, &scratch.norms[..n], dg)?;
         }
@@ -482,5 +508,54 @@ impl<'a> QueryEncoder<'a> {
             self.quantizer.backward(du, n, dp)?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::encoding::CodeInit;
+    use crate::tsdf::TsdfStorage;
+
+    #[test]
+    fn default_config_is_method_md() {
+        let c = QueryConfig::default();
+        assert!(c.validate().is_ok());
+        assert_eq!((c.input_dim(), c.tsdf_row()), (INPUT_DIM, 80));
+        assert_eq!((c.feature_rows(), c.oneblob_rows()), (0..32, 32..80));
+        assert_eq!(
+            (c.coord_resolution, c.quantize_coords, c.oneblob_bins),
+            (12_800, true, 16)
+        );
+        assert_eq!(
+            (
+                c.grid.levels,
+                c.grid.log2_table_size,
+                c.grid.base_resolution
+            ),
+            (16, 16, 16)
+        );
+        assert!(
+            (c.grid.per_level_scale - libm::expf(libm::logf(600.0 / 16.0) / 15.0)).abs() < 1e-6
+        );
+        assert_eq!(c.grid.init_range, 1e-4);
+        assert!(c.normalize_features && c.use_codebook && c.tsdf_tanh);
+        assert_eq!(
+            (c.codebook.codes, c.codebook.dim, c.codebook.init),
+            (128, 32, CodeInit::Bernoulli)
+        );
+        assert_eq!(c.codebook.lambda, 0.1);
+        assert_eq!(c.tsdf, TsdfMode::Quantized);
+        let t = c.tsdf_volume;
+        assert_eq!(
+            (t.resolution, t.truncation_voxels, t.storage),
+            (256, 10.0, TsdfStorage::Fixed)
+        );
+        let mut bad = c;
+        bad.codebook.dim = 16;
+        assert_eq!(bad.validate(), Err(EncodingError::BadCodebook));
+        bad = c;
+        bad.tsdf_volume.resolution = 1;
+        assert_eq!(bad.validate(), Err(EncodingError::BadTsdf));
     }
 }

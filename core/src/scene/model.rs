@@ -9,7 +9,7 @@ use crate::render::{
     SamplingError,
 };
 use crate::rng::SplitMix64;
-use crate::tsdf::{TsdfConfig, TsdfError, TsdfVolume};
+use crate::tsdf::{TsdfError, TsdfVolume};
 use core::fmt;
 
 use super::grads::ModelGrads;
@@ -66,8 +66,6 @@ from_error!(ShapeError => Shape, ArenaError => Arena, EncodingError => Encoding,
 pub struct SceneConfig {
     /// The quantized query (bound, hash grid, codebook, ablation switches).
     pub query: QueryConfig,
-    /// The TSDF prior volume.
-    pub tsdf: TsdfConfig,
     /// Samples along each ray.
     pub sampling: SamplingConfig,
     /// Rendering truncation `t` in metres (0.1); the SDF is in units of it.
@@ -92,7 +90,6 @@ impl Default for SceneConfig {
     fn default() -> Self {
         Self {
             query: QueryConfig::default(),
-            tsdf: TsdfConfig::default(),
             sampling: SamplingConfig::default(),
             truncation: 0.1,
             loss: LossWeights::default(),
@@ -110,7 +107,6 @@ impl SceneConfig {
     /// Checks every part.
     pub fn validate(&self) -> Result<(), SceneError> {
         self.query.validate()?;
-        self.tsdf.validate()?;
         self.sampling.validate()?;
         if !(self.truncation.is_finite() && self.truncation > 0.0) {
             return Err(SceneError::BadConfig);
@@ -303,7 +299,7 @@ impl<'a> SceneModel<'a> {
     pub fn plan(config: &SceneConfig) -> Result<ArenaPlan, SceneError> {
         let (sdf, rgb) = config.network_specs()?;
         Ok(QueryEncoder::plan(&config.query)
-            .then(TsdfVolume::plan(&config.tsdf))
+            .then(TsdfVolume::plan(&config.query.tsdf_volume))
             .with::<f32>(sdf.param_count())
             .with::<f32>(rgb.param_count()))
     }
@@ -313,7 +309,7 @@ impl<'a> SceneModel<'a> {
         config.validate()?;
         let (sdf_spec, rgb_spec) = config.network_specs()?;
         let encoder = QueryEncoder::new(config.query, arena)?;
-        let tsdf = TsdfVolume::new(config.tsdf, config.query.bound, arena)?;
+        let tsdf = TsdfVolume::new(config.query.tsdf_volume, config.query.bound, arena)?;
         let sdf_params = arena.alloc::<f32>(sdf_spec.param_count())?;
         let rgb_params = arena.alloc::<f32>(rgb_spec.param_count())?;
         let mut rng = SplitMix64::new(config.seed);
