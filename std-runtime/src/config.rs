@@ -497,6 +497,7 @@ impl Config {
             // The `qqslam synth` room.
             "synthetic" => {
                 c.rendering.far = 6.0;
+                c.mapping.first_iterations = 200;
             }
             _ => {
                 return Err(Error::Config {

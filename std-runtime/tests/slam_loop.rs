@@ -1,0 +1,65 @@
+//! The whole SLAM loop on the bundled synthetic fixture: an ATE bound, every
+//! output written, and bit-identical trajectories from two runs with one seed.
+
+use qqslam::config::Config;
+use qqslam::pipeline::{run, Mode, RunOptions};
+use std::path::{Path, PathBuf};
+
+fn fixture() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/synthetic-tum")
+}
+
+/// The synthetic preset, scaled down so a debug-profile test stays short.
+fn small_config() -> Config {
+    let overrides: Vec<String> = [
+        "mapping.first_iterations=60",
+        "mapping.rays=768",
+        "mapping.first_rays=768",
+        "tracking.rays=512",
+        "tracking.iterations=10",
+        "tsdf.resolution=64",
+        "encoding.hash_log2_table_size=14",
+        "encoding.voxel=0.04",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    Config::resolve(Some("synthetic"), None, &overrides).unwrap()
+}
+
+fn options(out: &Path) -> RunOptions {
+    RunOptions { out: out.to_path_buf(), threads: 2, force: true, quiet: true, no_mesh: true, identity_start: false }
+}
+
+#[test]
+fn slam_on_the_fixture_tracks_within_bound_and_is_deterministic() {
+    let cfg = small_config();
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let s = run(&cfg, &fixture(), Mode::Slam, &options(&a)).unwrap();
+    let ate = s.ate.as_ref().expect("the fixture has ground truth");
+    eprintln!("ATE {:.2} cm over {} frames, {:.2} fps", ate.rmse * 100.0, s.frames, s.fps);
+    assert_eq!(s.frames, 20);
+    assert!(ate.rmse < 0.03, "ATE {} m", ate.rmse);
+    assert_eq!(s.fallbacks, 0);
+    for f in ["trajectory.txt", "metrics.json", "frames.json", "preview_000000.png"] {
+        assert!(a.join(f).is_file(), "{f} missing");
+    }
+    let traj = std::fs::read_to_string(a.join("trajectory.txt")).unwrap();
+    assert!(!traj.contains("NaN") && !traj.contains("nan"));
+    // Same input, configuration and seed: the same trajectory, bit for bit.
+    run(&cfg, &fixture(), Mode::Slam, &options(&b)).unwrap();
+    assert_eq!(traj, std::fs::read_to_string(b.join("trajectory.txt")).unwrap());
+}
+
+#[test]
+fn existing_outputs_are_not_overwritten_without_force() {
+    let cfg = small_config();
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("trajectory.txt"), "keep me").unwrap();
+    let mut o = options(dir.path());
+    o.force = false;
+    let e = run(&cfg, &fixture(), Mode::Slam, &o).unwrap_err();
+    assert!(format!("{e:#}").contains("trajectory.txt"), "{e:#}");
+    assert_eq!(std::fs::read_to_string(dir.path().join("trajectory.txt")).unwrap(), "keep me");
+}
