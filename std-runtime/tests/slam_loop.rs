@@ -28,7 +28,14 @@ fn small_config() -> Config {
 }
 
 fn options(out: &Path) -> RunOptions {
-    RunOptions { out: out.to_path_buf(), threads: 2, force: true, quiet: true, no_mesh: true, identity_start: false }
+    RunOptions {
+        out: out.to_path_buf(),
+        threads: 2,
+        force: true,
+        quiet: true,
+        no_mesh: true,
+        identity_start: false,
+    }
 }
 
 #[test]
@@ -38,18 +45,31 @@ fn slam_on_the_fixture_tracks_within_bound_and_is_deterministic() {
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
     let s = run(&cfg, &fixture(), Mode::Slam, &options(&a)).unwrap();
     let ate = s.ate.as_ref().expect("the fixture has ground truth");
-    eprintln!("ATE {:.2} cm over {} frames, {:.2} fps", ate.rmse * 100.0, s.frames, s.fps);
+    eprintln!(
+        "ATE {:.2} cm over {} frames, {:.2} fps",
+        ate.rmse * 100.0,
+        s.frames,
+        s.fps
+    );
     assert_eq!(s.frames, 20);
     assert!(ate.rmse < 0.03, "ATE {} m", ate.rmse);
     assert_eq!(s.fallbacks, 0);
-    for f in ["trajectory.txt", "metrics.json", "frames.json", "preview_000000.png"] {
+    for f in [
+        "trajectory.txt",
+        "metrics.json",
+        "frames.json",
+        "preview_000000.png",
+    ] {
         assert!(a.join(f).is_file(), "{f} missing");
     }
     let traj = std::fs::read_to_string(a.join("trajectory.txt")).unwrap();
     assert!(!traj.contains("NaN") && !traj.contains("nan"));
     // Same input, configuration and seed: the same trajectory, bit for bit.
     run(&cfg, &fixture(), Mode::Slam, &options(&b)).unwrap();
-    assert_eq!(traj, std::fs::read_to_string(b.join("trajectory.txt")).unwrap());
+    assert_eq!(
+        traj,
+        std::fs::read_to_string(b.join("trajectory.txt")).unwrap()
+    );
 }
 
 #[test]
@@ -61,5 +81,8 @@ fn existing_outputs_are_not_overwritten_without_force() {
     o.force = false;
     let e = run(&cfg, &fixture(), Mode::Slam, &o).unwrap_err();
     assert!(format!("{e:#}").contains("trajectory.txt"), "{e:#}");
-    assert_eq!(std::fs::read_to_string(dir.path().join("trajectory.txt")).unwrap(), "keep me");
+    assert_eq!(
+        std::fs::read_to_string(dir.path().join("trajectory.txt")).unwrap(),
+        "keep me"
+    );
 }

@@ -1,0 +1,171 @@
+//! The steady-state SLAM step (tracking a frame, then a keyframe with bundle
+//! adjustment and TSDF re-fusion) and a single-thread mapping iteration perform
+//! zero heap allocations once the arena exists.
+
+mod common;
+#[path = "common/room.rs"]
+mod room;
+
+use qqslam_core::camera::{DepthView, FrameView, Intrinsics, Pose, RgbView};
+use qqslam_core::encoding::{QueryConfig, SceneBound};
+use qqslam_core::glam::Vec3;
+use qqslam_core::rng::SplitMix64;
+use qqslam_core::scene::{
+    map_iteration, MapLearningRates, MapOptimizer, MapScratch, Ray, SceneModel,
+};
+use qqslam_core::slam::{
+    BundleConfig, KeyframeStoreConfig, SerialEvaluator, SlamConfig, SlamSystem, TrackingConfig,
+};
+use qqslam_core::tsdf::TsdfConfig;
+use qqslam_core::Arena;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+struct Counting;
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<usize> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.with(Cell::get) {
+            COUNT.with(|c| c.set(c.get() + 1));
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.with(Cell::get) {
+            COUNT.with(|c| c.set(c.get() + 1));
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn count_allocations<T>(f: impl FnOnce() -> T) -> (T, usize) {
+    COUNT.with(|c| c.set(0));
+    COUNTING.with(|c| c.set(true));
+    let r = f();
+    COUNTING.with(|c| c.set(false));
+    (r, COUNT.with(Cell::get))
+}
+
+fn config() -> SlamConfig {
+    let bound = SceneBound::new([-2.2, -1.7, -2.2], [2.2, 1.7, 2.7]);
+    let mut query = QueryConfig::for_bound(bound, 0.1);
+    query.grid.log2_table_size = 12;
+    query.tsdf_volume = TsdfConfig {
+        resolution: 32,
+        ..TsdfConfig::default()
+    };
+    let mut c = SlamConfig::default();
+    c.scene.query = query;
+    c.tracking = TrackingConfig {
+        iterations: 3,
+        rays: 64,
+        border: 2,
+        ..TrackingConfig::default()
+    };
+    c.bundle = BundleConfig {
+        iterations: 3,
+        rays: 96,
+        border: 2,
+        ..BundleConfig::default()
+    };
+    c.keyframes = KeyframeStoreConfig {
+        max_rays: 4096,
+        max_keyframes: 8,
+        pixel_fraction: 0.1,
+    };
+    c.init_iterations = 3;
+    c.keyframe_every = 2;
+    c
+}
+
+#[test]
+fn counter_sees_allocations() {
+    let ((), n) = count_allocations(|| drop(std::hint::black_box(vec![1u8; 10])));
+    assert_eq!(n, 1);
+}
+
+#[test]
+fn slam_steps_allocate_nothing() {
+    let cfg = config();
+    let plan = SlamSystem::plan(&cfg)
+        .unwrap()
+        .then(SerialEvaluator::plan(&cfg.scene).unwrap());
+    let mut buf = vec![0u8; plan.bytes()];
+    let k = Intrinsics::new(30.0, 30.0, 15.5, 11.5, 32, 24).unwrap();
+    let poses: Vec<Pose> = (0..5)
+        .map(|i| {
+            Pose::from_quat_translation(
+                qqslam_core::glam::Quat::from_rotation_y(0.02 * i as f32),
+                Vec3::new(0.01 * i as f32, 0.0, 0.0),
+            )
+        })
+        .collect();
+    let frames: Vec<(Vec<u8>, Vec<f32>)> = poses.iter().map(|p| room::render(&k, p)).collect();
+    let mut arena = Arena::new(&mut buf);
+    let mut slam = SlamSystem::new(cfg, &mut arena).unwrap();
+    let mut eval = SerialEvaluator::new(&cfg.scene, &mut arena).unwrap();
+    let view = |i: usize| {
+        FrameView::new(
+            RgbView::new(32, 24, &frames[i].0).unwrap(),
+            DepthView::new(32, 24, &frames[i].1).unwrap(),
+        )
+        .unwrap()
+    };
+    // Warm-up: the first frame initialises the map.
+    slam.process_frame(&view(0), &k, Some(poses[0]), &mut eval)
+        .unwrap();
+    let mut keyframes = 0;
+    for i in 1..5 {
+        let (r, n) =
+            count_allocations(|| slam.process_frame(&view(i), &k, None, &mut eval).unwrap());
+        keyframes += usize::from(r.keyframe.is_some());
+        assert_eq!(n, 0, "frame {i} allocated {n} times");
+        assert!(r.pose.is_finite());
+    }
+    assert_eq!(
+        keyframes, 2,
+        "the loop must have run bundle adjustment and re-fusion"
+    );
+}
+
+#[test]
+fn mapping_iteration_allocates_nothing() {
+    let cfg = config().scene;
+    let rays = 40;
+    let plan = SceneModel::plan(&cfg)
+        .unwrap()
+        .then(MapOptimizer::plan(&cfg).unwrap())
+        .then(MapScratch::plan(&cfg, rays).unwrap());
+    let mut buf = vec![0u8; plan.bytes()];
+    let mut rng = SplitMix64::new(2);
+    let batch: Vec<Ray> = (0..rays)
+        .map(|_| Ray {
+            origin: [0.0; 3],
+            dir: [rng.uniform(-0.5, 0.5), 0.1, 1.0],
+            rgb: [0.5; 3],
+            depth: rng.uniform(0.5, 2.0),
+        })
+        .collect();
+    let mut arena = Arena::new(&mut buf);
+    let mut model = SceneModel::new(cfg, &mut arena).unwrap();
+    let mut opt = MapOptimizer::new(&cfg, MapLearningRates::default(), &mut arena).unwrap();
+    let mut scratch = MapScratch::new(&cfg, rays, &mut arena).unwrap();
+    map_iteration(&mut model, &mut opt, &batch, &mut scratch, &mut rng).unwrap();
+    let (_, n) = count_allocations(|| {
+        for _ in 0..3 {
+            map_iteration(&mut model, &mut opt, &batch, &mut scratch, &mut rng).unwrap();
+        }
+    });
+    assert_eq!(n, 0);
+}
