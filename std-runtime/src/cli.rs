@@ -36,6 +36,22 @@ pub enum Command {
     Reconstruct(RunArgs),
     /// Time tracking and mapping iterations (the setting of torch_step_bench.py).
     Bench(BenchArgs),
+    /// The paper's ablations as one table (tracking by default, --reconstruct for mapping).
+    Ablate(AblateArgs),
+}
+
+/// `qqslam ablate`.
+#[derive(Debug, Args)]
+pub struct AblateArgs {
+    /// Dataset, output root (default out/ablate), threads, configuration.
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// Reconstruction ablations with ground-truth poses (mesh metrics, depth L1).
+    #[arg(long)]
+    pub reconstruct: bool,
+    /// Also add the loss terms one by one (tracking ablation).
+    #[arg(long)]
+    pub losses: bool,
 }
 
 /// `qqslam bench`.
@@ -254,6 +270,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Info(a) => crate::commands::info(&a),
         Command::Run(a) => crate::commands::run(&a, q, crate::pipeline::Mode::Slam),
         Command::Reconstruct(a) => crate::commands::run(&a, q, crate::pipeline::Mode::Reconstruct),
+        Command::Ablate(a) => {
+            let mode = if a.reconstruct {
+                crate::pipeline::Mode::Reconstruct
+            } else {
+                crate::pipeline::Mode::Slam
+            };
+            crate::ablate::run(&a.run, mode, a.losses, q).map(|_| ())
+        }
         Command::Bench(a) => {
             let r = crate::bench::run(
                 &a.threads,

@@ -7,6 +7,7 @@
 //! camera-to-world. Every loader converts into it explicitly.
 #![deny(missing_docs)]
 
+pub mod ablate;
 pub mod bench;
 pub mod cli;
 pub mod commands;

@@ -25,7 +25,7 @@ pub struct RayRender {
 const WEIGHT_EPS: f32 = 1e-8;
 
 /// Index of the first sample past the first-surface cut.
-fn cut_index(s: &[f32], z: &[f32], truncation: f32) -> usize {
+pub(crate) fn cut_index(s: &[f32], z: &[f32], truncation: f32) -> usize {
     let n = s.len().min(z.len());
     let mut cut_z = f32::INFINITY;
     for k in 0..n.saturating_sub(1) {

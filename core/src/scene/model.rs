@@ -4,6 +4,7 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::encoding::{EncodingError, QueryConfig, QueryEncoder, QueryGrads, QueryScratch};
 use crate::error::{check_len, ArenaError, ShapeError};
 use crate::nn::{Activation, Backend, MlpScratch, MlpSpec};
+use crate::render::composite::cut_index;
 use crate::render::{
     render_loss_chunk, LossNormalizers, LossTerms, LossWeights, RayTargets, SamplingConfig,
     SamplingError,
@@ -206,6 +207,11 @@ pub struct ChunkScratch<'a> {
     rendered: &'a mut [f32],
     /// Per-ray observations staged SoA: colour rows (`3 x R`) then depth (`R`).
     targets: &'a mut [f32],
+    /// Samples before each ray's first-surface cut (the only ones the colour
+    /// network has to see), and the colour rows scattered back to all samples.
+    kept: &'a mut [u32],
+    rgb_full: &'a mut [f32],
+    d_rgb_kept: &'a mut [f32],
     last_points: usize,
     last_rays: usize,
 }
@@ -229,7 +235,10 @@ impl<'a> ChunkScratch<'a> {
             .with::<f32>(p)
             .with::<f32>(3 * p)
             .with::<f32>(4 * r)
-            .with::<f32>(4 * r))
+            .with::<f32>(4 * r)
+            .with::<u32>(p)
+            .with::<f32>(3 * p)
+            .with::<f32>(3 * p))
     }
 
     /// Scratch carved from `arena` in the order of [`Self::plan`].
@@ -252,6 +261,9 @@ impl<'a> ChunkScratch<'a> {
             d_points: arena.alloc(3 * p)?,
             rendered: arena.alloc(4 * r)?,
             targets: arena.alloc(4 * r)?,
+            kept: arena.alloc(p)?,
+            rgb_full: arena.alloc(3 * p)?,
+            d_rgb_kept: arena.alloc(3 * p)?,
             last_points: 0,
             last_rays: 0,
         })
@@ -506,12 +518,53 @@ impl<'a> SceneModel<'a> {
         let sdf_out = self
             .sdf_spec
             .forward(b, self.sdf_params, input, n, &mut scratch.sdf_mlp)?;
-        let rgb_in = &mut scratch.rgb_in[..rgb_in_dim * n];
-        rgb_in[..geo * n].copy_from_slice(&sdf_out[n..(1 + geo) * n]);
-        rgb_in[geo * n..].copy_from_slice(&input[ob.start * n..ob.end * n]);
-        let rgb_out = self
-            .rgb_spec
-            .forward(b, self.rgb_params, rgb_in, n, &mut scratch.rgb_mlp)?;
+        // The colour network only sees the samples in front of each ray's
+        // first-surface cut: the rest get zero render weight, so their colour and
+        // its gradient are exactly zero (this skips about half of f_c's work).
+        let kept = &mut scratch.kept[..n];
+        let mut m = 0;
+        for ray in 0..r {
+            let span = ray * per_ray..(ray + 1) * per_ray;
+            let cut = cut_index(
+                &sdf_out[span.clone()],
+                &z[span.clone()],
+                self.config.truncation,
+            );
+            for k in 0..cut {
+                kept[m] = (span.start + k) as u32;
+                m += 1;
+            }
+        }
+        let kept = &kept[..m];
+        let rgb_in = &mut scratch.rgb_in[..rgb_in_dim * m];
+        for f in 0..geo {
+            let src = &sdf_out[(1 + f) * n..(2 + f) * n];
+            for (dst, &i) in rgb_in[f * m..(f + 1) * m].iter_mut().zip(kept) {
+                *dst = src[i as usize];
+            }
+        }
+        for f in 0..ob.len() {
+            let src = &input[(ob.start + f) * n..(ob.start + f + 1) * n];
+            for (dst, &i) in rgb_in[(geo + f) * m..(geo + f + 1) * m]
+                .iter_mut()
+                .zip(kept)
+            {
+                *dst = src[i as usize];
+            }
+        }
+        let rgb_full = &mut scratch.rgb_full[..3 * n];
+        rgb_full.fill(0.0);
+        if m > 0 {
+            let rgb_kept =
+                self.rgb_spec
+                    .forward(b, self.rgb_params, rgb_in, m, &mut scratch.rgb_mlp)?;
+            for c in 0..3 {
+                for (j, &i) in kept.iter().enumerate() {
+                    rgb_full[c * n + i as usize] = rgb_kept[c * m + j];
+                }
+            }
+        }
+        let rgb_out: &[f32] = rgb_full;
         on_stage(Stage::Networks);
 
         // Render + loss -> dL/ds, dL/dc.
@@ -544,18 +597,32 @@ impl<'a> SceneModel<'a> {
 
         // Backward: f_c -> (geo, h); f_s -> query input; query -> table / points.
         let mut grads = grads;
-        let d_rgb_in = &mut scratch.d_rgb_in[..rgb_in_dim * n];
-        self.rgb_spec.backward(
-            b,
-            self.rgb_params,
-            rgb_in,
-            n,
-            &mut scratch.rgb_mlp,
-            d_rgb_out,
-            grads.as_deref_mut().map(|g| &mut *g.rgb),
-            Some(d_rgb_in),
-        )?;
-        d_geo.copy_from_slice(&d_rgb_in[..geo * n]);
+        let d_rgb_in = &mut scratch.d_rgb_in[..rgb_in_dim * m];
+        d_geo.fill(0.0);
+        if m > 0 {
+            let d_rgb_kept = &mut scratch.d_rgb_kept[..3 * m];
+            for c in 0..3 {
+                for (j, &i) in kept.iter().enumerate() {
+                    d_rgb_kept[c * m + j] = d_rgb_out[c * n + i as usize];
+                }
+            }
+            self.rgb_spec.backward(
+                b,
+                self.rgb_params,
+                rgb_in,
+                m,
+                &mut scratch.rgb_mlp,
+                d_rgb_kept,
+                grads.as_deref_mut().map(|g| &mut *g.rgb),
+                Some(d_rgb_in),
+            )?;
+            for f in 0..geo {
+                let dst = &mut d_geo[f * n..(f + 1) * n];
+                for (&g, &i) in d_rgb_in[f * m..(f + 1) * m].iter().zip(kept) {
+                    dst[i as usize] = g;
+                }
+            }
+        }
         let d_input = &mut scratch.d_input[..sdf_in * n];
         self.sdf_spec.backward(
             b,
@@ -567,11 +634,11 @@ impl<'a> SceneModel<'a> {
             grads.as_deref_mut().map(|g| &mut *g.sdf),
             Some(d_input),
         )?;
-        for (a, &g) in d_input[ob.start * n..ob.end * n]
-            .iter_mut()
-            .zip(&d_rgb_in[geo * n..])
-        {
-            *a += g;
+        for f in 0..ob.len() {
+            let dst = &mut d_input[(ob.start + f) * n..(ob.start + f + 1) * n];
+            for (&g, &i) in d_rgb_in[(geo + f) * m..(geo + f + 1) * m].iter().zip(kept) {
+                dst[i as usize] += g;
+            }
         }
         on_stage(Stage::NetworksBackward);
         let share = n as f32 / batch_points.max(n) as f32;

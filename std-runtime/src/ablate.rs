@@ -1,0 +1,197 @@
+//! `qqslam ablate`: the paper's ablations as one table. Every variant is the
+//! resolved configuration plus a few overrides, run with `qqslam run` (tracking
+//! ablations: ATE and convergence) or `qqslam reconstruct` (reconstruction
+//! ablations: mesh accuracy / completion and depth L1).
+
+use crate::cli::{EvalArgs, RunArgs};
+use crate::pipeline::{self, Mode, RunOptions, RunSummary};
+use anyhow::Result;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+
+/// The paper's ablations (Tables 4-6): name and configuration overrides.
+pub const VARIANTS: &[(&str, &[&str])] = &[
+    ("full model", &[]),
+    (
+        "w/o coordinate quantization",
+        &["encoding.quantize_coordinates=false"],
+    ),
+    ("w/o codebook", &["codebook.enabled=false"]),
+    ("w/o TSDF prior", &["tsdf.enabled=false"]),
+    ("continuous TSDF lookup", &["tsdf.continuous=true"]),
+    ("w/o tanh", &["tsdf.tanh=false"]),
+    ("uniform code init", &["codebook.bernoulli_init=false"]),
+    ("64 codes", &["codebook.size=64"]),
+    ("256 codes", &["codebook.size=256"]),
+];
+
+/// Loss terms added one by one (tracking ablation).
+pub const LOSS_VARIANTS: &[(&str, &[&str])] = &[
+    (
+        "L_I + L_D",
+        &[
+            "loss.sdf=0",
+            "loss.free_space=0",
+            "loss.quantization=0",
+            "loss.diversity=0",
+        ],
+    ),
+    ("+ L_s + L_s'", &["loss.quantization=0", "loss.diversity=0"]),
+    ("+ L_g", &["loss.diversity=0"]),
+    ("+ L_e (full)", &[]),
+];
+
+/// One row of the table.
+#[derive(Clone, Debug, Serialize)]
+pub struct Row {
+    /// Variant.
+    pub name: String,
+    /// Overrides applied.
+    pub overrides: Vec<String>,
+    /// The run's summary.
+    pub summary: RunSummary,
+    /// Mesh accuracy, completion (m) and completion ratio (%), when ground truth exists.
+    pub mesh: Option<(f64, f64, f64)>,
+}
+
+/// Runs every variant on `a.dataset` and prints the table.
+pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Vec<Row>> {
+    let out_root = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("out").join("ablate"));
+    let mut rows = Vec::new();
+    let mut variants: Vec<(&str, &[&str])> = VARIANTS.to_vec();
+    if with_losses {
+        variants.extend_from_slice(LOSS_VARIANTS);
+    }
+    for (name, overrides) in variants {
+        let mut source = a.source.clone();
+        if source.preset.is_none() && source.config.is_none() {
+            source.preset =
+                Some(crate::commands::default_preset(&a.dataset, a.format)?.to_string());
+        }
+        source.set.extend(overrides.iter().map(|s| s.to_string()));
+        let mut cfg = source.resolve()?;
+        if let Some(s) = a.stride {
+            cfg.dataset.stride = s;
+        }
+        if let Some(m) = a.max_frames {
+            cfg.dataset.max_frames = m;
+        }
+        let dir = out_root.join(slug(name));
+        let opts = RunOptions {
+            out: dir.clone(),
+            threads: a.threads,
+            force: true,
+            quiet,
+            no_mesh: mode == Mode::Slam,
+            identity_start: a.identity_start,
+        };
+        eprintln!("ablation: {name}");
+        let summary = pipeline::run(&cfg, &a.dataset, mode, &opts)?;
+        let mesh = if mode == Mode::Reconstruct {
+            mesh_metrics(&a.dataset, &dir)?
+        } else {
+            None
+        };
+        rows.push(Row {
+            name: name.to_string(),
+            overrides: overrides.iter().map(|s| s.to_string()).collect(),
+            summary,
+            mesh,
+        });
+    }
+    print_table(&rows, mode);
+    let json = serde_json::to_string_pretty(&rows)?;
+    crate::io::write_bytes(
+        &out_root.join("ablation.json"),
+        crate::io::Overwrite(true),
+        json.as_bytes(),
+    )?;
+    Ok(rows)
+}
+
+fn slug(name: &str) -> String {
+    name.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() {
+                c.to_ascii_lowercase()
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+fn mesh_metrics(dataset: &Path, dir: &Path) -> Result<Option<(f64, f64, f64)>> {
+    let gt = dataset.join("gt_samples.ply");
+    if !gt.is_file() {
+        return Ok(None);
+    }
+    let args = EvalArgs {
+        dataset: Some(dataset.to_path_buf()),
+        format: None,
+        gt: None,
+        est: None,
+        max_dt: crate::eval::ate::EVO_MAX_DT,
+        no_align: false,
+        mesh: Some(dir.join("mesh.ply")),
+        gt_mesh: Some(gt),
+        cull: true,
+        cull_depth: true,
+        cull_gt: true,
+        cull_stride: 5,
+        samples: 200_000,
+        threshold: 0.05,
+        seed: 0,
+        json: None,
+        force: true,
+    };
+    let r = crate::commands::evaluate(&args, true)?;
+    Ok(r.mesh
+        .map(|m| (m.accuracy, m.completion, m.completion_ratio * 100.0)))
+}
+
+fn print_table(rows: &[Row], mode: Mode) {
+    let f = |v: Option<f64>, scale: f64| v.map_or("-".to_string(), |x| format!("{:.2}", x * scale));
+    match mode {
+        Mode::Slam => {
+            println!(
+                "{:<30} {:>9} {:>11} {:>10} {:>8}",
+                "variant", "ATE [cm]", "conv. iter", "conv. [%]", "fps"
+            );
+            for r in rows {
+                let s = &r.summary;
+                println!(
+                    "{:<30} {:>9} {:>11} {:>10} {:>8.2}",
+                    r.name,
+                    f(s.ate.as_ref().map(|a| a.rmse), 100.0),
+                    f(s.mean_convergence_iteration, 1.0),
+                    f(s.converged_share, 100.0),
+                    s.fps
+                );
+            }
+        }
+        Mode::Reconstruct => {
+            println!(
+                "{:<30} {:>9} {:>10} {:>9} {:>12}",
+                "variant", "acc [cm]", "comp [cm]", "CR [%]", "depth L1 [cm]"
+            );
+            for r in rows {
+                let (acc, comp, cr) = match r.mesh {
+                    Some((a, c, cr)) => (Some(a), Some(c), Some(cr)),
+                    None => (None, None, None),
+                };
+                println!(
+                    "{:<30} {:>9} {:>10} {:>9} {:>12}",
+                    r.name,
+                    f(acc, 100.0),
+                    f(comp, 100.0),
+                    f(cr, 1.0),
+                    f(r.summary.depth_l1, 100.0)
+                );
+            }
+        }
+    }
+}
