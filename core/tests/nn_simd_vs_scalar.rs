@@ -226,3 +226,27 @@ fn bad_shapes_are_errors_not_panics() {
     let mut dw = [0.0f32; 5];
     assert!(weight_grad(Backend::Simd, &y, &x, 2, 3, 3, &mut dw, None).is_err());
 }
+
+#[test]
+fn partial_input_gradient_equals_the_first_rows_of_the_full_one() {
+    use qqslam_core::nn::kernels::backward_input_rows;
+    let mut rng = TestRng::new(8);
+    let (out_dim, in_dim, n) = (16, 81, 37);
+    let w = rng.vec(out_dim * in_dim, -1.0, 1.0);
+    let dz = rng.vec(out_dim * n, -1.0, 1.0);
+    for backend in [Backend::Scalar, Backend::Simd] {
+        let mut full = vec![0.0; in_dim * n];
+        backward_input(backend, &w, out_dim, in_dim, &dz, &mut full, n, false).unwrap();
+        let mut part = vec![7.0; in_dim * n];
+        backward_input_rows(backend, &w, out_dim, in_dim, 32, &dz, &mut part, n, false).unwrap();
+        assert_eq!(&part[..32 * n], &full[..32 * n]);
+        assert!(
+            part[32 * n..].iter().all(|&v| v == 7.0),
+            "rows past the limit must be untouched"
+        );
+        assert!(
+            backward_input_rows(backend, &w, out_dim, in_dim, 82, &dz, &mut part, n, false)
+                .is_err()
+        );
+    }
+}

@@ -147,6 +147,37 @@ fn total_loss_gradient_matches_finite_differences() {
     let sdf_grad = grads.sdf.to_vec();
     let rgb_grad = grads.rgb.to_vec();
 
+    // Without point gradients the model skips work on the point-only rows: the
+    // parameter gradients must not change.
+    grads.zero();
+    for (c, zc) in rays
+        .chunks(cfg.chunk_rays)
+        .zip(z.chunks(cfg.chunk_rays * per_ray))
+    {
+        model
+            .chunk_loss(
+                c,
+                zc,
+                &norm,
+                total_points,
+                &mut scratch,
+                Some(&mut grads),
+                false,
+            )
+            .unwrap();
+    }
+    for (a, b) in [
+        (&table_grad, &*grads.table),
+        (&sdf_grad, &*grads.sdf),
+        (&rgb_grad, &*grads.rgb),
+    ] {
+        let scale = a.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        assert!(
+            a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-6 * scale),
+            "parameter gradients depend on point_grads"
+        );
+    }
+
     let mut worst = Vec::new();
     let mut check = |name: &str, num: f64, ana: f64, scale: f64| {
         let err = (num - ana).abs() / num.abs().max(ana.abs()).max(scale);

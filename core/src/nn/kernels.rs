@@ -150,6 +150,40 @@ pub fn backward_input(
     Ok(())
 }
 
+/// [`backward_input`] for the first `rows` input features only (`rows <= in_dim`;
+/// rows `rows..in_dim` of `dx` are left untouched): for callers that need the
+/// gradient of part of the input.
+#[allow(clippy::too_many_arguments)]
+pub fn backward_input_rows(
+    backend: Backend,
+    w: &[f32],
+    out_dim: usize,
+    in_dim: usize,
+    rows: usize,
+    dz: &[f32],
+    dx: &mut [f32],
+    n: usize,
+    accumulate: bool,
+) -> Result<(), ShapeError> {
+    check_dims(out_dim, in_dim, n)?;
+    check_len(w, out_dim * in_dim)?;
+    check_len(dz, out_dim * n)?;
+    check_len(dx, in_dim * n)?;
+    if rows == 0 || rows > in_dim {
+        return Err(ShapeError::TooLarge {
+            got: rows,
+            max: in_dim,
+        });
+    }
+    let a = WeightView::transposed(w, in_dim);
+    let dx = &mut dx[..rows * n];
+    match backend {
+        Backend::Scalar => scalar::gemm(a, None, rows, out_dim, dz, dx, n, 0, n, accumulate),
+        Backend::Simd => simd::gemm(a, None, rows, out_dim, dz, dx, n, accumulate),
+    }
+    Ok(())
+}
+
 /// `dW += dz x^T` and `db += sum_i dz`: the gradients with respect to the parameters.
 #[allow(clippy::too_many_arguments)]
 pub fn weight_grad(

@@ -214,6 +214,28 @@ impl MlpSpec {
         grads: Option<&mut [f32]>,
         d_input: Option<&mut [f32]>,
     ) -> Result<(), ShapeError> {
+        let rows = self.in_dim();
+        self.backward_rows(
+            backend, params, input, n, scratch, d_output, grads, d_input, rows,
+        )
+    }
+
+    /// [`backward`](Self::backward) writing only the first `input_rows` rows of
+    /// dL/d(input) (the rest of `d_input` is left untouched), which saves the
+    /// first layer's work on inputs whose gradient nobody needs.
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward_rows(
+        &self,
+        backend: Backend,
+        params: &[f32],
+        input: &[f32],
+        n: usize,
+        scratch: &mut MlpScratch<'_>,
+        d_output: &[f32],
+        grads: Option<&mut [f32]>,
+        d_input: Option<&mut [f32]>,
+        input_rows: usize,
+    ) -> Result<(), ShapeError> {
         check_len(params, self.param_count())?;
         check_len(input, self.in_dim() * n)?;
         check_len(d_output, self.out_dim() * n)?;
@@ -274,7 +296,18 @@ impl MlpSpec {
                 )?;
                 core::mem::swap(grad_a, grad_b);
             } else if let Some(d) = d_input.as_deref_mut() {
-                kernels::backward_input(backend, w, layer.out_dim, layer.in_dim, dz, d, n, false)?;
+                let rows = input_rows.min(layer.in_dim);
+                kernels::backward_input_rows(
+                    backend,
+                    w,
+                    layer.out_dim,
+                    layer.in_dim,
+                    rows,
+                    dz,
+                    d,
+                    n,
+                    false,
+                )?;
             }
             p_end = p_off;
             a_end = a_off;

@@ -606,7 +606,9 @@ impl<'a> SceneModel<'a> {
                     d_rgb_kept[c * m + j] = d_rgb_out[c * n + i as usize];
                 }
             }
-            self.rgb_spec.backward(
+            // The one-blob rows' gradient only matters for point (pose) gradients.
+            let rows = if point_grads { rgb_in_dim } else { geo };
+            self.rgb_spec.backward_rows(
                 b,
                 self.rgb_params,
                 rgb_in,
@@ -615,6 +617,7 @@ impl<'a> SceneModel<'a> {
                 d_rgb_kept,
                 grads.as_deref_mut().map(|g| &mut *g.rgb),
                 Some(d_rgb_in),
+                rows,
             )?;
             for f in 0..geo {
                 let dst = &mut d_geo[f * n..(f + 1) * n];
@@ -624,7 +627,14 @@ impl<'a> SceneModel<'a> {
             }
         }
         let d_input = &mut scratch.d_input[..sdf_in * n];
-        self.sdf_spec.backward(
+        // Without point gradients only the feature rows feed anything (the table);
+        // the one-blob and TSDF rows depend on the points alone.
+        let rows = if point_grads {
+            sdf_in
+        } else {
+            self.config.query.feature_rows().end
+        };
+        self.sdf_spec.backward_rows(
             b,
             self.sdf_params,
             input,
@@ -633,8 +643,15 @@ impl<'a> SceneModel<'a> {
             d_sdf_out,
             grads.as_deref_mut().map(|g| &mut *g.sdf),
             Some(d_input),
+            rows,
         )?;
+        if !point_grads {
+            d_input[rows * n..].fill(0.0);
+        }
         for f in 0..ob.len() {
+            if !point_grads {
+                break;
+            }
             let dst = &mut d_input[(ob.start + f) * n..(ob.start + f + 1) * n];
             for (&g, &i) in d_rgb_in[(geo + f) * m..(geo + f + 1) * m].iter().zip(kept) {
                 dst[i as usize] += g;
