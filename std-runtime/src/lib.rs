@@ -20,6 +20,7 @@ pub mod io;
 pub mod mesh;
 pub mod parallel;
 pub mod pipeline;
+pub mod plot;
 pub mod slam_config;
 pub mod synth;
 pub mod trajectory;

@@ -201,8 +201,23 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
         bail!("{}: the dataset has no frames", dataset_path.display());
     }
     let overwrite = Overwrite(opts.force);
-    let outputs = ["trajectory.txt", "metrics.json", "frames.json", "mesh.ply"];
-    for name in outputs {
+    // Refuse up front (not after a long run) if any output exists already.
+    let mut outputs: Vec<String> = [
+        "trajectory.txt",
+        "metrics.json",
+        "frames.json",
+        "mesh.ply",
+        "trajectory.png",
+        "losses.png",
+        "convergence.png",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    for r in preview_picks(indices.len()) {
+        outputs.push(format!("preview_{:06}.png", indices[r]));
+    }
+    for name in &outputs {
         crate::io::check_writable(&opts.out.join(name), overwrite)?;
     }
     std::fs::create_dir_all(&opts.out)
@@ -364,6 +379,8 @@ fn run_frames(
         .then(|| ate(&gt, &est, crate::eval::ate::EVO_MAX_DT, true))
         .transpose()?;
 
+    write_plots(&records, &est, &gt, ate.as_ref(), &opts.out, overwrite)?;
+
     let tracked: Vec<&FrameRecord> = records.iter().filter(|r| r.iterations > 0).collect();
     let converged: Vec<usize> = tracked.iter().filter_map(|r| r.converged_at).collect();
     let mean_convergence_iteration = (!converged.is_empty())
@@ -433,6 +450,101 @@ fn run_frames(
         serde_json::to_string(&records)?.as_bytes(),
     )?;
     Ok(summary)
+}
+
+fn png(img: image::RgbImage, path: &Path, overwrite: Overwrite) -> Result<()> {
+    let mut bytes = Vec::new();
+    image::DynamicImage::ImageRgb8(img)
+        .write_to(
+            &mut std::io::Cursor::new(&mut bytes),
+            image::ImageFormat::Png,
+        )
+        .context("encoding a plot")?;
+    write_bytes(path, overwrite, &bytes)?;
+    Ok(())
+}
+
+/// `trajectory.png` (top-down, ground truth green, aligned estimate red),
+/// `losses.png` (per frame: first tracking loss red, best loss green, log scale)
+/// and `convergence.png` (per frame: iteration reaching the colour threshold,
+/// blue; best iteration, red).
+fn write_plots(
+    records: &[FrameRecord],
+    est: &Trajectory,
+    gt: &Trajectory,
+    ate: Option<&AteResult>,
+    out: &Path,
+    overwrite: Overwrite,
+) -> Result<()> {
+    use crate::plot::{curves, trajectory_plot, BLUE, EST, GT};
+    let aligned: Vec<[f64; 3]> = est
+        .poses
+        .iter()
+        .map(|p| {
+            let t = p.translation;
+            match ate {
+                Some(a) => {
+                    let r = a.rotation;
+                    let v = [t.x, t.y, t.z];
+                    let mut o = a.translation;
+                    for i in 0..3 {
+                        for j in 0..3 {
+                            o[i] += r[i][j] * v[j];
+                        }
+                    }
+                    o
+                }
+                None => [t.x, t.y, t.z],
+            }
+        })
+        .collect();
+    let gt_pts: Vec<[f64; 3]> = gt
+        .poses
+        .iter()
+        .map(|p| [p.translation.x, p.translation.y, p.translation.z])
+        .collect();
+    png(
+        trajectory_plot(&[(&gt_pts, GT), (&aligned, EST)], 600),
+        &out.join("trajectory.png"),
+        overwrite,
+    )?;
+    let first: Vec<f64> = records
+        .iter()
+        .map(|r| r.losses.first().map_or(f64::NAN, |&v| f64::from(v)))
+        .collect();
+    let best: Vec<f64> = records
+        .iter()
+        .map(|r| {
+            r.losses
+                .get(r.best_iteration)
+                .map_or(f64::NAN, |&v| f64::from(v))
+        })
+        .collect();
+    png(
+        curves(&[(&first, EST), (&best, GT)], 800, 300, true),
+        &out.join("losses.png"),
+        overwrite,
+    )?;
+    let conv: Vec<f64> = records
+        .iter()
+        .map(|r| r.converged_at.map_or(f64::NAN, |c| c as f64))
+        .collect();
+    let best_it: Vec<f64> = records
+        .iter()
+        .map(|r| {
+            if r.iterations > 0 {
+                r.best_iteration as f64
+            } else {
+                f64::NAN
+            }
+        })
+        .collect();
+    png(
+        curves(&[(&conv, BLUE), (&best_it, EST)], 800, 300, false),
+        &out.join("convergence.png"),
+        overwrite,
+    )?;
+    Ok(())
 }
 
 fn final_pose(r: &FrameRecord, system: &SlamSystem<'_>, mode: Mode) -> Pose {
@@ -640,6 +752,13 @@ fn code_colors(model: &SceneModel<'_>, points: &[Vec3], _threads: usize) -> Resu
     Ok(out)
 }
 
+/// Which processed frames get a preview: first, middle, last.
+fn preview_picks(frames: usize) -> Vec<usize> {
+    let mut v = vec![0, frames / 2, frames.saturating_sub(1)];
+    v.dedup();
+    v
+}
+
 /// Renders colour and depth at a few processed frames (first, middle, last)
 /// using the frame's depth to place the near-surface samples (as Co-SLAM's
 /// evaluation does), writes side-by-side PNGs (observed | rendered), and returns
@@ -655,11 +774,7 @@ fn previews(
     out: &Path,
     overwrite: Overwrite,
 ) -> Result<Option<f64>> {
-    let picks: Vec<usize> = {
-        let mut v = vec![0, records.len() / 2, records.len().saturating_sub(1)];
-        v.dedup();
-        v
-    };
+    let picks = preview_picks(records.len());
     let step = (k.width / 160).max(1);
     let mut l1_sum = 0.0;
     let mut l1_n = 0usize;
