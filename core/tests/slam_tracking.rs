@@ -116,4 +116,20 @@ fn tracking_recovers_a_perturbed_pose() {
         rot_after < rot_before,
         "rotation error {rot_before} -> {rot_after}"
     );
+
+    // A frame without usable depth (zeros and NaNs): reported as diverged, the
+    // constant-velocity pose is used, nothing non-finite comes out.
+    let bad_depth: Vec<f32> = (0..80 * 60)
+        .map(|i| if i % 2 == 0 { 0.0 } else { f32::NAN })
+        .collect();
+    let frame2 = FrameView::new(
+        RgbView::new(80, 60, &rgb1).unwrap(),
+        DepthView::new(80, 60, &bad_depth).unwrap(),
+    )
+    .unwrap();
+    let r2 = slam.process_frame(&frame2, &k, None, &mut eval).unwrap();
+    assert!(r2.fell_back, "a depth-less frame must be flagged");
+    assert!(r2.pose.is_finite());
+    let expected = qqslam_core::slam::constant_velocity(&r1.pose, &r0.pose);
+    assert!((r2.pose.translation - expected.translation).length() < 1e-5);
 }
