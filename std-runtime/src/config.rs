@@ -327,6 +327,9 @@ pub struct TrackingConfig {
     pub lr_translation: f32,
     /// Initialise with the constant-velocity model.
     pub constant_velocity: bool,
+    /// The step size decays geometrically over a frame's iterations to this
+    /// fraction of `lr_*` (1: constant).
+    pub lr_final_ratio: f32,
 }
 
 impl Default for TrackingConfig {
@@ -338,6 +341,7 @@ impl Default for TrackingConfig {
             lr_rotation: 1e-3,
             lr_translation: 1e-3,
             constant_velocity: true,
+            lr_final_ratio: 1.0,
         }
     }
 }

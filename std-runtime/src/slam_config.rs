@@ -103,6 +103,7 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
             ..PoseAdamConfig::default()
         },
         converged_rgb: m.convergence_threshold,
+        lr_final_ratio: t.lr_final_ratio,
         ..TrackingConfig::default()
     };
     let bundle = BundleConfig {

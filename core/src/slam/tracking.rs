@@ -29,6 +29,11 @@ pub struct TrackingConfig {
     pub converged_rgb: f32,
     /// Fewer sampled rays with valid depth than this share marks the frame diverged.
     pub min_valid_depth: f32,
+    /// Learning-rate ratio between the last and the first iteration: the rate
+    /// decays geometrically from `adam.lr_*` to `lr_final_ratio * adam.lr_*`, so
+    /// early iterations can correct a large constant-velocity error and late ones
+    /// settle (1: constant rate).
+    pub lr_final_ratio: f32,
 }
 
 impl Default for TrackingConfig {
@@ -40,6 +45,7 @@ impl Default for TrackingConfig {
             adam: PoseAdamConfig::default(),
             converged_rgb: 2e-4,
             min_valid_depth: 0.05,
+            lr_final_ratio: 1.0,
         }
     }
 }
@@ -53,6 +59,8 @@ impl TrackingConfig {
             && self.adam.is_valid()
             && self.converged_rgb.is_finite()
             && (0.0..=1.0).contains(&self.min_valid_depth)
+            && self.lr_final_ratio.is_finite()
+            && self.lr_final_ratio > 0.0
     }
 }
 
@@ -228,7 +236,17 @@ impl<'a> Tracker<'a> {
                 result.best_iteration = it;
                 result.pose = pose;
             }
-            adam.step(&cfg.adam, &mut pose, g[0]);
+            let decay = if cfg.iterations > 1 {
+                libm::powf(cfg.lr_final_ratio, it as f32 / (cfg.iterations - 1) as f32)
+            } else {
+                1.0
+            };
+            let step_cfg = PoseAdamConfig {
+                lr_rotation: cfg.adam.lr_rotation * decay,
+                lr_translation: cfg.adam.lr_translation * decay,
+                ..cfg.adam
+            };
+            adam.step(&step_cfg, &mut pose, g[0]);
             if !pose.is_finite() {
                 result.diverged = true;
                 break;
