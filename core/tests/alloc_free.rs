@@ -7,48 +7,14 @@ use common::TestRng;
 use qqslam_core::nn::{Activation, Backend, MlpScratch, MlpSpec};
 use qqslam_core::optim::{Adam, AdamConfig};
 use qqslam_core::Arena;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+#[path = "common/counting_alloc.rs"]
+mod counting_alloc;
 
-struct Counting;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<usize> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(Cell::get) {
-            COUNT.with(|c| c.set(c.get() + 1));
-        }
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.with(Cell::get) {
-            COUNT.with(|c| c.set(c.get() + 1));
-        }
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn count_allocations(f: impl FnOnce()) -> usize {
-    COUNT.with(|c| c.set(0));
-    COUNTING.with(|c| c.set(true));
-    f();
-    COUNTING.with(|c| c.set(false));
-    COUNT.with(Cell::get)
-}
+use counting_alloc::counted;
 
 #[test]
 fn counter_sees_allocations() {
-    let n = count_allocations(|| {
+    let ((), n) = counted(|| {
         let v = vec![1u8; 100];
         std::hint::black_box(v);
     });
@@ -69,7 +35,7 @@ fn mlp_step_allocates_nothing() {
     let d_out = rng.vec(16 * n, -1.0, 1.0);
     let mut d_in = vec![0.0f32; 81 * n];
     let cfg = AdamConfig::with_lr(1e-2);
-    let allocations = count_allocations(|| {
+    let ((), allocations) = counted(|| {
         let mut arena = Arena::new(&mut buf);
         let mut scratch = MlpScratch::new(&sdf, n, &mut arena).unwrap();
         let mut adam = Adam::new(sdf.param_count(), &mut arena).unwrap();

@@ -18,44 +18,10 @@ use qqslam_core::slam::{
 };
 use qqslam_core::tsdf::TsdfConfig;
 use qqslam_core::Arena;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+#[path = "common/counting_alloc.rs"]
+mod counting_alloc;
 
-struct Counting;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<usize> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(Cell::get) {
-            COUNT.with(|c| c.set(c.get() + 1));
-        }
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.with(Cell::get) {
-            COUNT.with(|c| c.set(c.get() + 1));
-        }
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn count_allocations<T>(f: impl FnOnce() -> T) -> (T, usize) {
-    COUNT.with(|c| c.set(0));
-    COUNTING.with(|c| c.set(true));
-    let r = f();
-    COUNTING.with(|c| c.set(false));
-    (r, COUNT.with(Cell::get))
-}
+use counting_alloc::counted;
 
 fn config() -> SlamConfig {
     let bound = SceneBound::new([-2.2, -1.7, -2.2], [2.2, 1.7, 2.7]);
@@ -91,7 +57,7 @@ fn config() -> SlamConfig {
 
 #[test]
 fn counter_sees_allocations() {
-    let ((), n) = count_allocations(|| drop(std::hint::black_box(vec![1u8; 10])));
+    let ((), n) = counted(|| drop(std::hint::black_box(vec![1u8; 10])));
     assert_eq!(n, 1);
 }
 
@@ -127,8 +93,7 @@ fn slam_steps_allocate_nothing() {
         .unwrap();
     let mut keyframes = 0;
     for i in 1..5 {
-        let (r, n) =
-            count_allocations(|| slam.process_frame(&view(i), &k, None, &mut eval).unwrap());
+        let (r, n) = counted(|| slam.process_frame(&view(i), &k, None, &mut eval).unwrap());
         keyframes += usize::from(r.keyframe.is_some());
         assert_eq!(n, 0, "frame {i} allocated {n} times");
         assert!(r.pose.is_finite());
@@ -162,7 +127,7 @@ fn mapping_iteration_allocates_nothing() {
     let mut opt = MapOptimizer::new(&cfg, MapLearningRates::default(), &mut arena).unwrap();
     let mut scratch = MapScratch::new(&cfg, rays, &mut arena).unwrap();
     map_iteration(&mut model, &mut opt, &batch, &mut scratch, &mut rng).unwrap();
-    let (_, n) = count_allocations(|| {
+    let (_, n) = counted(|| {
         for _ in 0..3 {
             map_iteration(&mut model, &mut opt, &batch, &mut scratch, &mut rng).unwrap();
         }
