@@ -184,12 +184,13 @@ fn print_table(rows: &[Row], mode: Mode) {
                     None => (None, None, None),
                 };
                 println!(
-                    "{:<30} {:>9} {:>10} {:>9} {:>12}",
+                    "{:<30} {:>9} {:>10} {:>9} {:>14} {:>15}",
                     r.name,
                     f(acc, 100.0),
                     f(comp, 100.0),
                     f(cr, 1.0),
-                    f(r.summary.depth_l1, 100.0)
+                    f(r.summary.depth_l1, 100.0),
+                    f(r.summary.surface_depth_l1, 100.0)
                 );
             }
         }

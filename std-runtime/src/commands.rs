@@ -382,7 +382,17 @@ pub fn run(
         println!("  convergence (colour loss below threshold): {:.0}% of frames, at iteration {m:.2} on average", c * 100.0);
     }
     if let Some(d) = s.depth_l1 {
-        println!("  depth L1 at preview views {:.2} cm", d * 100.0);
+        println!(
+            "  depth L1 at preview views {:.2} cm (volume rendering)",
+            d * 100.0
+        );
+    }
+    if let (Some(d), Some(h)) = (s.surface_depth_l1, s.surface_hit_rate) {
+        println!(
+            "  depth L1 of the SDF's zero crossing {:.2} cm ({:.1}% of pixels hit a surface)",
+            d * 100.0,
+            h * 100.0
+        );
     }
     if s.fallbacks > 0 {
         println!(

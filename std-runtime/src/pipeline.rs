@@ -114,12 +114,24 @@ pub struct RunSummary {
     pub mean_convergence_iteration: Option<f64>,
     /// Share of tracked frames that reached the threshold.
     pub converged_share: Option<f64>,
+    /// Mean iteration (0-based) of each frame's lowest tracking loss.
+    pub mean_best_iteration: Option<f64>,
+    /// Mean over frames of (lowest / first) tracking loss.
+    pub mean_loss_reduction: Option<f64>,
     /// Frames whose tracking diverged.
     pub fallbacks: usize,
     /// Scene bound used.
     pub bound: [[f32; 3]; 2],
-    /// Mean depth L1 (m) of rendered views against their depth images.
+    /// Mean depth L1 (m) of volume-rendered depth at the preview views against
+    /// their depth images (near-surface samples placed with the observed depth, as
+    /// in Co-SLAM's evaluation).
     pub depth_l1: Option<f64>,
+    /// Mean depth L1 (m) of the SDF network's first zero crossing along each ray
+    /// (256 samples + interpolation, no depth guidance) at the same views, over the
+    /// pixels where the ray crosses a surface.
+    pub surface_depth_l1: Option<f64>,
+    /// Share of valid-depth pixels whose ray crosses a surface.
+    pub surface_hit_rate: Option<f64>,
     /// Mesh vertices / faces.
     pub mesh: Option<(usize, usize)>,
 }
@@ -387,9 +399,19 @@ fn run_frames(
         .then(|| converged.iter().sum::<usize>() as f64 / converged.len() as f64);
     let converged_share =
         (!tracked.is_empty()).then(|| converged.len() as f64 / tracked.len() as f64);
+    let mean_best_iteration = (!tracked.is_empty()).then(|| {
+        tracked.iter().map(|r| r.best_iteration as f64).sum::<f64>() / tracked.len() as f64
+    });
+    let mean_loss_reduction = (!tracked.is_empty()).then(|| {
+        tracked
+            .iter()
+            .map(|r| f64::from(r.losses[r.best_iteration]) / f64::from(r.losses[0]).max(1e-30))
+            .sum::<f64>()
+            / tracked.len() as f64
+    });
 
     // Previews and depth L1 at a few processed views.
-    let depth_l1 = previews(
+    let (depth_l1, surface) = previews(
         system.model(),
         dataset.as_ref(),
         &records,
@@ -434,9 +456,13 @@ fn run_frames(
         ate,
         mean_convergence_iteration,
         converged_share,
+        mean_best_iteration,
+        mean_loss_reduction,
         fallbacks: records.iter().filter(|r| r.fell_back).count(),
         bound: [bound.min, bound.max],
         depth_l1,
+        surface_depth_l1: surface.map(|s| s.0),
+        surface_hit_rate: surface.map(|s| s.1),
         mesh,
     };
     write_bytes(
@@ -752,6 +778,10 @@ fn code_colors(model: &SceneModel<'_>, points: &[Vec3], _threads: usize) -> Resu
     Ok(out)
 }
 
+/// Depth errors at the preview views: volume-rendered L1, and zero-crossing L1
+/// with its hit rate.
+type PreviewDepth = (Option<f64>, Option<(f64, f64)>);
+
 /// Which processed frames get a preview: first, middle, last.
 fn preview_picks(frames: usize) -> Vec<usize> {
     let mut v = vec![0, frames / 2, frames.saturating_sub(1)];
@@ -773,8 +803,10 @@ fn previews(
     threads: usize,
     out: &Path,
     overwrite: Overwrite,
-) -> Result<Option<f64>> {
+) -> Result<PreviewDepth> {
     let picks = preview_picks(records.len());
+    let mut workers = QueryWorkers::new(model.config(), threads)?;
+    let (mut s_sum, mut s_hits, mut s_total) = (0.0f64, 0usize, 0usize);
     let step = (k.width / 160).max(1);
     let mut l1_sum = 0.0;
     let mut l1_n = 0usize;
@@ -802,6 +834,23 @@ fn previews(
             }
         }
         let rendered = render_rays(model, &rays, &mut mem)?;
+        let surface = surface_depths(
+            model,
+            &mut workers,
+            &rays,
+            cfg.sampling.near.max(0.05),
+            cfg.sampling.far,
+            256,
+        )?;
+        for (ray, s) in rays.iter().zip(&surface) {
+            if ray.depth > 0.0 {
+                s_total += 1;
+                if let Some(d) = s {
+                    s_sum += f64::from((d - ray.depth).abs());
+                    s_hits += 1;
+                }
+            }
+        }
         let mut img = image::RgbImage::new(2 * w, 2 * h);
         let dmax = cfg.sampling.far;
         for v in 0..h {
@@ -840,7 +889,49 @@ fn previews(
             &png,
         )?;
     }
-    Ok((l1_n > 0).then(|| l1_sum / l1_n as f64))
+    let volume = (l1_n > 0).then(|| l1_sum / l1_n as f64);
+    let surface =
+        (s_hits > 0).then(|| (s_sum / s_hits as f64, s_hits as f64 / s_total.max(1) as f64));
+    Ok((volume, surface))
+}
+
+/// Depth of the first zero crossing (+ to -) of the SDF network along each ray,
+/// from `steps` evenly spaced samples in `[near, far]` and linear interpolation
+/// between the two samples around the crossing; `None` where the ray crosses no
+/// surface.
+fn surface_depths(
+    model: &SceneModel<'_>,
+    workers: &mut QueryWorkers,
+    rays: &[Ray],
+    near: f32,
+    far: f32,
+    steps: usize,
+) -> Result<Vec<Option<f32>>> {
+    let z: Vec<f32> = (0..steps)
+        .map(|k| near + (far - near) * (k as f32 + 0.5) / steps as f32)
+        .collect();
+    let mut out = Vec::with_capacity(rays.len());
+    let mut pts = Vec::new();
+    let mut sdf = Vec::new();
+    for batch in rays.chunks(256) {
+        pts.clear();
+        for r in batch {
+            let (o, d) = (Vec3::from(r.origin), Vec3::from(r.dir));
+            pts.extend(z.iter().map(|&zk| o + d * zk));
+        }
+        sdf.resize(pts.len(), 0.0);
+        workers.query(model, &pts, &mut sdf, None)?;
+        for s in sdf.chunks(steps) {
+            let hit = (0..steps - 1)
+                .find(|&k| s[k] > 0.0 && s[k + 1] <= 0.0)
+                .map(|k| {
+                    let t = s[k] / (s[k] - s[k + 1]);
+                    z[k] + (z[k + 1] - z[k]) * t
+                });
+            out.push(hit);
+        }
+    }
+    Ok(out)
 }
 
 /// Rendered `[r, g, b, depth]` per ray, over threads.
