@@ -222,6 +222,8 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
         "trajectory.png",
         "losses.png",
         "convergence.png",
+        "mesh_view.png",
+        "mesh_normals.png",
     ]
     .iter()
     .map(|s| s.to_string())
@@ -437,6 +439,19 @@ fn run_frames(
             &opts.out.join("mesh.ply"),
             &mesh,
             PlyFormat::BinaryLittleEndian,
+            overwrite,
+        )?;
+        // What the map looks like: the mesh rendered at the middle processed view.
+        let mid = &est.poses[records.len() / 2];
+        let view_k = k.downscaled((k.width / 320).max(1));
+        png(
+            crate::mesh::render_view(&mesh, &view_k, &mid.to_pose(), false),
+            &opts.out.join("mesh_view.png"),
+            overwrite,
+        )?;
+        png(
+            crate::mesh::render_view(&mesh, &view_k, &mid.to_pose(), true),
+            &opts.out.join("mesh_normals.png"),
             overwrite,
         )?;
         Some((mesh.vertices.len(), mesh.faces.len()))

@@ -93,3 +93,86 @@ impl Mesh {
         out
     }
 }
+
+/// Renders `mesh` seen from `pose` (camera-to-world, OpenCV axes) with
+/// intrinsics `k` into an RGB image by z-buffered triangle rasterisation:
+/// vertex colours (grey without) times a head-light Lambert term, background
+/// white. With `normals`, faces are coloured by their world normal instead
+/// (`0.5 + 0.5 n`), the usual normal view.
+#[must_use]
+pub fn render_view(
+    mesh: &Mesh,
+    k: &qqslam_core::camera::Intrinsics,
+    pose: &qqslam_core::camera::Pose,
+    normals: bool,
+) -> image::RgbImage {
+    let (w, h) = (k.width, k.height);
+    let mut img = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
+    let mut zbuf = vec![f32::INFINITY; (w * h) as usize];
+    let inv = pose.inverse();
+    let cam: Vec<Vec3> = mesh
+        .vertices
+        .iter()
+        .map(|&p| inv.transform_point(p))
+        .collect();
+    for f in &mesh.faces {
+        let [a, b, c] = f.map(|i| cam[i as usize]);
+        if a.z <= 0.05 || b.z <= 0.05 || c.z <= 0.05 {
+            continue;
+        }
+        let n_cam = (b - a).cross(c - a).normalize_or_zero();
+        // Head light from the camera; both sides lit (meshes of partial scans are open).
+        let lambert = n_cam.dot(-(a + b + c).normalize_or_zero()).abs() * 0.8 + 0.2;
+        let base = if normals {
+            let n = pose.transform_vector(n_cam);
+            [0.5 + 0.5 * n.x, 0.5 + 0.5 * n.y, 0.5 + 0.5 * n.z]
+        } else {
+            match &mesh.colors {
+                Some(cols) => {
+                    let m = f.map(|i| cols[i as usize]);
+                    let avg = |ch: usize| {
+                        (m[0][ch] as f32 + m[1][ch] as f32 + m[2][ch] as f32) / (3.0 * 255.0)
+                    };
+                    [avg(0) * lambert, avg(1) * lambert, avg(2) * lambert]
+                }
+                None => [0.8 * lambert; 3],
+            }
+        };
+        let px = |p: Vec3| Vec3::new(k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy, p.z);
+        let (pa, pb, pc) = (px(a), px(b), px(c));
+        let area = (pb.x - pa.x) * (pc.y - pa.y) - (pb.y - pa.y) * (pc.x - pa.x);
+        if area.abs() < 1e-9 {
+            continue;
+        }
+        let (x0, x1) = (
+            pa.x.min(pb.x).min(pc.x).floor().max(0.0) as i64,
+            pa.x.max(pb.x).max(pc.x).ceil().min(w as f32 - 1.0) as i64,
+        );
+        let (y0, y1) = (
+            pa.y.min(pb.y).min(pc.y).floor().max(0.0) as i64,
+            pa.y.max(pb.y).max(pc.y).ceil().min(h as f32 - 1.0) as i64,
+        );
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                let (fx, fy) = (x as f32, y as f32);
+                let l0 = ((pb.x - fx) * (pc.y - fy) - (pb.y - fy) * (pc.x - fx)) / area;
+                let l1 = ((pc.x - fx) * (pa.y - fy) - (pc.y - fy) * (pa.x - fx)) / area;
+                let l2 = 1.0 - l0 - l1;
+                if l0 < 0.0 || l1 < 0.0 || l2 < 0.0 {
+                    continue;
+                }
+                let z = l0 * pa.z + l1 * pb.z + l2 * pc.z;
+                let zi = (y as u32 * w + x as u32) as usize;
+                if z < zbuf[zi] {
+                    zbuf[zi] = z;
+                    img.put_pixel(
+                        x as u32,
+                        y as u32,
+                        image::Rgb(base.map(|v| (v.clamp(0.0, 1.0) * 255.0) as u8)),
+                    );
+                }
+            }
+        }
+    }
+    img
+}
