@@ -175,54 +175,23 @@ fn bad_shapes_are_errors_not_panics() {
     let w = [0.0f32; 6];
     let x = [0.0f32; 9];
     let mut y = [0.0f32; 6];
-    assert!(forward(
-        Backend::Simd,
-        &w,
-        None,
-        2,
-        3,
-        Activation::Relu,
-        &x,
-        &mut y,
-        3
-    )
-    .is_ok());
-    assert!(forward(
-        Backend::Simd,
-        &w,
-        None,
-        3,
-        3,
-        Activation::Relu,
-        &x,
-        &mut y,
-        3
-    )
-    .is_err());
-    assert!(forward(
-        Backend::Simd,
-        &w,
-        None,
-        2,
-        3,
-        Activation::Relu,
-        &x,
-        &mut y,
-        4
-    )
-    .is_err());
-    assert!(forward(
-        Backend::Simd,
-        &w,
-        None,
-        2,
-        3,
-        Activation::Relu,
-        &x,
-        &mut y,
-        0
-    )
-    .is_err());
+    let mut fwd = |out_dim, in_dim, n| {
+        forward(
+            Backend::Simd,
+            &w,
+            None,
+            out_dim,
+            in_dim,
+            Activation::Relu,
+            &x,
+            &mut y,
+            n,
+        )
+    };
+    assert!(fwd(2, 3, 3).is_ok());
+    assert!(fwd(3, 3, 3).is_err());
+    assert!(fwd(2, 3, 4).is_err());
+    assert!(fwd(2, 3, 0).is_err());
     let mut dw = [0.0f32; 5];
     assert!(weight_grad(Backend::Simd, &y, &x, 2, 3, 3, &mut dw, None).is_err());
 }

@@ -138,16 +138,7 @@ pub fn backward_input(
     n: usize,
     accumulate: bool,
 ) -> Result<(), ShapeError> {
-    check_dims(out_dim, in_dim, n)?;
-    check_len(w, out_dim * in_dim)?;
-    check_len(dz, out_dim * n)?;
-    check_len(dx, in_dim * n)?;
-    let a = WeightView::transposed(w, in_dim);
-    match backend {
-        Backend::Scalar => scalar::gemm(a, None, in_dim, out_dim, dz, dx, n, 0, n, accumulate),
-        Backend::Simd => simd::gemm(a, None, in_dim, out_dim, dz, dx, n, accumulate),
-    }
-    Ok(())
+    backward_input_rows(backend, w, out_dim, in_dim, in_dim, dz, dx, n, accumulate)
 }
 
 /// [`backward_input`] for the first `rows` input features only (`rows <= in_dim`;
