@@ -83,12 +83,12 @@ else
   say "qqslam run not available: skipping the qqslam trajectory"
 fi
 
-# qqslam's own ATE. TODO(lead): adjust the argument order/flags to the final
-# `qqslam eval` CLI; the output is kept whole in the log and the first number
-# on a line mentioning rmse/ATE is shown in the table (with its unit if any).
+# qqslam's own ATE (`qqslam eval --gt GT --est EST`); the output is kept whole
+# in the log and the first number on a line mentioning rmse/ATE is shown in the
+# table (with its unit if any).
 qq_eval() {  # gt est log
   if [ "$HAVE_QQ_EVAL" != 1 ]; then echo "n/a"; return; fi
-  if "$QQSLAM" eval "$1" "$2" > "$3" 2>&1; then
+  if "$QQSLAM" eval --gt "$1" --est "$2" > "$3" 2>&1; then
     local v
     v=$(grep -iE 'rmse|ate' "$3" | head -1 | grep -oE '[0-9]+(\.[0-9]+)?([eE][-+]?[0-9]+)? *(cm|mm|m)?\b' | head -1 | tr -d ' ')
     echo "${v:-see-log}"
@@ -116,35 +116,39 @@ for stride in 1 3; do
 done
 
 # ---------------------------------------------------------------- qqslam
-# HOOK(lead): `qqslam run` is not written yet. When `qqslam run --help`
-# works this runs `qqslam run <dataset> --out target/peer/qqslam-30hz` and
-# scores target/peer/qqslam-30hz/trajectory.txt (TUM format expected, with
-# timestamps N/30 s for frame-N like peer_open3d.py writes, so that it
-# associates with the ground truth in target/peer/open3d-30hz/gt.txt).
-# Add the 10 Hz run here once qqslam has a stride option.
-if [ "$HAVE_QQ_RUN" = 1 ]; then
-  dir="$OUT/qqslam-30hz"
-  mkdir -p "$dir"
-  say "qqslam run at 30 Hz -> $dir"
+# qqslam at 30 Hz (default preset) and at 10 Hz (every 3rd frame, tracking
+# learning rate 1e-2, which suits the 3x larger motion per frame). Its
+# trajectory uses timestamps N/30 s for frame N, like peer_open3d.py, so it
+# associates with the ground truth in target/peer/open3d-*/gt.txt.
+qq_run() {  # rate stride extra-args...
+  local rate=$1 stride=$2; shift 2
+  local dir="$OUT/qqslam-${rate}hz"
+  say "qqslam run at $rate Hz -> $dir"
+  local t0 t1
   t0=$(date +%s.%N)
-  if "$QQSLAM" run "$DATASET" --out "$dir" 2>&1 | tee "$dir.log"; then
+  if "$QQSLAM" run "$DATASET" --out "$dir" --force --stride "$stride" "$@" 2>&1 | tee "$dir.log"; then
     t1=$(date +%s.%N)
-    est="$dir/trajectory.txt"
+    local est="$dir/trajectory.txt"
     if [ -s "$est" ]; then
+      local frames fps gt ate qq
       frames=$(grep -cvE '^\s*(#|$)' "$est")
       fps=$(awk -v n="$frames" -v a="$t0" -v b="$t1" 'BEGIN{printf "%.2f", n/(b-a)}')
-      gt="$OUT/open3d-30hz/gt.txt"
+      gt="$OUT/open3d-${rate}hz/gt.txt"
       ate=$(evo_rmse_cm "$gt" "$est" "$dir/evo.txt")
       qq=$(qq_eval "$gt" "$est" "$dir/qqslam-eval.txt")
-      ROWS+=("qqslam|30 Hz|$frames|$ate|$qq|$fps")
+      ROWS+=("qqslam|${rate} Hz|$frames|$ate|$qq|$fps")
     else
       say "qqslam run wrote no $est"
-      ROWS+=("qqslam|30 Hz|0|fail|fail|-")
+      ROWS+=("qqslam|${rate} Hz|0|fail|fail|-")
     fi
   else
     say "qqslam run failed, see $dir.log"
-    ROWS+=("qqslam|30 Hz|0|fail|fail|-")
+    ROWS+=("qqslam|${rate} Hz|0|fail|fail|-")
   fi
+}
+if [ "$HAVE_QQ_RUN" = 1 ]; then
+  qq_run 30 1
+  qq_run 10 3 --no-mesh --set tracking.lr_rotation=1e-2 --set tracking.lr_translation=1e-2
 fi
 
 # ---------------------------------------------------------------- table
