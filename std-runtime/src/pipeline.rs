@@ -749,12 +749,9 @@ pub fn extract_mesh(
     let mut sdf = vec![0.0f32; mesh.vertices.len()];
     let mut rgb = vec![[0.0f32; 3]; mesh.vertices.len()];
     workers.query(model, &mesh.vertices, &mut sdf, Some(&mut rgb))?;
-    if by_code {
-        // Code ids need the chunk scratch; colour by a hash of the feature instead is
-        // not equivalent, so keep network colours when codes are off.
-        if model.config().query.use_codebook {
-            rgb = code_colors(model, &mesh.vertices, threads)?;
-        }
+    // Colouring by code id needs codes: without the codebook, network colours stay.
+    if by_code && model.config().query.use_codebook {
+        rgb = code_colors(model, &mesh.vertices)?;
     }
     let colors = rgb
         .iter()
@@ -764,7 +761,8 @@ pub fn extract_mesh(
     Ok(mesh)
 }
 
-fn code_colors(model: &SceneModel<'_>, points: &[Vec3], _threads: usize) -> Result<Vec<[f32; 3]>> {
+/// A colour per point from a hash of the code its query chose.
+fn code_colors(model: &SceneModel<'_>, points: &[Vec3]) -> Result<Vec<[f32; 3]>> {
     let cfg = *model.config();
     let mut mem = vec![0u8; ChunkScratch::plan(&cfg)?.bytes()];
     let mut arena = Arena::new(&mut mem);

@@ -27,9 +27,6 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
     if cfg.mapping.every != cfg.mapping.keyframe_every {
         bail!("key `mapping.every`: bundle adjustment runs at keyframes, so it must equal `mapping.keyframe_every`");
     }
-    if cfg.mapping.first_rays > cfg.mapping.rays.max(cfg.mapping.first_rays) {
-        bail!("key `mapping.first_rays`: invalid");
-    }
     let mut query = QueryConfig::for_bound(bound, e.voxel);
     query.coord_resolution = e.quantization_resolution;
     query.quantize_coords = e.quantize_coordinates;
@@ -150,9 +147,6 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
         seed: cfg.seed,
         ..SlamConfig::default()
     };
-    // Bundle adjustment uses `mapping.rays`, the first frame `mapping.first_rays`.
-    let mut slam = slam;
-    slam.bundle.rays = m.rays.max(m.first_rays) as usize;
     if let Err(e) = slam.scene.validate() {
         bail!("configuration rejected by the core: {e}");
     }
