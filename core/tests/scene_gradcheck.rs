@@ -13,9 +13,10 @@ use common::TestRng;
 use qqslam_core::camera::{DepthView, Intrinsics, Pose};
 use qqslam_core::encoding::{QueryConfig, SceneBound};
 use qqslam_core::glam::{Mat3, Vec3};
-use qqslam_core::render::{camera_ray, pose_gradient_about, SamplingConfig};
+use qqslam_core::render::{camera_ray, SamplingConfig};
 use qqslam_core::rng::SplitMix64;
 use qqslam_core::scene::{sample_batch, ChunkScratch, ModelGrads, Ray, SceneConfig, SceneModel};
+use qqslam_core::slam::{evaluate_chunks, GradientRequest, PoseGroups};
 use qqslam_core::tsdf::TsdfConfig;
 use qqslam_core::Arena;
 
@@ -119,30 +120,29 @@ fn total_loss_gradient_matches_finite_differences() {
         total
     };
 
-    // Analytic gradients.
+    // Analytic gradients, through the evaluator the SLAM loop uses.
     grads.zero();
-    let mut pose_grad = [0.0f64; 6];
-    for (c, zc) in rays
-        .chunks(cfg.chunk_rays)
-        .zip(z.chunks(cfg.chunk_rays * per_ray))
-    {
-        model
-            .chunk_loss(
-                c,
-                zc,
-                &norm,
-                total_points,
-                &mut scratch,
-                Some(&mut grads),
-                true,
-            )
-            .unwrap();
-        let n = zc.len();
-        let g = pose_gradient_about(scratch.points(), scratch.point_grads(), n, pose.translation);
-        for j in 0..6 {
-            pose_grad[j] += g[j] as f64;
-        }
-    }
+    let mut pose_g = [[0.0f32; 6]; 1];
+    let centres = [pose.translation];
+    let poses = PoseGroups {
+        groups: None,
+        centres: &centres,
+        grads: &mut pose_g,
+    };
+    evaluate_chunks(
+        &model,
+        &rays,
+        &z,
+        &norm,
+        total_points,
+        &mut scratch,
+        GradientRequest::Map {
+            grads: &mut grads,
+            poses: Some(poses),
+        },
+    )
+    .unwrap();
+    let pose_grad = pose_g[0].map(f64::from);
     let table_grad = grads.table.to_vec();
     let sdf_grad = grads.sdf.to_vec();
     let rgb_grad = grads.rgb.to_vec();
@@ -150,22 +150,19 @@ fn total_loss_gradient_matches_finite_differences() {
     // Without point gradients the model skips work on the point-only rows: the
     // parameter gradients must not change.
     grads.zero();
-    for (c, zc) in rays
-        .chunks(cfg.chunk_rays)
-        .zip(z.chunks(cfg.chunk_rays * per_ray))
-    {
-        model
-            .chunk_loss(
-                c,
-                zc,
-                &norm,
-                total_points,
-                &mut scratch,
-                Some(&mut grads),
-                false,
-            )
-            .unwrap();
-    }
+    evaluate_chunks(
+        &model,
+        &rays,
+        &z,
+        &norm,
+        total_points,
+        &mut scratch,
+        GradientRequest::Map {
+            grads: &mut grads,
+            poses: None,
+        },
+    )
+    .unwrap();
     for (a, b) in [
         (&table_grad, &*grads.table),
         (&sdf_grad, &*grads.sdf),
