@@ -381,16 +381,20 @@ pub fn run(
     if let (Some(m), Some(c)) = (s.mean_convergence_iteration, s.converged_share) {
         println!("  convergence (colour loss below threshold): {:.0}% of frames, at iteration {m:.2} on average", c * 100.0);
     }
-    if let Some(d) = s.depth_l1 {
+    if let Some(d) = s.depth_errors {
         println!(
-            "  depth L1 at preview views {:.2} cm (volume rendering)",
-            d * 100.0
+            "  depth L1 at {} held-out views {:.2} cm (volume rendering; median {:.2} cm, {:.1}% of pixels off by > 10 cm)",
+            s.depth_views,
+            d.mean * 100.0,
+            d.median * 100.0,
+            d.over_10cm * 100.0
         );
     }
-    if let (Some(d), Some(h)) = (s.surface_depth_l1, s.surface_hit_rate) {
+    if let (Some(d), Some(h)) = (s.surface_depth_errors, s.surface_hit_rate) {
         println!(
-            "  depth L1 of the SDF's zero crossing {:.2} cm ({:.1}% of pixels hit a surface)",
-            d * 100.0,
+            "  depth L1 of the SDF's zero crossing {:.2} cm (median {:.2} cm; {:.1}% of pixels hit a surface)",
+            d.mean * 100.0,
+            d.median * 100.0,
             h * 100.0
         );
     }

@@ -330,6 +330,9 @@ pub struct TrackingConfig {
     /// The step size decays geometrically over a frame's iterations to this
     /// fraction of `lr_*` (1: constant).
     pub lr_final_ratio: f32,
+    /// Iterations for the second frame, which has no motion estimate yet
+    /// (`iterations..=64`).
+    pub warmup_iterations: u32,
 }
 
 impl Default for TrackingConfig {
@@ -342,6 +345,7 @@ impl Default for TrackingConfig {
             lr_translation: 1e-3,
             constant_velocity: true,
             lr_final_ratio: 1.0,
+            warmup_iterations: 30,
         }
     }
 }

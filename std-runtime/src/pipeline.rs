@@ -122,14 +122,20 @@ pub struct RunSummary {
     pub fallbacks: usize,
     /// Scene bound used.
     pub bound: [[f32; 3]; 2],
-    /// Mean depth L1 (m) of volume-rendered depth at the preview views against
+    /// Held-out (non-keyframe) views the depth L1 is measured at.
+    pub depth_views: usize,
+    /// Mean depth L1 (m) of volume-rendered depth at the held-out views against
     /// their depth images (near-surface samples placed with the observed depth, as
     /// in Co-SLAM's evaluation).
     pub depth_l1: Option<f64>,
+    /// Distribution of the same errors.
+    pub depth_errors: Option<DepthErrors>,
     /// Mean depth L1 (m) of the SDF network's first zero crossing along each ray
     /// (256 samples + interpolation, no depth guidance) at the same views, over the
     /// pixels where the ray crosses a surface.
     pub surface_depth_l1: Option<f64>,
+    /// Distribution of the same errors.
+    pub surface_depth_errors: Option<DepthErrors>,
     /// Share of valid-depth pixels whose ray crosses a surface.
     pub surface_hit_rate: Option<f64>,
     /// Mesh vertices / faces.
@@ -228,7 +234,8 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
     .iter()
     .map(|s| s.to_string())
     .collect();
-    for r in preview_picks(indices.len()) {
+    let depth_views = depth_view_picks(indices.len(), cfg.mapping.keyframe_every as usize);
+    for r in preview_picks(&depth_views) {
         outputs.push(format!("preview_{:06}.png", indices[r]));
     }
     for name in &outputs {
@@ -412,11 +419,13 @@ fn run_frames(
             / tracked.len() as f64
     });
 
-    // Previews and depth L1 at a few processed views.
+    // Depth L1 at held-out views, previews at three of them.
+    let depth_views = depth_view_picks(records.len(), cfg.mapping.keyframe_every as usize);
     let (depth_l1, surface) = previews(
         system.model(),
         dataset.as_ref(),
         &records,
+        &depth_views,
         &est,
         &k,
         threads,
@@ -475,8 +484,11 @@ fn run_frames(
         mean_loss_reduction,
         fallbacks: records.iter().filter(|r| r.fell_back).count(),
         bound: [bound.min, bound.max],
-        depth_l1,
-        surface_depth_l1: surface.map(|s| s.0),
+        depth_views: depth_views.len(),
+        depth_l1: depth_l1.map(|d| d.mean),
+        depth_errors: depth_l1,
+        surface_depth_l1: surface.map(|s| s.0.mean),
+        surface_depth_errors: surface.map(|s| s.0),
         surface_hit_rate: surface.map(|s| s.1),
         mesh,
     };
@@ -793,41 +805,103 @@ fn code_colors(model: &SceneModel<'_>, points: &[Vec3]) -> Result<Vec<[f32; 3]>>
 
 /// Depth errors at the preview views: volume-rendered L1, and zero-crossing L1
 /// with its hit rate.
-type PreviewDepth = (Option<f64>, Option<(f64, f64)>);
+/// Depth error statistics at the held-out views.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct DepthErrors {
+    /// Mean absolute error (m).
+    pub mean: f64,
+    /// Median absolute error (m).
+    pub median: f64,
+    /// 90th percentile of the absolute error (m).
+    pub p90: f64,
+    /// Share of pixels off by more than 10 cm.
+    pub over_10cm: f64,
+    /// Pixels compared.
+    pub pixels: usize,
+}
 
-/// Which processed frames get a preview: first, middle, last.
-fn preview_picks(frames: usize) -> Vec<usize> {
-    let mut v = vec![0, frames / 2, frames.saturating_sub(1)];
+impl DepthErrors {
+    /// Statistics of absolute errors (sorted in place); `None` when empty.
+    fn of(errors: &mut [f32]) -> Option<Self> {
+        if errors.is_empty() {
+            return None;
+        }
+        errors.sort_unstable_by(f32::total_cmp);
+        let n = errors.len();
+        let at = |q: f64| f64::from(errors[((n - 1) as f64 * q).round() as usize]);
+        Some(Self {
+            mean: errors.iter().map(|&e| f64::from(e)).sum::<f64>() / n as f64,
+            median: at(0.5),
+            p90: at(0.9),
+            over_10cm: errors.iter().filter(|&&e| e > 0.1).count() as f64 / n as f64,
+            pixels: n,
+        })
+    }
+}
+
+/// Depth L1 of volume rendering, and of the SDF's zero crossing with its hit rate.
+type PreviewDepth = (Option<DepthErrors>, Option<(DepthErrors, f64)>);
+
+/// Number of held-out views the depth L1 is measured at.
+const DEPTH_VIEWS: usize = 12;
+
+/// Processed frames the depth L1 is measured at: up to [`DEPTH_VIEWS`] frames
+/// spread evenly over the sequence that are *not* keyframes (keyframes are frames
+/// `r` with `r % keyframe_every == 0`, whose rays the map was trained on), so the
+/// views are held out. Falls back to any frame for sequences too short for that.
+fn depth_view_picks(frames: usize, keyframe_every: usize) -> Vec<usize> {
+    let ke = keyframe_every.max(1);
+    let held_out: Vec<usize> = (0..frames).filter(|r| ke == 1 || r % ke != 0).collect();
+    let pool = if held_out.is_empty() {
+        (0..frames).collect()
+    } else {
+        held_out
+    };
+    let n = pool.len().min(DEPTH_VIEWS);
+    let mut v: Vec<usize> = (0..n)
+        .map(|i| pool[(2 * i + 1) * pool.len() / (2 * n)])
+        .collect();
     v.dedup();
     v
 }
 
-/// Renders colour and depth at a few processed frames (first, middle, last)
-/// using the frame's depth to place the near-surface samples (as Co-SLAM's
-/// evaluation does), writes side-by-side PNGs (observed | rendered), and returns
-/// the mean depth L1 over valid pixels.
+/// Which depth views also get a preview PNG: first, middle, last.
+fn preview_picks(views: &[usize]) -> Vec<usize> {
+    let mut v: Vec<usize> = match views {
+        [] => vec![],
+        [a] => vec![*a],
+        _ => vec![views[0], views[views.len() / 2], views[views.len() - 1]],
+    };
+    v.dedup();
+    v
+}
+
+/// Renders colour and depth at the held-out `views` using the frame's depth to
+/// place the near-surface samples (as Co-SLAM's evaluation does), writes
+/// side-by-side PNGs (observed | rendered) for three of them, and returns the
+/// depth errors over valid pixels.
 #[allow(clippy::too_many_arguments)]
 fn previews(
     model: &SceneModel<'_>,
     dataset: &dyn Dataset,
     records: &[FrameRecord],
+    views: &[usize],
     est: &Trajectory,
     k: &Intrinsics,
     threads: usize,
     out: &Path,
     overwrite: Overwrite,
 ) -> Result<PreviewDepth> {
-    let picks = preview_picks(records.len());
+    let pngs = preview_picks(views);
     let mut workers = QueryWorkers::new(model.config(), threads)?;
-    let (mut s_sum, mut s_hits, mut s_total) = (0.0f64, 0usize, 0usize);
+    let (mut surface_errors, mut s_total) = (Vec::new(), 0usize);
     let step = (k.width / 160).max(1);
-    let mut l1_sum = 0.0;
-    let mut l1_n = 0usize;
+    let mut volume_errors = Vec::new();
     let cfg = *model.config();
     let mut mem: Vec<Vec<u8>> = (0..threads.max(1))
         .map(|_| vec![0u8; ChunkScratch::plan(&cfg).map(|p| p.bytes()).unwrap_or(0)])
         .collect();
-    for &r in &picks {
+    for &r in views {
         let rec = &records[r];
         let frame = dataset.frame(rec.dataset_index)?;
         let pose = est.poses[r].to_pose();
@@ -859,12 +933,12 @@ fn previews(
             if ray.depth > 0.0 {
                 s_total += 1;
                 if let Some(d) = s {
-                    s_sum += f64::from((d - ray.depth).abs());
-                    s_hits += 1;
+                    surface_errors.push((d - ray.depth).abs());
                 }
             }
         }
-        let mut img = image::RgbImage::new(2 * w, 2 * h);
+        // observed | rendered | volume-depth error (top); depths | zero-crossing error.
+        let mut img = image::RgbImage::new(3 * w, 2 * h);
         let dmax = cfg.sampling.far;
         for v in 0..h {
             for u in 0..w {
@@ -886,11 +960,21 @@ fn previews(
                 let shade = |d: f32| (255.0 * (1.0 - (d / dmax).clamp(0.0, 1.0))) as u8;
                 img.put_pixel(u, h + v, image::Rgb([shade(d_obs); 3]));
                 img.put_pixel(w + u, h + v, image::Rgb([shade(c[3]); 3]));
-                if d_obs > 0.0 {
-                    l1_sum += f64::from((c[3] - d_obs).abs());
-                    l1_n += 1;
-                }
+                let (e_volume, e_surface) = if d_obs > 0.0 {
+                    volume_errors.push((c[3] - d_obs).abs());
+                    (
+                        Some((c[3] - d_obs).abs()),
+                        Some(surface[i].map_or(f32::INFINITY, |d| (d - d_obs).abs())),
+                    )
+                } else {
+                    (None, None)
+                };
+                img.put_pixel(2 * w + u, v, error_colour(e_volume));
+                img.put_pixel(2 * w + u, h + v, error_colour(e_surface));
             }
+        }
+        if !pngs.contains(&r) {
+            continue;
         }
         let mut png = Vec::new();
         image::DynamicImage::ImageRgb8(img)
@@ -902,10 +986,25 @@ fn previews(
             &png,
         )?;
     }
-    let volume = (l1_n > 0).then(|| l1_sum / l1_n as f64);
-    let surface =
-        (s_hits > 0).then(|| (s_sum / s_hits as f64, s_hits as f64 / s_total.max(1) as f64));
+    let hit_rate = surface_errors.len() as f64 / s_total.max(1) as f64;
+    let volume = DepthErrors::of(&mut volume_errors);
+    let surface = DepthErrors::of(&mut surface_errors).map(|e| (e, hit_rate));
     Ok((volume, surface))
+}
+
+/// Colour of an absolute depth error: black 0, through red to yellow at 10 cm and
+/// beyond; blue for pixels without valid depth; white where no surface was hit.
+fn error_colour(error: Option<f32>) -> image::Rgb<u8> {
+    match error {
+        None => image::Rgb([0, 0, 96]),
+        Some(e) if !e.is_finite() => image::Rgb([255, 255, 255]),
+        Some(e) => {
+            let t = (e / 0.1).clamp(0.0, 1.0);
+            let red = (255.0 * (2.0 * t).min(1.0)) as u8;
+            let green = (255.0 * (2.0 * t - 1.0).max(0.0)) as u8;
+            image::Rgb([red, green, 0])
+        }
+    }
 }
 
 /// Depth of the first zero crossing (+ to -) of the SDF network along each ray,

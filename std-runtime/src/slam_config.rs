@@ -101,6 +101,7 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
         },
         converged_rgb: m.convergence_threshold,
         lr_final_ratio: t.lr_final_ratio,
+        warmup_iterations: t.warmup_iterations as usize,
         ..TrackingConfig::default()
     };
     let bundle = BundleConfig {
@@ -151,7 +152,7 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
         bail!("configuration rejected by the core: {e}");
     }
     if !slam.tracking.is_valid() {
-        bail!("key `tracking`: iterations must be 1..=64, rays > 0, learning rates finite");
+        bail!("key `tracking`: iterations must be 1..=64, warmup_iterations iterations..=64, rays > 0, learning rates finite");
     }
     Ok(slam)
 }

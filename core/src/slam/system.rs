@@ -202,14 +202,26 @@ impl<'a> SlamSystem<'a> {
             let (it, rays) = (self.config.init_iterations, self.config.init_rays);
             self.add_keyframe(frame, k, pose, index, it, rays, false, eval, &mut report)?
         } else {
-            let guess = if index >= 2 && self.config.constant_velocity {
+            let has_motion = index >= 2 && self.config.constant_velocity;
+            let guess = if has_motion {
                 constant_velocity(&self.prev, &self.prev2)
             } else {
                 self.prev
             };
-            let t = self
-                .tracker
-                .track(&self.model, frame, k, guess, &mut self.rng, eval)?;
+            let iterations = if index == 1 {
+                self.config.tracking.warmup_iterations
+            } else {
+                self.config.tracking.iterations
+            };
+            let t = self.tracker.track_for(
+                &self.model,
+                frame,
+                k,
+                guess,
+                iterations,
+                &mut self.rng,
+                eval,
+            )?;
             let too_high = self.loss_average.is_finite()
                 && t.best_loss > f64::from(self.config.divergence_ratio) * self.loss_average;
             let diverged = t.diverged || too_high || !t.pose.is_finite();

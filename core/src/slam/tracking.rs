@@ -34,6 +34,12 @@ pub struct TrackingConfig {
     /// early iterations can correct a large constant-velocity error and late ones
     /// settle (1: constant rate).
     pub lr_final_ratio: f32,
+    /// Iterations for a frame without a motion estimate (the second frame of a
+    /// sequence, where the constant-velocity guess is just the previous pose):
+    /// Adam moves a pose by about one learning rate per iteration, so 10
+    /// iterations at 1e-3 cannot undo more than ~1 cm of unmodelled motion.
+    /// At least `iterations`, at most [`MAX_TRACKING_ITERATIONS`].
+    pub warmup_iterations: usize,
 }
 
 impl Default for TrackingConfig {
@@ -46,6 +52,7 @@ impl Default for TrackingConfig {
             converged_rgb: 2e-4,
             min_valid_depth: 0.05,
             lr_final_ratio: 1.0,
+            warmup_iterations: 30,
         }
     }
 }
@@ -55,6 +62,7 @@ impl TrackingConfig {
     #[must_use]
     pub fn is_valid(&self) -> bool {
         (1..=MAX_TRACKING_ITERATIONS).contains(&self.iterations)
+            && (self.iterations..=MAX_TRACKING_ITERATIONS).contains(&self.warmup_iterations)
             && self.rays > 0
             && self.adam.is_valid()
             && self.converged_rgb.is_finite()
@@ -172,7 +180,7 @@ impl<'a> Tracker<'a> {
         &self.config
     }
 
-    /// Tracks `frame` starting from `initial`.
+    /// Tracks `frame` starting from `initial` with the configured iterations.
     pub fn track(
         &mut self,
         model: &SceneModel<'_>,
@@ -182,7 +190,27 @@ impl<'a> Tracker<'a> {
         rng: &mut SplitMix64,
         eval: &mut dyn RayEvaluator,
     ) -> Result<TrackResult, SceneError> {
-        let cfg = self.config;
+        let iterations = self.config.iterations;
+        self.track_for(model, frame, k, initial, iterations, rng, eval)
+    }
+
+    /// Tracks `frame` starting from `initial` for `iterations` iterations
+    /// (clamped to `1..=MAX_TRACKING_ITERATIONS`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn track_for(
+        &mut self,
+        model: &SceneModel<'_>,
+        frame: &FrameView<'_>,
+        k: &Intrinsics,
+        initial: Pose,
+        iterations: usize,
+        rng: &mut SplitMix64,
+        eval: &mut dyn RayEvaluator,
+    ) -> Result<TrackResult, SceneError> {
+        let cfg = TrackingConfig {
+            iterations: iterations.clamp(1, MAX_TRACKING_ITERATIONS),
+            ..self.config
+        };
         let scene = model.config();
         let mut pose = initial;
         let mut adam = PoseAdam::new();
