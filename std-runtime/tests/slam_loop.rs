@@ -54,13 +54,20 @@ fn slam_on_the_fixture_tracks_within_bound_and_is_deterministic() {
     assert_eq!(s.frames, 20);
     assert!(ate.rmse < 0.03, "ATE {} m", ate.rmse);
     assert_eq!(s.fallbacks, 0);
-    for f in [
-        "trajectory.txt",
-        "metrics.json",
-        "frames.json",
-        "preview_000000.png",
-    ] {
+    for f in ["trajectory.txt", "metrics.json", "frames.json"] {
         assert!(a.join(f).is_file(), "{f} missing");
+    }
+    // Depth is measured at held-out views only: never at a keyframe (every 5th).
+    assert!(s.depth_views > 0);
+    let previews: Vec<String> = std::fs::read_dir(&a)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("preview_"))
+        .collect();
+    assert!(!previews.is_empty());
+    for p in &previews {
+        let frame: usize = p["preview_".len()..p.len() - 4].parse().unwrap();
+        assert_ne!(frame % 5, 0, "{p} is a keyframe");
     }
     let traj = std::fs::read_to_string(a.join("trajectory.txt")).unwrap();
     assert!(!traj.contains("NaN") && !traj.contains("nan"));
