@@ -398,6 +398,15 @@ pub fn run(
             h * 100.0
         );
     }
+    if let (Some(d), Some(h)) = (s.mesh_depth_errors, s.mesh_depth_hit_rate) {
+        println!(
+            "  depth L1 of the mesh {:.2} cm (median {:.2} cm, {:.1}% of pixels off by > 10 cm; mesh covers {:.1}% of pixels)",
+            d.mean * 100.0,
+            d.median * 100.0,
+            d.over_10cm * 100.0,
+            h * 100.0
+        );
+    }
     if s.fallbacks > 0 {
         println!(
             "  {} frames fell back to the constant-velocity pose",

@@ -333,6 +333,9 @@ pub struct TrackingConfig {
     /// Iterations for the second frame, which has no motion estimate yet
     /// (`iterations..=64`).
     pub warmup_iterations: u32,
+    /// Fresh pixels and sample depths every iteration (else one set per frame,
+    /// re-cast from the current pose, so iterations' losses are comparable).
+    pub resample_rays: bool,
 }
 
 impl Default for TrackingConfig {
@@ -346,6 +349,7 @@ impl Default for TrackingConfig {
             constant_velocity: true,
             lr_final_ratio: 1.0,
             warmup_iterations: 30,
+            resample_rays: false,
         }
     }
 }

@@ -138,6 +138,15 @@ pub struct RunSummary {
     pub surface_depth_errors: Option<DepthErrors>,
     /// Share of valid-depth pixels whose ray crosses a surface.
     pub surface_hit_rate: Option<f64>,
+    /// Mean depth L1 (m) of the extracted mesh, rasterised at the same held-out
+    /// views (full resolution), over the valid-depth pixels the mesh covers
+    /// (how NICE-SLAM and Co-SLAM measure depth L1: crisp silhouettes, no
+    /// volume-rendering blur at depth discontinuities).
+    pub mesh_depth_l1: Option<f64>,
+    /// Distribution of the same errors.
+    pub mesh_depth_errors: Option<DepthErrors>,
+    /// Share of valid-depth pixels the mesh covers.
+    pub mesh_depth_hit_rate: Option<f64>,
     /// Mesh vertices / faces.
     pub mesh: Option<(usize, usize)>,
 }
@@ -463,7 +472,12 @@ fn run_frames(
             &opts.out.join("mesh_normals.png"),
             overwrite,
         )?;
-        Some((mesh.vertices.len(), mesh.faces.len()))
+        let depth = mesh_depth_errors(&mesh, dataset.as_ref(), &records, &depth_views, &est, &k)?;
+        Some(((mesh.vertices.len(), mesh.faces.len()), depth))
+    };
+    let (mesh, mesh_depth) = match mesh {
+        Some((m, d)) => (Some(m), d),
+        None => (None, None),
     };
 
     let summary = RunSummary {
@@ -490,6 +504,9 @@ fn run_frames(
         surface_depth_l1: surface.map(|s| s.0.mean),
         surface_depth_errors: surface.map(|s| s.0),
         surface_hit_rate: surface.map(|s| s.1),
+        mesh_depth_l1: mesh_depth.map(|d| d.0.mean),
+        mesh_depth_errors: mesh_depth.map(|d| d.0),
+        mesh_depth_hit_rate: mesh_depth.map(|d| d.1),
         mesh,
     };
     write_bytes(
@@ -990,6 +1007,33 @@ fn previews(
     let volume = DepthErrors::of(&mut volume_errors);
     let surface = DepthErrors::of(&mut surface_errors).map(|e| (e, hit_rate));
     Ok((volume, surface))
+}
+
+/// Depth errors of `mesh` rasterised at the held-out `views` against their depth
+/// images, and the share of valid pixels it covers.
+fn mesh_depth_errors(
+    mesh: &crate::mesh::Mesh,
+    dataset: &dyn Dataset,
+    records: &[FrameRecord],
+    views: &[usize],
+    est: &Trajectory,
+    k: &Intrinsics,
+) -> Result<Option<(DepthErrors, f64)>> {
+    let (mut errors, mut valid) = (Vec::new(), 0usize);
+    for &r in views {
+        let frame = dataset.frame(records[r].dataset_index)?;
+        let rendered = crate::mesh::depth_map(mesh, k, &est.poses[r].to_pose());
+        for (&d, &m) in frame.depth.iter().zip(&rendered) {
+            if d > 0.0 && d.is_finite() {
+                valid += 1;
+                if m.is_finite() {
+                    errors.push((m - d).abs());
+                }
+            }
+        }
+    }
+    let coverage = errors.len() as f64 / valid.max(1) as f64;
+    Ok(DepthErrors::of(&mut errors).map(|e| (e, coverage)))
 }
 
 /// Colour of an absolute depth error: black 0, through red to yellow at 10 cm and

@@ -6,7 +6,7 @@ use super::pose_adam::{PoseAdam, PoseAdamConfig};
 use super::{GradientRequest, PoseGroups, RayEvaluator};
 use crate::arena::{Arena, ArenaPlan};
 use crate::camera::{FrameView, Intrinsics, Pose};
-use crate::render::LossTerms;
+use crate::render::{LossNormalizers, LossTerms};
 use crate::rng::SplitMix64;
 use crate::scene::{sample_batch, Ray, SceneConfig, SceneError, SceneModel};
 
@@ -40,6 +40,13 @@ pub struct TrackingConfig {
     /// iterations at 1e-3 cannot undo more than ~1 cm of unmodelled motion.
     /// At least `iterations`, at most [`MAX_TRACKING_ITERATIONS`].
     pub warmup_iterations: usize,
+    /// Draw fresh pixels and sample depths every iteration (Co-SLAM's choice).
+    /// Off (the default), a frame's iterations share one set of pixels and
+    /// sample depths, re-cast from the current pose: the losses of different
+    /// iterations are then comparable, so "keep the lowest-loss pose" picks the
+    /// best pose rather than the luckiest ray batch (with fresh rays the batch
+    /// noise, ~10% of the loss, exceeds the change the pose makes).
+    pub resample_rays: bool,
 }
 
 impl Default for TrackingConfig {
@@ -53,6 +60,7 @@ impl Default for TrackingConfig {
             min_valid_depth: 0.05,
             lr_final_ratio: 1.0,
             warmup_iterations: 30,
+            resample_rays: false,
         }
     }
 }
@@ -141,11 +149,13 @@ pub fn sample_frame_rays(
     valid
 }
 
-/// Tracking buffers: the rays and sample depths of one iteration.
+/// Tracking buffers: the rays and sample depths of one iteration, and the rays
+/// as first cast (re-cast from the current pose when rays are not resampled).
 #[derive(Debug)]
 pub struct Tracker<'a> {
     config: TrackingConfig,
     rays: &'a mut [Ray],
+    cast: &'a mut [Ray],
     z: &'a mut [f32],
 }
 
@@ -154,6 +164,7 @@ impl<'a> Tracker<'a> {
     #[must_use]
     pub fn plan(config: &TrackingConfig, scene: &SceneConfig) -> ArenaPlan {
         ArenaPlan::new()
+            .with::<Ray>(config.rays)
             .with::<Ray>(config.rays)
             .with::<f32>(config.rays.saturating_mul(scene.sampling.per_ray()))
     }
@@ -170,6 +181,7 @@ impl<'a> Tracker<'a> {
         Ok(Self {
             config,
             rays: arena.alloc(config.rays)?,
+            cast: arena.alloc(config.rays)?,
             z: arena.alloc(config.rays.saturating_mul(scene.sampling.per_ray()))?,
         })
     }
@@ -225,16 +237,27 @@ impl<'a> Tracker<'a> {
             valid_depth: 0.0,
             diverged: false,
         };
+        let mut norm = LossNormalizers::default();
         for it in 0..cfg.iterations {
-            let valid = sample_frame_rays(frame, k, &pose, cfg.border, rng, self.rays);
-            if it == 0 {
-                result.valid_depth = valid as f32 / self.rays.len() as f32;
-                if result.valid_depth < cfg.min_valid_depth {
-                    result.diverged = true;
-                    return Ok(result);
+            if it == 0 || cfg.resample_rays {
+                let valid = sample_frame_rays(frame, k, &pose, cfg.border, rng, self.rays);
+                if it == 0 {
+                    result.valid_depth = valid as f32 / self.rays.len() as f32;
+                    if result.valid_depth < cfg.min_valid_depth {
+                        result.diverged = true;
+                        return Ok(result);
+                    }
+                    self.cast.copy_from_slice(self.rays);
+                }
+                norm = sample_batch(scene, self.rays, self.z, rng)?;
+            } else {
+                // The same pixels and sample depths, seen from the current pose.
+                let delta = pose.compose(&initial.inverse());
+                for (ray, cast) in self.rays.iter_mut().zip(self.cast.iter()) {
+                    ray.origin = pose.translation.into();
+                    ray.dir = delta.transform_vector(cast.dir.into()).into();
                 }
             }
-            let norm = sample_batch(scene, self.rays, self.z, rng)?;
             let mut g = [[0.0f32; 6]; 1];
             let centres = [pose.translation];
             let terms: LossTerms = eval.evaluate(

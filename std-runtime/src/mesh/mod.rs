@@ -94,20 +94,18 @@ impl Mesh {
     }
 }
 
-/// Renders `mesh` seen from `pose` (camera-to-world, OpenCV axes) with
-/// intrinsics `k` into an RGB image by z-buffered triangle rasterisation:
-/// vertex colours (grey without) times a head-light Lambert term, background
-/// white. With `normals`, faces are coloured by their world normal instead
-/// (`0.5 + 0.5 n`), the usual normal view.
-#[must_use]
-pub fn render_view(
+/// Z-buffered rasterisation of `mesh` seen from `pose` (camera-to-world, OpenCV
+/// axes) with intrinsics `k`: calls `shade(pixel, face, camera-space corners)`
+/// whenever a face is nearer at a pixel than what that pixel showed so far, and
+/// returns the depth map (camera z, perspective-correct; infinity where no face
+/// projects).
+fn rasterize(
     mesh: &Mesh,
     k: &qqslam_core::camera::Intrinsics,
     pose: &qqslam_core::camera::Pose,
-    normals: bool,
-) -> image::RgbImage {
+    mut shade: impl FnMut(usize, &[u32; 3], [Vec3; 3]),
+) -> Vec<f32> {
     let (w, h) = (k.width, k.height);
-    let mut img = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
     let mut zbuf = vec![f32::INFINITY; (w * h) as usize];
     let inv = pose.inverse();
     let cam: Vec<Vec3> = mesh
@@ -116,28 +114,17 @@ pub fn render_view(
         .map(|&p| inv.transform_point(p))
         .collect();
     for f in &mesh.faces {
-        let [a, b, c] = f.map(|i| cam[i as usize]);
+        let Some(corners) = f
+            .iter()
+            .map(|&i| cam.get(i as usize).copied())
+            .collect::<Option<Vec<Vec3>>>()
+        else {
+            continue;
+        };
+        let [a, b, c] = [corners[0], corners[1], corners[2]];
         if a.z <= 0.05 || b.z <= 0.05 || c.z <= 0.05 {
             continue;
         }
-        let n_cam = (b - a).cross(c - a).normalize_or_zero();
-        // Head light from the camera; both sides lit (meshes of partial scans are open).
-        let lambert = n_cam.dot(-(a + b + c).normalize_or_zero()).abs() * 0.8 + 0.2;
-        let base = if normals {
-            let n = pose.transform_vector(n_cam);
-            [0.5 + 0.5 * n.x, 0.5 + 0.5 * n.y, 0.5 + 0.5 * n.z]
-        } else {
-            match &mesh.colors {
-                Some(cols) => {
-                    let m = f.map(|i| cols[i as usize]);
-                    let avg = |ch: usize| {
-                        (m[0][ch] as f32 + m[1][ch] as f32 + m[2][ch] as f32) / (3.0 * 255.0)
-                    };
-                    [avg(0) * lambert, avg(1) * lambert, avg(2) * lambert]
-                }
-                None => [0.8 * lambert; 3],
-            }
-        };
         let px = |p: Vec3| Vec3::new(k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy, p.z);
         let (pa, pb, pc) = (px(a), px(b), px(c));
         let area = (pb.x - pa.x) * (pc.y - pa.y) - (pb.y - pa.y) * (pc.x - pa.x);
@@ -161,18 +148,68 @@ pub fn render_view(
                 if l0 < 0.0 || l1 < 0.0 || l2 < 0.0 {
                     continue;
                 }
-                let z = l0 * pa.z + l1 * pb.z + l2 * pc.z;
+                // 1/z, not z, is affine in screen space.
+                let z = 1.0 / (l0 / pa.z + l1 / pb.z + l2 / pc.z);
                 let zi = (y as u32 * w + x as u32) as usize;
                 if z < zbuf[zi] {
                     zbuf[zi] = z;
-                    img.put_pixel(
-                        x as u32,
-                        y as u32,
-                        image::Rgb(base.map(|v| (v.clamp(0.0, 1.0) * 255.0) as u8)),
-                    );
+                    shade(zi, f, [a, b, c]);
                 }
             }
         }
     }
+    zbuf
+}
+
+/// Depth map (camera z, metres, row-major `k.width x k.height`) of `mesh` seen
+/// from `pose`; infinity where no face projects.
+#[must_use]
+pub fn depth_map(
+    mesh: &Mesh,
+    k: &qqslam_core::camera::Intrinsics,
+    pose: &qqslam_core::camera::Pose,
+) -> Vec<f32> {
+    rasterize(mesh, k, pose, |_, _, _| {})
+}
+
+/// Renders `mesh` seen from `pose` (camera-to-world, OpenCV axes) with
+/// intrinsics `k` into an RGB image by z-buffered triangle rasterisation:
+/// vertex colours (grey without) times a head-light Lambert term, background
+/// white. With `normals`, faces are coloured by their world normal instead
+/// (`0.5 + 0.5 n`), the usual normal view.
+#[must_use]
+pub fn render_view(
+    mesh: &Mesh,
+    k: &qqslam_core::camera::Intrinsics,
+    pose: &qqslam_core::camera::Pose,
+    normals: bool,
+) -> image::RgbImage {
+    let (w, h) = (k.width, k.height);
+    let mut img = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
+    rasterize(mesh, k, pose, |pixel, f, [a, b, c]| {
+        let n_cam = (b - a).cross(c - a).normalize_or_zero();
+        // Head light from the camera; both sides lit (meshes of partial scans are open).
+        let lambert = n_cam.dot(-(a + b + c).normalize_or_zero()).abs() * 0.8 + 0.2;
+        let base = if normals {
+            let n = pose.transform_vector(n_cam);
+            [0.5 + 0.5 * n.x, 0.5 + 0.5 * n.y, 0.5 + 0.5 * n.z]
+        } else {
+            match &mesh.colors {
+                Some(cols) => {
+                    let m = f.map(|i| cols.get(i as usize).copied().unwrap_or([204; 3]));
+                    let avg = |ch: usize| {
+                        (m[0][ch] as f32 + m[1][ch] as f32 + m[2][ch] as f32) / (3.0 * 255.0)
+                    };
+                    [avg(0) * lambert, avg(1) * lambert, avg(2) * lambert]
+                }
+                None => [0.8 * lambert; 3],
+            }
+        };
+        img.put_pixel(
+            pixel as u32 % w,
+            pixel as u32 / w,
+            image::Rgb(base.map(|v| (v.clamp(0.0, 1.0) * 255.0) as u8)),
+        );
+    });
     img
 }
