@@ -17,6 +17,8 @@
 //! - [`scene`]: the scene model (query + networks + TSDF) and map optimisation.
 //! - [`slam`]: tracking, keyframe ray store, bundle adjustment.
 //! - [`render`]: ray sampling, volume rendering and the losses, with backward.
+//! - [`persist`]: map serialisation into caller buffers (checksummed, versioned).
+//! - [`fixed_map`]: the map in fixed point, queried and rendered without an FPU.
 #![no_std]
 #![deny(missing_docs)]
 #![deny(unsafe_code)]
@@ -25,9 +27,11 @@ pub mod arena;
 pub mod camera;
 pub mod encoding;
 pub mod error;
+pub mod fixed_map;
 pub(crate) mod math;
 pub mod nn;
 pub mod optim;
+pub mod persist;
 pub mod render;
 pub mod rng;
 pub mod scene;

@@ -181,6 +181,49 @@ enum Storage<'a> {
     },
 }
 
+/// The raw per-vertex storage of a volume (what [`TsdfVolume::data`] exposes), for
+/// serialisation; vertex `(i, j, k)` is element `i + res * (j + res * k)`.
+#[derive(Clone, Copy, Debug)]
+pub enum TsdfData<'s> {
+    /// [`TsdfStorage::F32`]: sums and counts.
+    F32 {
+        /// Sum of the contributions.
+        sum: &'s [f32],
+        /// Number of contributions.
+        count: &'s [f32],
+    },
+    /// [`TsdfStorage::Fixed`]: i32 sums, u16 counts and the i16 averages lookups read.
+    Fixed {
+        /// Sum of the quantised contributions.
+        sum: &'s [i32],
+        /// Number of contributions.
+        count: &'s [u16],
+        /// `round(sum / count)` (the empty value where `count == 0`), `+-1 = +-32767`.
+        value: &'s [i16],
+    },
+}
+
+/// Mutable raw storage ([`TsdfVolume::data_mut`]), for restoring a serialised volume.
+#[derive(Debug)]
+pub enum TsdfDataMut<'s> {
+    /// [`TsdfStorage::F32`].
+    F32 {
+        /// Sums.
+        sum: &'s mut [f32],
+        /// Counts.
+        count: &'s mut [f32],
+    },
+    /// [`TsdfStorage::Fixed`].
+    Fixed {
+        /// Sums.
+        sum: &'s mut [i32],
+        /// Counts.
+        count: &'s mut [u16],
+        /// Averages.
+        value: &'s mut [i16],
+    },
+}
+
 /// A dense TSDF volume over a scene bound, in arena memory.
 #[derive(Debug)]
 pub struct TsdfVolume<'a> {
@@ -264,6 +307,40 @@ impl<'a> TsdfVolume<'a> {
     #[must_use]
     pub fn truncation(&self) -> f32 {
         self.trunc
+    }
+
+    /// The raw storage (for serialisation).
+    #[must_use]
+    pub fn data(&self) -> TsdfData<'_> {
+        match &self.storage {
+            Storage::F32 { sum, count } => TsdfData::F32 { sum, count },
+            Storage::Fixed { sum, count, value } => TsdfData::Fixed { sum, count, value },
+        }
+    }
+
+    /// The raw storage, mutable. Writing sums and averages that do not agree
+    /// breaks exact re-fusion: this is for restoring what [`Self::data`] gave.
+    pub fn data_mut(&mut self) -> TsdfDataMut<'_> {
+        match &mut self.storage {
+            Storage::F32 { sum, count } => TsdfDataMut::F32 { sum, count },
+            Storage::Fixed { sum, count, value } => TsdfDataMut::Fixed { sum, count, value },
+        }
+    }
+
+    /// The value lookups read at vertex `(i, j, k)` as i16 fixed point
+    /// (`+-1 = +-32767`): the stored average with fixed storage, the rounded
+    /// average with f32 storage; `None` outside the grid.
+    #[must_use]
+    pub fn vertex_fixed(&self, i: u32, j: u32, k: u32) -> Option<i16> {
+        let r = self.config.resolution;
+        if i >= r || j >= r || k >= r {
+            return None;
+        }
+        let idx = self.index(i as usize, j as usize, k as usize);
+        Some(match &self.storage {
+            Storage::Fixed { value, .. } => value[idx],
+            Storage::F32 { .. } => quantize(self.value_at(idx)),
+        })
     }
 
     /// Forgets every fused frame.

@@ -223,6 +223,12 @@ impl<'a> Codebook<'a> {
         self.usage
     }
 
+    /// Usage counts, mutable (restoring a serialised map).
+    #[inline]
+    pub fn usage_mut(&mut self) -> &mut [u32] {
+        self.usage
+    }
+
     /// Adds one use per point to the chosen codes (saturating).
     pub fn record_usage(&mut self, ids: &[u32]) {
         for &id in ids {

@@ -196,13 +196,34 @@ impl Requantize {
     #[must_use]
     pub fn apply(&self, acc: i32) -> i16 {
         let p = acc as i64 * self.multiplier as i64;
-        let round = if self.shift > 0 {
-            1i64 << (self.shift - 1)
-        } else {
-            0
-        };
-        let v = (p + round) >> self.shift;
+        // Shifts past 62 only come from a corrupt pair (see `is_valid`): clamp, never panic.
+        let shift = self.shift.min(62);
+        let round = if shift > 0 { 1i64 << (shift - 1) } else { 0 };
+        let v = (p + round) >> shift;
         v.clamp(-(i16::MAX as i64), i16::MAX as i64) as i16
+    }
+}
+
+impl Requantize {
+    /// Whether the pair can be applied without overflow (`0 <= multiplier`,
+    /// `shift <= 62`): every pair [`Self::from_ratio`] makes is; a deserialised
+    /// one must be checked.
+    #[inline]
+    #[must_use]
+    pub fn is_valid(&self) -> bool {
+        self.multiplier >= 0 && self.shift <= 62
+    }
+
+    /// [`Self::apply`] saturated to `i32` instead of `i16` (wider outputs such as
+    /// an SDF in Q16). Integer-only.
+    #[inline]
+    #[must_use]
+    pub fn apply_i32(&self, acc: i32) -> i32 {
+        let p = acc as i64 * self.multiplier as i64;
+        let shift = self.shift.min(62);
+        let round = if shift > 0 { 1i64 << (shift - 1) } else { 0 };
+        let v = (p + round) >> shift;
+        v.clamp(-(i32::MAX as i64), i32::MAX as i64) as i32
     }
 }
 
@@ -225,6 +246,22 @@ impl<'a, W: FixedElem> FixedDense<'a, W> {
         in_dim: usize,
         x_max: i32,
     ) -> Result<Self, FixedError> {
+        let layer = Self::with_bound(weights, out_dim, in_dim, x_max)?;
+        if !(w_scale.is_finite() && w_scale > 0.0) {
+            return Err(FixedError::BadScale);
+        }
+        Ok(Self { w_scale, ..layer })
+    }
+
+    /// Wraps quantized weights whose scale is kept elsewhere (integer-only: no
+    /// float is touched), with the same overflow proof as [`Self::new`];
+    /// [`Self::weight_scale`] then reports 1.
+    pub fn with_bound(
+        weights: &'a [W],
+        out_dim: usize,
+        in_dim: usize,
+        x_max: i32,
+    ) -> Result<Self, FixedError> {
         if out_dim == 0 || in_dim == 0 {
             return Err(ShapeError::Zero.into());
         }
@@ -235,9 +272,6 @@ impl<'a, W: FixedElem> FixedDense<'a, W> {
                 max: usize::MAX / in_dim,
             })?,
         )?;
-        if !(w_scale.is_finite() && w_scale > 0.0) {
-            return Err(FixedError::BadScale);
-        }
         let x_max = x_max.unsigned_abs() as i64;
         for row in weights.chunks_exact(in_dim) {
             let sum: i64 = row.iter().map(|w| w.widen().unsigned_abs() as i64).sum();
@@ -247,7 +281,7 @@ impl<'a, W: FixedElem> FixedDense<'a, W> {
         }
         Ok(Self {
             weights,
-            w_scale,
+            w_scale: 1.0,
             in_dim,
             out_dim,
         })
