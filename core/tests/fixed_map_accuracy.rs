@@ -43,6 +43,7 @@ fn fixed_point_sdf_and_depth_match_f32() {
     let mut q = vec![0i32; 3 * cap];
     let mut s_f = vec![0.0f32; cap];
     let mut s_q = vec![0i32; cap];
+    let (mut same, mut max_same) = (0usize, 0.0f64);
     let mut start = 0;
     while start < n {
         let m = (n - start).min(cap);
@@ -61,6 +62,10 @@ fn fixed_point_sdf_and_depth_match_f32() {
             .unwrap();
         for i in 0..m {
             let d = f64::from((from_q16(s_q[i]) - s_f[i]).abs());
+            if chunk.code_ids()[i] == xs.code_ids(m)[i] {
+                same += 1;
+                max_same = max_same.max(d);
+            }
             max_d = max_d.max(d);
             sum_d += d;
             diffs.push(d);
@@ -71,8 +76,23 @@ fn fixed_point_sdf_and_depth_match_f32() {
     let mean_d = sum_d / n as f64;
     let p99 = diffs[n * 99 / 100];
     let t = f64::from(cfg.truncation);
+    let same_share = same as f64 / n as f64;
     eprintln!(
-        "SDF |fixed - f32| over {n} near-surface points: max {max_d:.5} mean {mean_d:.6} p99 {p99:.5} (truncation units; x{t} m)"
+        "SDF |fixed - f32| over {n} near-surface points: max {max_d:.5} mean {mean_d:.6} p99 {p99:.5} (truncation units; x{t} m); same code {:.3}%, max there {max_same:.5}",
+        100.0 * same_share
+    );
+    // Bounds (measured: mean 1.1e-4, p99 3.8e-4, same code 99.9+%, see the report):
+    // the chain of i16 quantizations (inputs 2^-14, weights ~12 bits of their
+    // range, hidden activations 1/32767 of a guaranteed bound) gives ~1e-4 per
+    // layer; a code chosen differently (near-ties of the nearest-code search,
+    // shifted by the ~1e-5 feature and code rounding) changes the network input
+    // discontinuously, which alone makes the maximum large.
+    assert!(same_share > 0.99, "same code at only {same_share}");
+    assert!(mean_d < 1e-3, "mean SDF difference {mean_d}");
+    assert!(p99 < 3e-3, "p99 SDF difference {p99}");
+    assert!(
+        max_same < 2e-2,
+        "max SDF difference with the same code {max_same}"
     );
 
     // Depth of every 2nd pixel of each training view, same sample depths in both.
@@ -144,5 +164,11 @@ fn fixed_point_sdf_and_depth_match_f32() {
         1e3 * l1_fg,
         1e3 * l1_xg
     );
-    let _ = (max_d, mean_d, p99);
+    // Rendering sums 43 bell weights (Q30 table, 3e-5 relative) of depths that
+    // agree to 2^-16 m: sub-millimetre agreement, and the same error to GT.
+    assert!(l1_fx < 5e-4, "depth L1 fixed vs f32 {l1_fx}");
+    assert!(
+        (l1_xg - l1_fg).abs() < 5e-4,
+        "GT errors differ: {l1_xg} vs {l1_fg}"
+    );
 }

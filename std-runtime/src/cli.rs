@@ -38,6 +38,8 @@ pub enum Command {
     Bench(BenchArgs),
     /// The paper's ablations as one table (tracking by default, --reconstruct for mapping).
     Ablate(AblateArgs),
+    /// Compare the fixed-point (FPU-free) map in a map.qqm with its f32 map.
+    FixedEval(crate::fixed_eval::FixedEvalArgs),
 }
 
 /// `qqslam ablate`.
@@ -278,6 +280,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             };
             crate::ablate::run(&a.run, mode, a.losses, q).map(|_| ())
         }
+        Command::FixedEval(a) => crate::fixed_eval::run(&a, q),
         Command::Bench(a) => {
             let r = crate::bench::run(
                 &a.threads,

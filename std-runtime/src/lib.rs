@@ -15,6 +15,7 @@ pub mod config;
 pub mod dataset;
 pub mod error;
 pub mod eval;
+pub mod fixed_eval;
 pub mod image_io;
 pub mod io;
 pub mod mesh;

@@ -224,6 +224,7 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
         "convergence.png",
         "mesh_view.png",
         "mesh_normals.png",
+        "map.qqm",
     ]
     .iter()
     .map(|s| s.to_string())
@@ -456,6 +457,9 @@ fn run_frames(
         )?;
         Some((mesh.vertices.len(), mesh.faces.len()))
     };
+
+    // The trained map (float + fixed point), for `qqslam fixed-eval` and the C ABI.
+    crate::fixed_eval::save_map(system.model(), &opts.out.join("map.qqm"), overwrite)?;
 
     let summary = RunSummary {
         mode,

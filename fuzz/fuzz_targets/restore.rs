@@ -1,0 +1,17 @@
+//! Arbitrary bytes into `persist::restore` / `restore_fixed` / `read_config`:
+//! must return, never panic.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+use qqslam_core::persist;
+
+mod common;
+
+fuzz_target!(|data: &[u8]| {
+    let _ = persist::inspect(data);
+    let _ = persist::read_config(data);
+    common::with_targets(|model, fixed| {
+        let _ = persist::restore(data, model);
+        let _ = persist::restore_fixed(data, fixed);
+    });
+});
