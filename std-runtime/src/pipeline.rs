@@ -239,6 +239,7 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
         "convergence.png",
         "mesh_view.png",
         "mesh_normals.png",
+        "map.qqm",
     ]
     .iter()
     .map(|s| s.to_string())
@@ -479,6 +480,9 @@ fn run_frames(
         Some((m, d)) => (Some(m), d),
         None => (None, None),
     };
+
+    // The trained map (float + fixed point), for `qqslam fixed-eval` and the C ABI.
+    crate::fixed_eval::save_map(system.model(), &opts.out.join("map.qqm"), overwrite)?;
 
     let summary = RunSummary {
         mode,
