@@ -102,6 +102,10 @@ pub struct RunArgs {
     /// Start from the identity pose instead of the first ground-truth pose.
     #[arg(long)]
     pub identity_start: bool,
+    /// Diagnosis: map keyframes at their ground-truth poses, track only the other
+    /// frames (separates tracking error from map drift).
+    #[arg(long)]
+    pub gt_keyframes: bool,
     /// Overwrite existing outputs.
     #[arg(long)]
     pub force: bool,

@@ -265,6 +265,9 @@ pub struct RenderingConfig {
     pub surface_range: f32,
     /// SDF truncation tr, metres.
     pub truncation: f32,
+    /// When > 0, stratified samples of rays with a measured depth d stop at
+    /// min(far, d + depth_margin) (metres; 0: over [near, far] as in the paper).
+    pub depth_margin: f32,
 }
 
 impl Default for RenderingConfig {
@@ -276,6 +279,7 @@ impl Default for RenderingConfig {
             surface_samples: 11,
             surface_range: 0.1,
             truncation: 0.1,
+            depth_margin: 0.0,
         }
     }
 }

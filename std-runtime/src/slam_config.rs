@@ -72,6 +72,7 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
             surface_range: r.surface_range,
             near: r.near,
             far: r.far,
+            depth_margin: r.depth_margin,
         },
         truncation: r.truncation,
         loss: LossWeights {

@@ -22,7 +22,9 @@ impl fmt::Display for SamplingError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
             Self::SampleCount => "samples per ray must be between 1 and 128",
-            Self::Range => "sampling range must satisfy 0 <= near < far, both finite",
+            Self::Range => {
+                "sampling range must satisfy 0 <= near < far and depth_margin >= 0, all finite"
+            }
             Self::SurfaceRange => "near-surface sampling range must be finite and >= 0",
         })
     }
@@ -44,6 +46,12 @@ pub struct SamplingConfig {
     pub near: f32,
     /// Farthest sample depth, metres.
     pub far: f32,
+    /// When positive, the stratified samples of a ray with a measured depth `d`
+    /// cover `[near, min(far, d + depth_margin)]` instead of `[near, far]`:
+    /// samples more than the truncation behind the surface carry no loss and
+    /// (once the surface is learned) no render weight, so this puts all 32
+    /// where the free-space and surface terms can use them. 0: off (the paper).
+    pub depth_margin: f32,
 }
 
 impl Default for SamplingConfig {
@@ -54,6 +62,7 @@ impl Default for SamplingConfig {
             surface_range: 0.1,
             near: 0.1,
             far: 5.0,
+            depth_margin: 0.0,
         }
     }
 }
@@ -77,6 +86,9 @@ impl SamplingConfig {
             && self.near >= 0.0
             && self.near < self.far)
         {
+            return Err(SamplingError::Range);
+        }
+        if !(self.depth_margin.is_finite() && self.depth_margin >= 0.0) {
             return Err(SamplingError::Range);
         }
         if !(self.surface_range.is_finite() && self.surface_range >= 0.0) {
@@ -103,7 +115,12 @@ pub fn sample_ray(
         return;
     }
     let mut strat = [0.0f32; MAX_SAMPLES];
-    let width = (cfg.far - cfg.near) / ns as f32;
+    let far = if cfg.depth_margin > 0.0 && depth.is_finite() && depth > 0.0 {
+        (depth + cfg.depth_margin).clamp(cfg.near + 1e-3, cfg.far)
+    } else {
+        cfg.far
+    };
+    let width = (far - cfg.near) / ns as f32;
     for (k, s) in strat.iter_mut().enumerate().take(ns) {
         *s = cfg.near + (k as f32 + uniform01().clamp(0.0, 1.0)) * width;
     }
