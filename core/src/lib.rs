@@ -7,6 +7,7 @@
 //!
 //! Layout of the crate:
 //! - [`arena`]: carving typed slices out of one caller-provided byte buffer.
+//! - [`budget`]: the arena bytes each part of a SLAM system needs.
 //! - [`camera`]: intrinsics, camera-to-world poses and borrowed RGB-D image views.
 //! - [`error`]: small `Copy` error enums, one per kind of operation.
 //! - [`nn`]: dense layers for tiny MLPs (scalar reference + SIMD), backward passes,
@@ -22,6 +23,7 @@
 #![deny(unsafe_code)]
 
 pub mod arena;
+pub mod budget;
 pub mod camera;
 pub mod encoding;
 pub mod error;
@@ -35,5 +37,6 @@ pub mod slam;
 pub mod tsdf;
 
 pub use arena::{Arena, ArenaPlan};
+pub use budget::Budget;
 pub use error::{ArenaError, ShapeError};
 pub use glam;

@@ -28,6 +28,8 @@ pub enum Command {
     Eval(EvalArgs),
     /// Print the resolved configuration (preset + file + overrides) as TOML.
     Config(ConfigArgs),
+    /// Print the memory budget (arena bytes per part) of a configuration.
+    Budget(BudgetArgs),
     /// Show a dataset's layout, frame count, intrinsics and ground truth.
     Info(InfoArgs),
     /// SLAM: track every frame and map; writes trajectory, mesh, previews, metrics.
@@ -215,7 +217,7 @@ pub struct EvalArgs {
 /// that needs a [`crate::config::Config`] (`run`, `reconstruct`, `bench`).
 #[derive(Debug, Args, Clone, Default)]
 pub struct ConfigSource {
-    /// Start from this preset (replica, tum, scannet, 7scenes, synthetic).
+    /// Start from this preset (replica, tum, scannet, 7scenes, synthetic, mcu, desktop).
     #[arg(long)]
     pub preset: Option<String>,
     /// TOML configuration file (may itself name a `preset`).
@@ -247,6 +249,20 @@ pub struct ConfigArgs {
     pub force: bool,
 }
 
+/// `qqslam budget`.
+#[derive(Debug, Args)]
+pub struct BudgetArgs {
+    /// TOML configuration file (same as `--config`).
+    #[arg(conflicts_with = "config")]
+    pub file: Option<PathBuf>,
+    /// Preset, file and overrides.
+    #[command(flatten)]
+    pub source: ConfigSource,
+    /// One Markdown table with every preset as a column instead.
+    #[arg(long, conflicts_with_all = ["file", "config", "preset"])]
+    pub all_presets: bool,
+}
+
 /// `qqslam info`.
 #[derive(Debug, Args)]
 pub struct InfoArgs {
@@ -267,6 +283,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Synth(a) => crate::commands::synth(&a, q),
         Command::Eval(a) => crate::commands::eval(&a, q),
         Command::Config(a) => crate::commands::config(&a),
+        Command::Budget(a) => crate::commands::budget(&a),
         Command::Info(a) => crate::commands::info(&a),
         Command::Run(a) => crate::commands::run(&a, q, crate::pipeline::Mode::Slam),
         Command::Reconstruct(a) => crate::commands::run(&a, q, crate::pipeline::Mode::Reconstruct),

@@ -1,6 +1,6 @@
 //! Implementations of the `qqslam` subcommands (argument types in [`crate::cli`]).
 
-use crate::cli::{ConfigArgs, EvalArgs, InfoArgs, SynthArgs};
+use crate::cli::{BudgetArgs, ConfigArgs, EvalArgs, InfoArgs, SynthArgs};
 use crate::dataset::{self, Dataset, LoadOptions, NOMINAL_FPS};
 use crate::eval::ate::{ate, AteResult};
 use crate::eval::cull::{cull_mesh, cull_points, CullParams, View};
@@ -259,6 +259,72 @@ pub fn config(a: &ConfigArgs) -> anyhow::Result<()> {
             println!("wrote {}", p.display());
         }
         None => print!("{text}"),
+    }
+    Ok(())
+}
+
+/// The core's memory budget of a runtime configuration (over its `bound.min`/`max`;
+/// an auto bound is estimated only at run time, and changes only the dense
+/// hash levels).
+pub fn config_budget(c: &crate::config::Config) -> anyhow::Result<qqslam_core::Budget> {
+    let bound = qqslam_core::encoding::SceneBound::new(c.bound.min, c.bound.max);
+    let slam = crate::slam_config::slam_config(c, bound)?;
+    qqslam_core::Budget::for_config(&slam)
+        .map_err(|e| anyhow::anyhow!("configuration rejected by the core: {e}"))
+}
+
+fn kib(bytes: usize) -> String {
+    format!("{:.1}", bytes as f64 / 1024.0)
+}
+
+/// `qqslam budget`.
+pub fn budget(a: &BudgetArgs) -> anyhow::Result<()> {
+    if a.all_presets {
+        let budgets = crate::config::PRESETS
+            .iter()
+            .map(|p| config_budget(&crate::config::Config::preset(p)?))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        println!("| KiB | {} |", crate::config::PRESETS.join(" | "));
+        println!("|---|{}", "---:|".repeat(budgets.len()));
+        let rows = qqslam_core::Budget::PARTS;
+        for i in 0..rows {
+            let name = budgets[0].parts()[i].0;
+            let cells: Vec<String> = budgets.iter().map(|b| kib(b.parts()[i].1)).collect();
+            println!("| {name} | {} |", cells.join(" | "));
+        }
+        let cells: Vec<String> = budgets.iter().map(|b| kib(b.total())).collect();
+        println!("| **total** | {} |", cells.join(" | "));
+        let cells: Vec<String> = budgets.iter().map(|b| kib(b.inference())).collect();
+        println!("| inference-only map | {} |", cells.join(" | "));
+        let cells: Vec<String> = budgets.iter().map(|b| kib(b.tracking_only())).collect();
+        println!("| tracking-only | {} |", cells.join(" | "));
+        return Ok(());
+    }
+    let mut source = a.source.clone();
+    if a.file.is_some() {
+        source.config.clone_from(&a.file);
+    }
+    let c = source.resolve()?;
+    let b = config_budget(&c)?;
+    println!("{:<20} {:>14} {:>12}", "part", "bytes", "KiB");
+    for (name, bytes) in b.parts() {
+        println!("{name:<20} {bytes:>14} {:>12}", kib(bytes));
+    }
+    println!("{:<20} {:>14} {:>12}", "total", b.total(), kib(b.total()));
+    println!(
+        "{:<20} {:>14} {:>12}",
+        "inference-only map",
+        b.inference(),
+        kib(b.inference())
+    );
+    println!(
+        "{:<20} {:>14} {:>12}",
+        "tracking-only",
+        b.tracking_only(),
+        kib(b.tracking_only())
+    );
+    if c.bound.auto {
+        println!("(bound.auto: sized over bound.min/max; the run estimates the bound from the first frame)");
     }
     Ok(())
 }

@@ -2,7 +2,7 @@
 //! overrides.
 //!
 //! Resolution order: defaults (METHOD.md) → preset (`replica`, `tum`,
-//! `scannet`, `7scenes`, `synthetic`; chosen on the command line or by a
+//! `scannet`, `7scenes`, `synthetic`, `mcu`, `desktop`; chosen on the command line or by a
 //! top-level `preset = "..."` in the file) → the TOML file → `--set key=value`
 //! overrides. Every table rejects unknown keys; errors name the file (or
 //! `<command line>`), the line and the key. `qqslam config --preset tum` prints
@@ -16,7 +16,15 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The names of the built-in presets.
-pub const PRESETS: [&str; 5] = ["replica", "tum", "scannet", "7scenes", "synthetic"];
+pub const PRESETS: [&str; 7] = [
+    "replica",
+    "tum",
+    "scannet",
+    "7scenes",
+    "synthetic",
+    "mcu",
+    "desktop",
+];
 
 /// The complete configuration of a run.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -265,6 +273,8 @@ pub struct RenderingConfig {
     pub surface_range: f32,
     /// SDF truncation tr, metres.
     pub truncation: f32,
+    /// Rays evaluated together (sizes the per-chunk scratch memory).
+    pub chunk_rays: u32,
 }
 
 impl Default for RenderingConfig {
@@ -276,6 +286,7 @@ impl Default for RenderingConfig {
             surface_samples: 11,
             surface_range: 0.1,
             truncation: 0.1,
+            chunk_rays: 12,
         }
     }
 }
@@ -366,6 +377,8 @@ pub struct MappingConfig {
     pub keyframe_pixel_fraction: f32,
     /// Capacity of the keyframe ray store, rays.
     pub keyframe_capacity: u32,
+    /// Keyframe slots (poses kept for bundle adjustment).
+    pub max_keyframes: u32,
     /// Adam step size of grid, codebook and networks.
     pub lr: f32,
     /// Adam step size of the keyframe poses.
@@ -391,6 +404,7 @@ impl Default for MappingConfig {
             keyframe_every: 5,
             keyframe_pixel_fraction: 0.05,
             keyframe_capacity: 4_000_000,
+            max_keyframes: 512,
             lr: 1e-2,
             lr_pose: 1e-3,
             adam_beta1: 0.9,
@@ -502,6 +516,38 @@ impl Config {
             "synthetic" => {
                 c.rendering.far = 6.0;
                 c.mapping.first_iterations = 200;
+            }
+            // A microcontroller-class target: the whole SLAM arena (map, optimiser
+            // state, keyframes, scratch) within 512 KiB; see `qqslam budget`.
+            "mcu" => {
+                c.encoding.hash_levels = 8;
+                c.encoding.hash_log2_table_size = 10;
+                c.encoding.voxel = 0.08;
+                c.codebook.dim = 16;
+                c.codebook.size = 64;
+                c.tsdf.resolution = 16;
+                c.tsdf.truncation_voxels = 2.0;
+                c.network.sdf_hidden = 16;
+                c.network.color_hidden = 16;
+                c.rendering.far = 6.0;
+                c.rendering.stratified_samples = 16;
+                c.rendering.surface_samples = 4;
+                c.rendering.chunk_rays = 1;
+                c.tracking.rays = 96;
+                c.tracking.border = 4;
+                c.mapping.first_iterations = 100;
+                c.mapping.first_rays = 192;
+                c.mapping.rays = 192;
+                c.mapping.keyframe_capacity = 2048;
+                c.mapping.max_keyframes = 16;
+            }
+            // A desktop: METHOD.md's large-scene settings (2^19 hash table, 256^3
+            // TSDF, 4 M keyframe rays) with the bound estimated from the first frame.
+            "desktop" => {
+                c.encoding.hash_log2_table_size = 19;
+                c.bound.auto = true;
+                c.bound.margin = 1.0;
+                c.rendering.far = 8.0;
             }
             _ => {
                 return Err(Error::Config {
@@ -629,6 +675,12 @@ impl Config {
         }
         if self.encoding.voxel <= 0.0 || self.mesh.voxel <= 0.0 {
             return bad("encoding.voxel", "voxel sizes must be positive");
+        }
+        if self.rendering.chunk_rays == 0 {
+            return bad("rendering.chunk_rays", "must be at least 1");
+        }
+        if self.mapping.max_keyframes < 2 {
+            return bad("mapping.max_keyframes", "must be at least 2");
         }
         if !(0.0..=1.0).contains(&self.mapping.keyframe_pixel_fraction) {
             return bad("mapping.keyframe_pixel_fraction", "must be in [0, 1]");

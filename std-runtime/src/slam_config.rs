@@ -12,9 +12,6 @@ use qqslam_core::slam::{
 };
 use qqslam_core::tsdf::{TsdfConfig, TsdfStorage};
 
-/// Keyframe slots of the store (a keyframe every 5 frames: 2560 frames).
-pub const MAX_KEYFRAMES: usize = 512;
-
 /// The core configuration for `cfg` over `bound`.
 pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
     let e = &cfg.encoding;
@@ -85,6 +82,7 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
         sdf_hidden: cfg.network.sdf_hidden as usize,
         geo_features: cfg.network.geometry_features as usize,
         rgb_hidden: cfg.network.color_hidden as usize,
+        chunk_rays: r.chunk_rays as usize,
         seed: cfg.seed ^ 0x51A4_0001,
         ..SceneConfig::default()
     };
@@ -133,7 +131,7 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
         bundle,
         keyframes: KeyframeStoreConfig {
             max_rays: m.keyframe_capacity as usize,
-            max_keyframes: MAX_KEYFRAMES,
+            max_keyframes: m.max_keyframes as usize,
             pixel_fraction: m.keyframe_pixel_fraction,
         },
         rates,

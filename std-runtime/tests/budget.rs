@@ -1,0 +1,75 @@
+//! Memory budgets: the `mcu` preset's whole SLAM arena fits in 512 KiB, and a
+//! system runs in exactly the arena size `Budget` reports (and is refused with
+//! an arena error one 64-byte block less).
+
+use qqslam::config::Config;
+use qqslam::dataset::{open, Dataset, LoadOptions};
+use qqslam::slam_config::slam_config;
+use qqslam_core::arena::ARENA_ALIGN;
+use qqslam_core::encoding::SceneBound;
+use qqslam_core::error::ArenaError;
+use qqslam_core::scene::SceneError;
+use qqslam_core::slam::{SerialEvaluator, SlamConfig, SlamSystem};
+use qqslam_core::{Arena, Budget};
+use std::path::Path;
+
+fn mcu() -> SlamConfig {
+    let c = Config::preset("mcu").unwrap();
+    let bound = SceneBound::new(c.bound.min, c.bound.max);
+    slam_config(&c, bound).unwrap()
+}
+
+fn fixture() -> Box<dyn Dataset> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/synthetic-tum");
+    open(&p, LoadOptions::default()).unwrap()
+}
+
+/// Creates the system and its evaluator in `buf` and tracks `frames` frames;
+/// returns the largest translational error against ground truth (metres).
+fn run_in(buf: &mut [u8], cfg: SlamConfig, frames: usize) -> Result<f32, SceneError> {
+    let data = fixture();
+    let k = data.intrinsics();
+    let mut arena = Arena::new(buf);
+    let mut slam = SlamSystem::new(cfg, &mut arena)?;
+    let mut eval = SerialEvaluator::new(&cfg.scene, &mut arena)?;
+    let mut worst = 0.0f32;
+    for i in 0..frames {
+        let f = data.frame(i).unwrap();
+        let gt = f.gt_pose.unwrap();
+        let first = (i == 0).then_some(gt);
+        let r = slam.process_frame(&f.view().unwrap(), &k, first, &mut eval)?;
+        worst = worst.max((r.pose.translation - gt.translation).length());
+    }
+    Ok(worst)
+}
+
+#[test]
+fn mcu_preset_fits_in_512_kib() {
+    let b = Budget::for_config(&mcu()).unwrap();
+    eprintln!(
+        "mcu budget: {} bytes ({:.1} KiB)",
+        b.total(),
+        b.total() as f64 / 1024.0
+    );
+    assert!(b.total() <= 512 * 1024, "{b:?}");
+}
+
+#[test]
+fn mcu_system_runs_in_exactly_its_budget() {
+    let cfg = mcu();
+    let total = Budget::for_config(&cfg).unwrap().total();
+    assert_eq!(total, Budget::plan(&cfg).unwrap().bytes());
+    // Offset 1: the buffer's start is misaligned, so the start padding is used.
+    let mut storage = vec![0u8; total + 1];
+    let worst = run_in(&mut storage[1..], cfg, 6).unwrap();
+    eprintln!(
+        "mcu preset, 6 fixture frames: max translation error {:.2} cm",
+        worst * 100.0
+    );
+    assert!(worst.is_finite());
+    let mut short = vec![0u8; total - ARENA_ALIGN];
+    match run_in(&mut short, cfg, 1) {
+        Err(SceneError::Arena(ArenaError::TooSmall { .. })) => {}
+        other => panic!("one block less must be an arena error, got {other:?}"),
+    }
+}
