@@ -85,6 +85,12 @@ impl<'a> SerialEvaluator<'a> {
             chunk: ChunkScratch::new(config, arena)?,
         })
     }
+
+    /// Its chunk scratch, for point queries ([`SceneModel::query`]) between batches.
+    #[inline]
+    pub fn scratch(&mut self) -> &mut ChunkScratch<'a> {
+        &mut self.chunk
+    }
 }
 
 /// Evaluates `rays` chunk by chunk with `chunk`; the shared body of every evaluator

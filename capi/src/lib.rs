@@ -1,0 +1,942 @@
+//! The C ABI of qqslam: a whole SLAM system inside one caller-provided memory
+//! block, behind an opaque handle.
+//!
+//! Usage from C (see `include/qqslam.h` and `tests/c/slam_smoke.c`):
+//! `qqslam_config_default` → adjust fields → `qqslam_required_bytes` → allocate
+//! that many bytes (any alignment) → `qqslam_create` → optionally
+//! `qqslam_set_first_pose` → `qqslam_push_frame_u16` / `_f32` per frame →
+//! `qqslam_get_pose`, `qqslam_query`. The handle lives inside the block and owns
+//! nothing else: free the block to discard it (there is no destroy function).
+//!
+//! Rules of the boundary: only plain C structs, arrays and integers cross it;
+//! every pointer is checked for NULL and alignment and every length against the
+//! configuration; errors are integer codes (`QQSLAM_OK` = 0) with static
+//! messages (`qqslam_error_message`); nothing unwinds (`panic = "abort"`).
+//!
+//! Map serialisation slots in as `qqslam_map_bytes` / `qqslam_save_map` /
+//! `qqslam_load_map` over [`SlamSystem::model`] once the core has it; they are
+//! deliberately not exported before then.
+#![cfg_attr(not(test), no_std)]
+#![allow(non_camel_case_types)]
+#![deny(missing_docs)]
+
+use core::ffi::{c_char, c_int, c_void};
+use core::mem::{align_of, size_of};
+use core::ptr;
+use qqslam_core::camera::{DepthView, FrameView, Intrinsics, Pose, RgbView};
+use qqslam_core::encoding::{HashGridConfig, QueryConfig, SceneBound, TsdfMode};
+use qqslam_core::glam::{Quat, Vec3};
+use qqslam_core::render::SamplingConfig;
+use qqslam_core::scene::{SceneConfig, SceneError};
+use qqslam_core::slam::{
+    BundleConfig, KeyframeStoreConfig, SerialEvaluator, SlamConfig, SlamSystem, TrackingConfig,
+};
+use qqslam_core::tsdf::{TsdfConfig, TsdfStorage};
+use qqslam_core::{Arena, ArenaPlan, Budget};
+
+#[cfg(not(test))]
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
+    // No code path is meant to reach this; a loop is the one thing every target has.
+    loop {}
+}
+
+/// The precompiled `core` carries unwind tables that name this symbol; with
+/// `panic = "abort"` nothing ever unwinds, so it is never called. Defining it
+/// lets C programs link the static library without `-Wl,--gc-sections`.
+#[cfg(not(test))]
+#[no_mangle]
+extern "C" fn rust_eh_personality() {}
+
+/// Success.
+pub const QQSLAM_OK: c_int = 0;
+/// A required pointer argument is NULL.
+pub const QQSLAM_ERR_NULL: c_int = 1;
+/// The configuration is invalid (image size, intrinsics, bound, sizes or counts out of range).
+pub const QQSLAM_ERR_CONFIG: c_int = 2;
+/// The memory block is smaller than `qqslam_required_bytes` reports.
+pub const QQSLAM_ERR_MEMORY: c_int = 3;
+/// A buffer length does not match the configured image size or the point count.
+pub const QQSLAM_ERR_SIZE: c_int = 4;
+/// An argument value is invalid (misaligned pointer, depth scale, non-finite pose or point, bad handle).
+pub const QQSLAM_ERR_ARGUMENT: c_int = 5;
+/// The call is not valid now (pose before the first frame, first pose after it, u16 depth not enabled).
+pub const QQSLAM_ERR_STATE: c_int = 6;
+/// The SLAM core failed while processing a frame or a query.
+pub const QQSLAM_ERR_PROCESSING: c_int = 7;
+
+/// Every setting of a system. Fill it with `qqslam_config_default`, then adjust.
+/// Flags are integers (0 = off). Units: pixels, metres.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct qqslam_config {
+    /// Image width in pixels (every frame has this size).
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+    /// Focal length x, pixels.
+    pub fx: f32,
+    /// Focal length y, pixels.
+    pub fy: f32,
+    /// Principal point x, pixels.
+    pub cx: f32,
+    /// Principal point y, pixels.
+    pub cy: f32,
+    /// Scene bound, lower corner (world frame, metres).
+    pub bound_min: [f32; 3],
+    /// Scene bound, upper corner.
+    pub bound_max: [f32; 3],
+    /// Finest hash grid voxel, metres (finest resolution = largest extent / voxel).
+    pub voxel: f32,
+    /// Hash grid levels (2 features each; the codebook width is twice this).
+    pub hash_levels: u32,
+    /// log2 of the hash table size per level.
+    pub hash_log2_table_size: u32,
+    /// Codebook size (codes).
+    pub codebook_size: u32,
+    /// Feed and fuse the TSDF prior.
+    pub tsdf_enabled: u32,
+    /// TSDF vertices per axis (allocated even when disabled: keep it small then).
+    pub tsdf_resolution: u32,
+    /// TSDF truncation, voxels.
+    pub tsdf_truncation_voxels: f32,
+    /// Hidden width of the SDF network.
+    pub sdf_hidden: u32,
+    /// Hidden width of the colour network.
+    pub color_hidden: u32,
+    /// Nearest sample depth, metres.
+    pub near: f32,
+    /// Farthest sample depth, metres.
+    pub far: f32,
+    /// Stratified samples per ray.
+    pub stratified_samples: u32,
+    /// Samples around the measured depth per ray.
+    pub surface_samples: u32,
+    /// Rays evaluated together (sizes the scratch memory).
+    pub chunk_rays: u32,
+    /// Tracking iterations per frame (1..=64).
+    pub tracking_iterations: u32,
+    /// Tracking rays per iteration.
+    pub tracking_rays: u32,
+    /// Pixels excluded at every border when sampling rays.
+    pub border: u32,
+    /// Mapping iterations on the first frame.
+    pub init_iterations: u32,
+    /// Rays per first-frame iteration.
+    pub init_rays: u32,
+    /// Mapping (bundle adjustment) iterations per keyframe.
+    pub mapping_iterations: u32,
+    /// Rays per mapping iteration.
+    pub mapping_rays: u32,
+    /// A keyframe (and bundle adjustment) every this many frames.
+    pub keyframe_every: u32,
+    /// Capacity of the keyframe ray store, rays.
+    pub keyframe_capacity: u32,
+    /// Keyframe slots (at least 2).
+    pub max_keyframes: u32,
+    /// Share of a keyframe's pixels kept as rays, (0, 1].
+    pub keyframe_pixel_fraction: f32,
+    /// Reserve a `width * height` float buffer so `qqslam_push_frame_u16` can
+    /// convert depth (0: only `qqslam_push_frame_f32`, which needs no buffer).
+    pub depth_u16: u32,
+    /// Seed of every random choice.
+    pub seed: u64,
+}
+
+/// A camera-to-world pose (OpenCV camera axes: x right, y down, z forward).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct qqslam_pose {
+    /// Rotation as a unit quaternion `x, y, z, w`.
+    pub rotation: [f32; 4],
+    /// Camera centre in world coordinates, metres.
+    pub translation: [f32; 3],
+}
+
+/// What happened to one frame.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct qqslam_frame_info {
+    /// Frame number, 0 for the first.
+    pub index: u32,
+    /// Keyframe slot this frame became, or -1.
+    pub keyframe: i32,
+    /// 1 if tracking diverged and the constant-velocity guess was kept.
+    pub fell_back: i32,
+    /// Lowest tracking loss (NaN for the first frame).
+    pub tracking_loss: f32,
+}
+
+const MAGIC: u64 = 0x7171_736C_616D_0001;
+
+/// Points staged per call of the core's query (stack memory: 7 floats each).
+const QUERY_BLOCK: usize = 64;
+
+/// The opaque system handle (lives inside the caller's memory block).
+pub struct qqslam {
+    magic: u64,
+    // The arena slices borrow the caller's block, which the contract of
+    // `qqslam_create` keeps alive and unmoved for as long as the handle is used.
+    slam: SlamSystem<'static>,
+    eval: SerialEvaluator<'static>,
+    staging: &'static mut [f32],
+    k: Intrinsics,
+    first_pose: Option<Pose>,
+    pose: Option<Pose>,
+    last_error: c_int,
+}
+
+/// A validated configuration and its memory layout.
+struct Layout {
+    slam: SlamConfig,
+    k: Intrinsics,
+    staging: usize,
+    arena: ArenaPlan,
+}
+
+impl Layout {
+    fn new(c: &qqslam_config) -> Option<Self> {
+        let k = Intrinsics::new(c.fx, c.fy, c.cx, c.cy, c.width, c.height).ok()?;
+        let pixels = (c.width as usize).checked_mul(c.height as usize)?;
+        let slam = slam_config(c)?;
+        let staging = if c.depth_u16 != 0 { pixels } else { 0 };
+        let arena = Budget::plan(&slam).ok()?.with::<f32>(staging);
+        if arena.bytes() == usize::MAX {
+            return None;
+        }
+        Some(Self {
+            slam,
+            k,
+            staging,
+            arena,
+        })
+    }
+
+    /// Handle, its worst-case alignment padding and the arena.
+    fn bytes(&self) -> Option<usize> {
+        size_of::<qqslam>()
+            .checked_add(align_of::<qqslam>() - 1)?
+            .checked_add(self.arena.bytes())
+    }
+}
+
+/// The core configuration of a C configuration (the runtime's mapping, same seeds).
+fn slam_config(c: &qqslam_config) -> Option<SlamConfig> {
+    let bound = SceneBound::new(c.bound_min, c.bound_max);
+    bound.validate().ok()?;
+    if !(c.voxel.is_finite() && c.voxel > 0.0) {
+        return None;
+    }
+    let finest = bound.max_extent() / c.voxel;
+    if !finest.is_finite() {
+        return None;
+    }
+    let mut query = QueryConfig::for_bound(bound, c.voxel);
+    query.grid = HashGridConfig::with_finest(c.hash_levels, c.hash_log2_table_size, 16, finest);
+    query.codebook.codes = c.codebook_size;
+    query.codebook.dim = c.hash_levels.checked_mul(2)?;
+    query.tsdf = if c.tsdf_enabled != 0 {
+        TsdfMode::Quantized
+    } else {
+        TsdfMode::Off
+    };
+    query.tsdf_volume = TsdfConfig {
+        resolution: c.tsdf_resolution,
+        truncation_voxels: c.tsdf_truncation_voxels,
+        storage: TsdfStorage::Fixed,
+        ..TsdfConfig::default()
+    };
+    query.seed = c.seed ^ 0x5EED_0001;
+    let scene = SceneConfig {
+        query,
+        sampling: SamplingConfig {
+            stratified: c.stratified_samples as usize,
+            surface: c.surface_samples as usize,
+            near: c.near,
+            far: c.far,
+            ..SamplingConfig::default()
+        },
+        sdf_hidden: c.sdf_hidden as usize,
+        rgb_hidden: c.color_hidden as usize,
+        chunk_rays: c.chunk_rays as usize,
+        seed: c.seed ^ 0x51A4_0001,
+        ..SceneConfig::default()
+    };
+    let slam = SlamConfig {
+        scene,
+        tracking: TrackingConfig {
+            iterations: c.tracking_iterations as usize,
+            rays: c.tracking_rays as usize,
+            border: c.border,
+            ..TrackingConfig::default()
+        },
+        bundle: BundleConfig {
+            iterations: c.mapping_iterations as usize,
+            rays: c.mapping_rays.max(c.init_rays) as usize,
+            border: c.border,
+            ..BundleConfig::default()
+        },
+        keyframes: KeyframeStoreConfig {
+            max_rays: c.keyframe_capacity as usize,
+            max_keyframes: c.max_keyframes as usize,
+            pixel_fraction: c.keyframe_pixel_fraction,
+        },
+        keyframe_every: c.keyframe_every,
+        init_iterations: c.init_iterations as usize,
+        init_rays: c.init_rays as usize,
+        fuse_tsdf: c.tsdf_enabled != 0,
+        seed: c.seed,
+        ..SlamConfig::default()
+    };
+    let kf = &slam.keyframes;
+    let kf_ok = kf.max_rays > 0
+        && kf.max_keyframes >= 2
+        && kf.pixel_fraction > 0.0
+        && kf.pixel_fraction <= 1.0;
+    (slam.scene.validate().is_ok()
+        && slam.tracking.is_valid()
+        && slam.keyframe_every > 0
+        && slam.bundle.rays > 0
+        && kf_ok)
+        .then_some(slam)
+}
+
+fn default_config() -> qqslam_config {
+    let s = SlamConfig::default();
+    let q = QueryConfig::default();
+    let b = SceneBound::default();
+    qqslam_config {
+        // TUM fr1 at full resolution.
+        width: 640,
+        height: 480,
+        fx: 517.3,
+        fy: 516.5,
+        cx: 318.6,
+        cy: 255.3,
+        bound_min: b.min,
+        bound_max: b.max,
+        voxel: 0.02,
+        hash_levels: q.grid.levels,
+        hash_log2_table_size: q.grid.log2_table_size,
+        codebook_size: q.codebook.codes,
+        tsdf_enabled: 1,
+        tsdf_resolution: q.tsdf_volume.resolution,
+        tsdf_truncation_voxels: q.tsdf_volume.truncation_voxels,
+        sdf_hidden: s.scene.sdf_hidden as u32,
+        color_hidden: s.scene.rgb_hidden as u32,
+        near: s.scene.sampling.near,
+        far: s.scene.sampling.far,
+        stratified_samples: s.scene.sampling.stratified as u32,
+        surface_samples: s.scene.sampling.surface as u32,
+        chunk_rays: s.scene.chunk_rays as u32,
+        tracking_iterations: s.tracking.iterations as u32,
+        tracking_rays: s.tracking.rays as u32,
+        border: s.tracking.border,
+        init_iterations: s.init_iterations as u32,
+        init_rays: s.bundle.rays as u32,
+        mapping_iterations: s.bundle.iterations as u32,
+        mapping_rays: s.bundle.rays as u32,
+        keyframe_every: s.keyframe_every,
+        keyframe_capacity: 4_000_000,
+        max_keyframes: 512,
+        keyframe_pixel_fraction: s.keyframes.pixel_fraction,
+        depth_u16: 1,
+        seed: s.seed,
+    }
+}
+
+fn aligned<T>(p: *const T) -> bool {
+    (p as usize) % align_of::<T>() == 0
+}
+
+/// A checked, non-empty borrowed array of `len` elements (`len > 0`).
+///
+/// # Safety
+/// `p`, when non-NULL and aligned, must point to `len` readable elements that
+/// stay valid and unmodified for `'b`.
+unsafe fn input<'b, T>(p: *const T, len: usize) -> Result<&'b [T], c_int> {
+    if p.is_null() {
+        return Err(QQSLAM_ERR_NULL);
+    }
+    if !aligned(p) {
+        return Err(QQSLAM_ERR_ARGUMENT);
+    }
+    // SAFETY: non-NULL and aligned (checked); validity for `len` elements is the
+    // caller's contract, stated on every exported function.
+    Ok(unsafe { core::slice::from_raw_parts(p, len) })
+}
+
+/// A checked mutable array of `len` elements.
+///
+/// # Safety
+/// As [`input`], writable and not aliased.
+unsafe fn output<'b, T>(p: *mut T, len: usize) -> Result<&'b mut [T], c_int> {
+    if p.is_null() {
+        return Err(QQSLAM_ERR_NULL);
+    }
+    if !aligned(p) {
+        return Err(QQSLAM_ERR_ARGUMENT);
+    }
+    // SAFETY: as in `input`; exclusivity is the caller's contract.
+    Ok(unsafe { core::slice::from_raw_parts_mut(p, len) })
+}
+
+/// The handle behind `h`, after the checks a pointer allows.
+///
+/// # Safety
+/// `h` must be NULL or a handle from `qqslam_create` whose memory is still alive.
+unsafe fn handle<'h>(h: *mut qqslam) -> Result<&'h mut qqslam, c_int> {
+    if h.is_null() {
+        return Err(QQSLAM_ERR_NULL);
+    }
+    if !aligned(h) {
+        return Err(QQSLAM_ERR_ARGUMENT);
+    }
+    // SAFETY: non-NULL, aligned, and by contract inside a live block; the magic
+    // is read through a raw pointer before any reference is formed.
+    let magic = unsafe { ptr::addr_of!((*h).magic).read() };
+    if magic != MAGIC {
+        return Err(QQSLAM_ERR_ARGUMENT);
+    }
+    // SAFETY: a live handle written by `qqslam_create`; the caller does not use
+    // it from two threads at once (documented in the header).
+    Ok(unsafe { &mut *h })
+}
+
+/// Runs `f` on the handle, recording a failure as its last error.
+///
+/// # Safety
+/// As [`handle`].
+unsafe fn with_handle(h: *mut qqslam, f: impl FnOnce(&mut qqslam) -> Result<(), c_int>) -> c_int {
+    // SAFETY: forwarded contract.
+    match unsafe { handle(h) } {
+        Err(e) => e,
+        Ok(s) => match f(s) {
+            Ok(()) => QQSLAM_OK,
+            Err(e) => {
+                s.last_error = e;
+                e
+            }
+        },
+    }
+}
+
+fn processing(e: SceneError) -> c_int {
+    match e {
+        SceneError::Shape(_) => QQSLAM_ERR_SIZE,
+        _ => QQSLAM_ERR_PROCESSING,
+    }
+}
+
+fn pose_from_c(p: &qqslam_pose) -> Result<Pose, c_int> {
+    let [x, y, z, w] = p.rotation;
+    let q = Quat::from_xyzw(x, y, z, w);
+    let t = Vec3::from_array(p.translation);
+    if !(q.is_finite() && t.is_finite()) || q.length_squared() < 1e-12 {
+        return Err(QQSLAM_ERR_ARGUMENT);
+    }
+    Ok(Pose::from_quat_translation(q, t))
+}
+
+/// Fills `cfg` with the defaults (METHOD.md's settings; TUM fr1 640x480 intrinsics,
+/// a 12 m cube bound). Returns `QQSLAM_OK` or `QQSLAM_ERR_NULL`.
+///
+/// # Safety
+/// `cfg` must be NULL or point to a writable `qqslam_config`.
+#[no_mangle]
+pub unsafe extern "C" fn qqslam_config_default(cfg: *mut qqslam_config) -> c_int {
+    if cfg.is_null() {
+        return QQSLAM_ERR_NULL;
+    }
+    // SAFETY: non-NULL; unaligned writes are allowed.
+    unsafe { cfg.write_unaligned(default_config()) };
+    QQSLAM_OK
+}
+
+/// Bytes of memory `qqslam_create` needs for `cfg` (any alignment), or 0 when
+/// `cfg` is NULL or invalid (`qqslam_create` then says why).
+///
+/// # Safety
+/// `cfg` must be NULL or point to a readable `qqslam_config`.
+#[no_mangle]
+pub unsafe extern "C" fn qqslam_required_bytes(cfg: *const qqslam_config) -> usize {
+    if cfg.is_null() {
+        return 0;
+    }
+    // SAFETY: non-NULL; unaligned reads are allowed.
+    let c = unsafe { cfg.read_unaligned() };
+    Layout::new(&c).and_then(|l| l.bytes()).unwrap_or(0)
+}
+
+/// Creates a system inside `mem` (`len` bytes, at least `qqslam_required_bytes`)
+/// and stores its handle in `*out` (NULL on failure). The handle lives in `mem`:
+/// keep the block alive and unmoved while using it, free it to discard it.
+///
+/// # Safety
+/// `cfg` must be NULL or readable; `mem` NULL or valid for `len` writable bytes
+/// that nothing else uses while the handle exists; `out` NULL or writable.
+#[no_mangle]
+pub unsafe extern "C" fn qqslam_create(
+    cfg: *const qqslam_config,
+    mem: *mut c_void,
+    len: usize,
+    out: *mut *mut qqslam,
+) -> c_int {
+    if out.is_null() {
+        return QQSLAM_ERR_NULL;
+    }
+    // SAFETY: non-NULL; unaligned writes are allowed.
+    unsafe { out.write_unaligned(ptr::null_mut()) };
+    if cfg.is_null() || mem.is_null() {
+        return QQSLAM_ERR_NULL;
+    }
+    // SAFETY: non-NULL; unaligned reads are allowed.
+    let c = unsafe { cfg.read_unaligned() };
+    let Some(layout) = Layout::new(&c) else {
+        return QQSLAM_ERR_CONFIG;
+    };
+    let Some(needed) = layout.bytes() else {
+        return QQSLAM_ERR_CONFIG;
+    };
+    if len < needed {
+        return QQSLAM_ERR_MEMORY;
+    }
+    let base = mem.cast::<u8>();
+    let pad = base.align_offset(align_of::<qqslam>());
+    if pad >= align_of::<qqslam>() {
+        return QQSLAM_ERR_MEMORY;
+    }
+    let head = pad + size_of::<qqslam>();
+    // SAFETY: `head <= needed <= len`, so both pointers stay inside the block.
+    let (slot, rest) = unsafe { (base.add(pad).cast::<qqslam>(), base.add(head)) };
+    // SAFETY: the block's bytes after the handle, valid and exclusive for as
+    // long as the handle is used (the caller's contract); `'static` stands for
+    // that lifetime, which Rust cannot name across the C boundary.
+    let bytes: &'static mut [u8] = unsafe { core::slice::from_raw_parts_mut(rest, len - head) };
+    let mut arena = Arena::new(bytes);
+    let built = SlamSystem::new(layout.slam, &mut arena).and_then(|slam| {
+        let eval = SerialEvaluator::new(&layout.slam.scene, &mut arena)?;
+        let staging = arena.alloc::<f32>(layout.staging)?;
+        Ok((slam, eval, staging))
+    });
+    let (slam, eval, staging) = match built {
+        Ok(parts) => parts,
+        Err(SceneError::Arena(_)) => return QQSLAM_ERR_MEMORY,
+        Err(_) => return QQSLAM_ERR_CONFIG,
+    };
+    // SAFETY: `slot` is aligned and inside the block, before the arena bytes.
+    unsafe {
+        slot.write(qqslam {
+            magic: MAGIC,
+            slam,
+            eval,
+            staging,
+            k: layout.k,
+            first_pose: None,
+            pose: None,
+            last_error: QQSLAM_OK,
+        });
+        out.write_unaligned(slot);
+    }
+    QQSLAM_OK
+}
+
+/// Sets the pose of the first frame (identity otherwise, e.g. ground truth for
+/// evaluation). Only before the first frame (`QQSLAM_ERR_STATE` after it).
+///
+/// # Safety
+/// `h` must be NULL or a live handle; `pose` NULL or readable.
+#[no_mangle]
+pub unsafe extern "C" fn qqslam_set_first_pose(h: *mut qqslam, pose: *const qqslam_pose) -> c_int {
+    // SAFETY: forwarded contract.
+    unsafe {
+        with_handle(h, |s| {
+            if pose.is_null() {
+                return Err(QQSLAM_ERR_NULL);
+            }
+            if s.slam.frames() > 0 {
+                return Err(QQSLAM_ERR_STATE);
+            }
+            // SAFETY: non-NULL; unaligned reads are allowed.
+            let p = pose.read_unaligned();
+            s.first_pose = Some(pose_from_c(&p)?);
+            Ok(())
+        })
+    }
+}
+
+impl qqslam {
+    fn push(
+        &mut self,
+        rgb: &[u8],
+        depth: Option<&[f32]>,
+        info: *mut qqslam_frame_info,
+    ) -> Result<(), c_int> {
+        let (w, h) = (self.k.width, self.k.height);
+        let rgb = RgbView::new(w, h, rgb).map_err(|_| QQSLAM_ERR_SIZE)?;
+        let depth =
+            DepthView::new(w, h, depth.unwrap_or(self.staging)).map_err(|_| QQSLAM_ERR_SIZE)?;
+        let frame = FrameView::new(rgb, depth).map_err(|_| QQSLAM_ERR_SIZE)?;
+        let r = self
+            .slam
+            .process_frame(&frame, &self.k, self.first_pose, &mut self.eval)
+            .map_err(processing)?;
+        self.pose = Some(r.pose);
+        if !info.is_null() {
+            let i = qqslam_frame_info {
+                index: r.index,
+                keyframe: r.keyframe.and_then(|k| i32::try_from(k).ok()).unwrap_or(-1),
+                fell_back: i32::from(r.fell_back),
+                tracking_loss: r.tracking.map_or(f32::NAN, |t| t.best_loss as f32),
+            };
+            // SAFETY: non-NULL; unaligned writes are allowed.
+            unsafe { info.write_unaligned(i) };
+        }
+        Ok(())
+    }
+
+    fn pixels(&self) -> usize {
+        self.k.pixel_count()
+    }
+}
+
+/// Tracks and maps one frame: `rgb` is `3 * width * height` bytes (RGB, row-major),
+/// `depth` `width * height` raw values, metres = raw / `depth_scale` (0 = invalid;
+/// e.g. 5000 for TUM, 1000 for millimetres). Needs `depth_u16 = 1` in the
+/// configuration. `info` may be NULL.
+///
+/// # Safety
+/// `h` NULL or a live handle; `rgb`/`depth` NULL or readable for their lengths;
+/// `info` NULL or writable.
+#[no_mangle]
+pub unsafe extern "C" fn qqslam_push_frame_u16(
+    h: *mut qqslam,
+    rgb: *const u8,
+    rgb_len: usize,
+    depth: *const u16,
+    depth_len: usize,
+    depth_scale: f32,
+    info: *mut qqslam_frame_info,
+) -> c_int {
+    // SAFETY: forwarded contract.
+    unsafe {
+        with_handle(h, |s| {
+            // SAFETY: caller's contract on `rgb` and `depth`.
+            let (rgb, depth) = (input(rgb, rgb_len)?, input(depth, depth_len)?);
+            if !(depth_scale.is_finite() && depth_scale > 0.0) {
+                return Err(QQSLAM_ERR_ARGUMENT);
+            }
+            if s.staging.is_empty() {
+                return Err(QQSLAM_ERR_STATE);
+            }
+            if rgb_len != 3 * s.pixels() || depth_len != s.pixels() {
+                return Err(QQSLAM_ERR_SIZE);
+            }
+            let inv = 1.0 / depth_scale;
+            for (m, &raw) in s.staging.iter_mut().zip(depth) {
+                *m = f32::from(raw) * inv;
+            }
+            s.push(rgb, None, info)
+        })
+    }
+}
+
+/// As `qqslam_push_frame_u16` with depth in metres as floats (0, negative or
+/// non-finite = invalid); needs no conversion buffer.
+///
+/// # Safety
+/// As `qqslam_push_frame_u16`.
+#[no_mangle]
+pub unsafe extern "C" fn qqslam_push_frame_f32(
+    h: *mut qqslam,
+    rgb: *const u8,
+    rgb_len: usize,
+    depth: *const f32,
+    depth_len: usize,
+    info: *mut qqslam_frame_info,
+) -> c_int {
+    // SAFETY: forwarded contract.
+    unsafe {
+        with_handle(h, |s| {
+            // SAFETY: caller's contract on `rgb` and `depth`.
+            let (rgb, depth) = (input(rgb, rgb_len)?, input(depth, depth_len)?);
+            if rgb_len != 3 * s.pixels() || depth_len != s.pixels() {
+                return Err(QQSLAM_ERR_SIZE);
+            }
+            s.push(rgb, Some(depth), info)
+        })
+    }
+}
+
+/// The current (latest frame's) camera-to-world pose.
+///
+/// # Safety
+/// `h` NULL or a live handle; `out` NULL or writable.
+#[no_mangle]
+pub unsafe extern "C" fn qqslam_get_pose(h: *mut qqslam, out: *mut qqslam_pose) -> c_int {
+    // SAFETY: forwarded contract.
+    unsafe {
+        with_handle(h, |s| {
+            if out.is_null() {
+                return Err(QQSLAM_ERR_NULL);
+            }
+            let p = s.pose.ok_or(QQSLAM_ERR_STATE)?;
+            let c = qqslam_pose {
+                rotation: p.quat().to_array(),
+                translation: p.translation.to_array(),
+            };
+            // SAFETY: non-NULL; unaligned writes are allowed.
+            out.write_unaligned(c);
+            Ok(())
+        })
+    }
+}
+
+/// The current camera-to-world pose as a row-major 4x4 matrix (`len` must be 16).
+///
+/// # Safety
+/// `h` NULL or a live handle; `out` NULL or writable for `len` floats.
+#[no_mangle]
+pub unsafe extern "C" fn qqslam_get_pose_matrix(
+    h: *mut qqslam,
+    out: *mut f32,
+    len: usize,
+) -> c_int {
+    // SAFETY: forwarded contract.
+    unsafe {
+        with_handle(h, |s| {
+            // SAFETY: caller's contract on `out`.
+            let out = output(out, len)?;
+            if len != 16 {
+                return Err(QQSLAM_ERR_SIZE);
+            }
+            let p = s.pose.ok_or(QQSLAM_ERR_STATE)?;
+            // glam is column-major: the transpose's columns are the rows.
+            out.copy_from_slice(&p.to_mat4().transpose().to_cols_array());
+            Ok(())
+        })
+    }
+}
+
+/// SDF (in units of the 0.1 m truncation; > 0 outside surfaces) and, if `rgb` is
+/// not NULL, colour in [0, 1] at `n` world points. `points` holds `3 * n` floats
+/// (x, y, z per point), `sdf` `n`, `rgb` `3 * n` (r, g, b per point). `n = 0` is
+/// a no-op (pointers may then be NULL).
+///
+/// # Safety
+/// `h` NULL or a live handle; the arrays NULL or valid for their lengths.
+#[no_mangle]
+pub unsafe extern "C" fn qqslam_query(
+    h: *mut qqslam,
+    points: *const f32,
+    n: usize,
+    sdf: *mut f32,
+    rgb: *mut f32,
+) -> c_int {
+    // SAFETY: forwarded contract.
+    unsafe {
+        with_handle(h, |s| {
+            if n == 0 {
+                return Ok(());
+            }
+            let n3 = n.checked_mul(3).ok_or(QQSLAM_ERR_SIZE)?;
+            // SAFETY: caller's contract on the arrays.
+            let (points, sdf) = (input(points, n3)?, output(sdf, n)?);
+            let rgb = if rgb.is_null() {
+                None
+            } else {
+                // SAFETY: caller's contract on `rgb`.
+                Some(output(rgb, n3)?)
+            };
+            if !points.iter().all(|v| v.is_finite()) {
+                return Err(QQSLAM_ERR_ARGUMENT);
+            }
+            s.query(points, sdf, rgb)
+        })
+    }
+}
+
+impl qqslam {
+    fn query(
+        &mut self,
+        points: &[f32],
+        sdf: &mut [f32],
+        mut rgb: Option<&mut [f32]>,
+    ) -> Result<(), c_int> {
+        let block = QUERY_BLOCK
+            .min(self.slam.model().config().chunk_points())
+            .max(1);
+        let mut soa = [0.0f32; 3 * QUERY_BLOCK];
+        let mut s_out = [0.0f32; QUERY_BLOCK];
+        let mut c_out = [0.0f32; 3 * QUERY_BLOCK];
+        for (b, (pts, sd)) in points
+            .chunks(3 * block)
+            .zip(sdf.chunks_mut(block))
+            .enumerate()
+        {
+            let m = sd.len();
+            for (i, p) in pts.chunks_exact(3).enumerate() {
+                for d in 0..3 {
+                    soa[d * m + i] = p[d];
+                }
+            }
+            let want_rgb = rgb.is_some();
+            let colour = want_rgb.then_some(&mut c_out[..3 * m]);
+            self.slam
+                .model()
+                .query(
+                    &soa[..3 * m],
+                    m,
+                    self.eval.scratch(),
+                    &mut s_out[..m],
+                    colour,
+                )
+                .map_err(processing)?;
+            sd.copy_from_slice(&s_out[..m]);
+            if let Some(out) = rgb.as_deref_mut() {
+                let dst = out.get_mut(3 * b * block..3 * (b * block + m));
+                for (i, px) in dst
+                    .into_iter()
+                    .flat_map(|d| d.chunks_exact_mut(3))
+                    .enumerate()
+                {
+                    for d in 0..3 {
+                        px[d] = c_out[d * m + i];
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The code of the most recent failed call on `h` (`QQSLAM_OK` if none), or
+/// `QQSLAM_ERR_NULL` / `QQSLAM_ERR_ARGUMENT` for a NULL or invalid handle.
+///
+/// # Safety
+/// `h` NULL or a live handle.
+#[no_mangle]
+pub unsafe extern "C" fn qqslam_last_error(h: *const qqslam) -> c_int {
+    // SAFETY: forwarded contract (read only).
+    match unsafe { handle(h.cast_mut()) } {
+        Ok(s) => s.last_error,
+        Err(e) => e,
+    }
+}
+
+/// A static, NUL-terminated English message for an error code (never NULL).
+#[no_mangle]
+pub extern "C" fn qqslam_error_message(code: c_int) -> *const c_char {
+    let m: &'static core::ffi::CStr = match code {
+        QQSLAM_OK => c"success",
+        QQSLAM_ERR_NULL => c"a required pointer argument is NULL",
+        QQSLAM_ERR_CONFIG => c"invalid configuration (image size, intrinsics, bound, sizes or counts out of range)",
+        QQSLAM_ERR_MEMORY => c"memory block smaller than qqslam_required_bytes",
+        QQSLAM_ERR_SIZE => c"buffer length does not match the configured image size or point count",
+        QQSLAM_ERR_ARGUMENT => c"invalid argument (misaligned pointer, depth scale, non-finite pose or point, or not a qqslam handle)",
+        QQSLAM_ERR_STATE => c"call not valid now (no frame yet, first pose after the first frame, or u16 depth not enabled)",
+        QQSLAM_ERR_PROCESSING => c"the SLAM core failed on this frame or query",
+        _ => c"unknown qqslam error code",
+    };
+    m.as_ptr()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn small() -> qqslam_config {
+        let mut c = default_config();
+        c.width = 32;
+        c.height = 24;
+        c.fx = 30.0;
+        c.fy = 30.0;
+        c.cx = 15.5;
+        c.cy = 11.5;
+        c.bound_min = [-2.0; 3];
+        c.bound_max = [2.0; 3];
+        c.voxel = 0.1;
+        c.hash_log2_table_size = 10;
+        c.tsdf_resolution = 16;
+        c.keyframe_capacity = 1000;
+        c.max_keyframes = 4;
+        c
+    }
+
+    /// CI fails when include/qqslam.h differs from what cbindgen makes of this
+    /// file; `QQSLAM_BLESS=1` rewrites it.
+    #[test]
+    fn header_is_current() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let config = cbindgen::Config::from_file(dir.join("cbindgen.toml")).unwrap();
+        let mut generated = Vec::new();
+        cbindgen::Builder::new()
+            .with_crate(dir)
+            .with_config(config)
+            .generate()
+            .unwrap()
+            .write(&mut generated);
+        let path = dir.join("include/qqslam.h");
+        if std::env::var_os("QQSLAM_BLESS").is_some() {
+            std::fs::write(&path, &generated).unwrap();
+        }
+        let current = std::fs::read(&path).unwrap_or_default();
+        assert!(
+            current == generated,
+            "capi/include/qqslam.h is out of date: run `QQSLAM_BLESS=1 cargo test --manifest-path capi/Cargo.toml header`"
+        );
+    }
+
+    #[test]
+    fn required_bytes_is_exact_for_create() {
+        let c = small();
+        // SAFETY: valid pointers to locals throughout.
+        unsafe {
+            let need = qqslam_required_bytes(&c);
+            assert!(need > 0);
+            let mut storage = vec![0u8; need + 64];
+            for offset in [0usize, 1, 3, 8, 17] {
+                let mut h = ptr::null_mut();
+                let mem = storage.as_mut_ptr().add(offset).cast();
+                assert_eq!(qqslam_create(&c, mem, need, &mut h), QQSLAM_OK);
+                assert!(!h.is_null());
+                let mut h2 = h;
+                assert_eq!(qqslam_create(&c, mem, need - 1, &mut h2), QQSLAM_ERR_MEMORY);
+                assert!(h2.is_null());
+            }
+        }
+    }
+
+    #[test]
+    fn invalid_configs_are_refused_not_panics() {
+        let mut bad = [small(); 8];
+        bad[0].width = 0;
+        bad[1].fx = f32::NAN;
+        bad[2].bound_max = bad[2].bound_min;
+        bad[3].hash_levels = 1000;
+        bad[4].tracking_iterations = 0;
+        bad[5].max_keyframes = 1;
+        bad[6].voxel = 0.0;
+        bad[7].keyframe_pixel_fraction = 2.0;
+        let mut storage = vec![0u8; 1 << 20];
+        for c in bad {
+            // SAFETY: valid pointers to locals.
+            unsafe {
+                assert_eq!(qqslam_required_bytes(&c), 0, "{c:?}");
+                let mut h = ptr::null_mut();
+                let r = qqslam_create(&c, storage.as_mut_ptr().cast(), storage.len(), &mut h);
+                assert_eq!(r, QQSLAM_ERR_CONFIG, "{c:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn every_code_has_a_message() {
+        for code in [QQSLAM_OK, 1, 2, 3, 4, 5, 6, 7, 99, -1] {
+            // SAFETY: static NUL-terminated strings.
+            let m = unsafe { core::ffi::CStr::from_ptr(qqslam_error_message(code)) };
+            assert!(!m.to_bytes().is_empty());
+        }
+    }
+}

@@ -1,0 +1,156 @@
+//! The C ABI end to end: builds `capi/` (release, its own target directory),
+//! converts the synthetic TUM fixture into raw frames with this crate's loaders,
+//! compiles `tests/c/slam_smoke.c` with the system C compiler against the static
+//! library and `capi/include/qqslam.h`, runs it (error paths, SLAM over 20
+//! frames with a translational RMSE bound, SDF queries) and runs it again under
+//! valgrind (skipped, with a message, when valgrind is not installed, unless
+//! `QQSLAM_REQUIRE_VALGRIND` is set, as `.ci/run` does).
+
+use qqslam::config::Config;
+use qqslam::dataset::{open, LoadOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// TUM depth PNGs store metres * 5000, so the round trip through u16 is exact.
+const DEPTH_SCALE: f32 = 5000.0;
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn run(cmd: &mut Command, what: &str) -> String {
+    let out = cmd
+        .output()
+        .unwrap_or_else(|e| panic!("{what}: cannot start {cmd:?}: {e}"));
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "{what} failed ({}):\n{stdout}\n{stderr}",
+        out.status
+    );
+    eprintln!("--- {what}\n{stdout}");
+    stdout
+}
+
+/// Builds the static library; returns its path.
+fn build_capi() -> PathBuf {
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map_or_else(|| root().join("target"), PathBuf::from)
+        .join("capi");
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    run(
+        Command::new(cargo)
+            .args(["build", "--release", "--quiet", "--manifest-path"])
+            .arg(root().join("capi/Cargo.toml"))
+            .arg("--target-dir")
+            .arg(&target),
+        "cargo build capi",
+    );
+    target.join("release/libqqslam_capi.a")
+}
+
+/// Writes `meta.txt` and `frames.raw` (see the C program's header comment).
+fn convert_fixture(dir: &Path) {
+    let data = open(
+        &root().join("fixtures/synthetic-tum"),
+        LoadOptions::default(),
+    )
+    .unwrap();
+    let k = data.intrinsics();
+    let bound = Config::preset("synthetic").unwrap().bound;
+    let mut meta = format!(
+        "{} {} {} {} {} {} {} {}\n{} {} {} {} {} {}\n",
+        k.width,
+        k.height,
+        k.fx,
+        k.fy,
+        k.cx,
+        k.cy,
+        DEPTH_SCALE,
+        data.len(),
+        bound.min[0],
+        bound.min[1],
+        bound.min[2],
+        bound.max[0],
+        bound.max[1],
+        bound.max[2]
+    );
+    let mut raw = std::fs::File::create(dir.join("frames.raw")).unwrap();
+    for i in 0..data.len() {
+        let f = data.frame(i).unwrap();
+        let p = f.gt_pose.expect("the fixture has ground truth");
+        let (q, t) = (p.quat(), p.translation);
+        meta += &format!("{} {} {} {} {} {} {}\n", t.x, t.y, t.z, q.x, q.y, q.z, q.w);
+        raw.write_all(&f.rgb).unwrap();
+        for d in &f.depth {
+            let v = (d * DEPTH_SCALE).round().clamp(0.0, 65535.0) as u16;
+            raw.write_all(&v.to_le_bytes()).unwrap();
+        }
+    }
+    std::fs::write(dir.join("meta.txt"), meta).unwrap();
+}
+
+fn valgrind_available() -> bool {
+    Command::new("valgrind")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+#[test]
+fn c_program_runs_slam_through_the_abi() {
+    let lib = build_capi();
+    let dir = tempfile::tempdir().unwrap();
+    convert_fixture(dir.path());
+    let exe = dir.path().join("slam_smoke");
+    let cc = std::env::var_os("CC").unwrap_or_else(|| "cc".into());
+    run(
+        Command::new(cc)
+            .args(["-std=c99", "-O2", "-g", "-Wall", "-Wextra", "-Werror", "-I"])
+            .arg(root().join("capi/include"))
+            .arg(root().join("tests/c/slam_smoke.c"))
+            .arg(&lib)
+            .args(["-lm", "-o"])
+            .arg(&exe),
+        "cc slam_smoke.c",
+    );
+    // 20 frames, 60 initial mapping iterations. Bound 3 cm: the Rust pipeline's
+    // test (slam_loop.rs) holds ATE < 3 cm with the same model sizes; here the
+    // first pose is ground truth, so the plain RMSE needs no alignment.
+    let out = run(
+        Command::new(&exe)
+            .arg(dir.path())
+            .args(["20", "60", "0.03"]),
+        "slam_smoke",
+    );
+    assert!(out.contains("all C ABI checks passed"));
+
+    if !valgrind_available() {
+        assert!(
+            std::env::var_os("QQSLAM_REQUIRE_VALGRIND").is_none(),
+            "QQSLAM_REQUIRE_VALGRIND is set but valgrind cannot be run"
+        );
+        eprintln!("SKIPPED: valgrind is not installed; the C ABI was not checked under valgrind");
+        return;
+    }
+    // Under valgrind (~50x slower): 3 frames of the program's `quick` sizes with
+    // 5 initial iterations still run every path (map initialisation, tracking,
+    // a keyframe with bundle adjustment and re-fusion, queries, error paths);
+    // the RMSE bound is only a sanity check there.
+    let out = run(
+        Command::new("valgrind")
+            .args([
+                "--error-exitcode=1",
+                "--leak-check=full",
+                "--errors-for-leak-kinds=all",
+                "-q",
+            ])
+            .arg(&exe)
+            .arg(dir.path())
+            .args(["3", "5", "0.10", "quick"]),
+        "valgrind slam_smoke",
+    );
+    assert!(out.contains("all C ABI checks passed"));
+}
