@@ -894,7 +894,16 @@ mod tests {
         // SAFETY: valid pointers to locals throughout.
         unsafe {
             let need = qqslam_required_bytes(&c);
-            assert!(need > 0);
+            // The core's budget, the handle and the u16 depth buffer; nothing else.
+            let slam = slam_config(&c).unwrap();
+            let pixels = (c.width * c.height) as usize;
+            let staging = ArenaPlan::new().with::<f32>(pixels).body_bytes();
+            let handle = size_of::<qqslam>() + align_of::<qqslam>() - 1;
+            eprintln!("handle: {handle} bytes");
+            assert_eq!(
+                need,
+                Budget::for_config(&slam).unwrap().total() + staging + handle
+            );
             let mut storage = vec![0u8; need + 64];
             for offset in [0usize, 1, 3, 8, 17] {
                 let mut h = ptr::null_mut();

@@ -277,6 +277,16 @@ fn kib(bytes: usize) -> String {
     format!("{:.1}", bytes as f64 / 1024.0)
 }
 
+/// KiB below 1 MiB, else MiB.
+fn human(bytes: usize) -> String {
+    let b = bytes as f64;
+    if b < 1024.0 * 1024.0 {
+        format!("{:.1} KiB", b / 1024.0)
+    } else {
+        format!("{:.1} MiB", b / (1024.0 * 1024.0))
+    }
+}
+
 /// `qqslam budget`.
 pub fn budget(a: &BudgetArgs) -> anyhow::Result<()> {
     if a.all_presets {
@@ -284,19 +294,19 @@ pub fn budget(a: &BudgetArgs) -> anyhow::Result<()> {
             .iter()
             .map(|p| config_budget(&crate::config::Config::preset(p)?))
             .collect::<anyhow::Result<Vec<_>>>()?;
-        println!("| KiB | {} |", crate::config::PRESETS.join(" | "));
+        println!("| part | {} |", crate::config::PRESETS.join(" | "));
         println!("|---|{}", "---:|".repeat(budgets.len()));
         let rows = qqslam_core::Budget::PARTS;
         for i in 0..rows {
             let name = budgets[0].parts()[i].0;
-            let cells: Vec<String> = budgets.iter().map(|b| kib(b.parts()[i].1)).collect();
+            let cells: Vec<String> = budgets.iter().map(|b| human(b.parts()[i].1)).collect();
             println!("| {name} | {} |", cells.join(" | "));
         }
-        let cells: Vec<String> = budgets.iter().map(|b| kib(b.total())).collect();
+        let cells: Vec<String> = budgets.iter().map(|b| human(b.total())).collect();
         println!("| **total** | {} |", cells.join(" | "));
-        let cells: Vec<String> = budgets.iter().map(|b| kib(b.inference())).collect();
+        let cells: Vec<String> = budgets.iter().map(|b| human(b.inference())).collect();
         println!("| inference-only map | {} |", cells.join(" | "));
-        let cells: Vec<String> = budgets.iter().map(|b| kib(b.tracking_only())).collect();
+        let cells: Vec<String> = budgets.iter().map(|b| human(b.tracking_only())).collect();
         println!("| tracking-only | {} |", cells.join(" | "));
         return Ok(());
     }

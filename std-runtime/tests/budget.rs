@@ -73,3 +73,42 @@ fn mcu_system_runs_in_exactly_its_budget() {
         other => panic!("one block less must be an arena error, got {other:?}"),
     }
 }
+
+fn budget_cli(args: &[&str]) -> (bool, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_qqslam"))
+        .arg("budget")
+        .args(args)
+        .output()
+        .unwrap();
+    let text =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    (out.status.success(), text)
+}
+
+/// The `total` row's byte count.
+fn printed_total(text: &str) -> usize {
+    let line = text.lines().find(|l| l.starts_with("total")).unwrap();
+    line.split_whitespace().nth(1).unwrap().parse().unwrap()
+}
+
+#[test]
+fn budget_command_prints_the_core_figures_for_presets_and_files() {
+    let (ok, text) = budget_cli(&["--preset", "mcu"]);
+    assert!(ok, "{text}");
+    let total = Budget::for_config(&mcu()).unwrap().total();
+    assert_eq!(printed_total(&text), total);
+    // A file on the command line, with its own preset and an override of it.
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("c.toml");
+    std::fs::write(&file, "preset = \"mcu\"\n[tracking]\nrays = 1000\n").unwrap();
+    let (ok, text) = budget_cli(&[file.to_str().unwrap()]);
+    assert!(ok, "{text}");
+    assert!(printed_total(&text) > total);
+    let (ok, text) = budget_cli(&["--preset", "nope"]);
+    assert!(!ok && text.contains("unknown preset"), "{text}");
+    let (ok, text) = budget_cli(&["--all-presets"]);
+    assert!(
+        ok && text.lines().count() == 2 + Budget::PARTS + 3,
+        "{text}"
+    );
+}

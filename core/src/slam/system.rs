@@ -240,6 +240,14 @@ impl<'a> SlamSystem<'a> {
         self.prev2 = if index == 0 { pose } else { self.prev };
         self.prev = pose;
         self.frames += 1;
+        #[cfg(feature = "defmt")]
+        defmt::debug!(
+            "qqslam frame {=u32}: loss {=f64}, keyframe {}, fell back {=bool}",
+            index,
+            report.tracking.map_or(f64::NAN, |t| t.best_loss),
+            report.keyframe.map(|k| k as u32),
+            report.fell_back
+        );
         Ok(report)
     }
 
