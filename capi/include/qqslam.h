@@ -32,7 +32,8 @@
 // The SLAM core failed while processing a frame or a query.
 #define QQSLAM_ERR_PROCESSING 7
 
-// The opaque system handle (lives inside the caller's memory block).
+// The opaque system handle: lives inside the caller's memory block; use it from
+// one thread at a time.
 typedef struct qqslam qqslam;
 
 // Every setting of a system. Fill it with `qqslam_config_default`, then adjust.

@@ -172,7 +172,8 @@ const MAGIC: u64 = 0x7171_736C_616D_0001;
 /// Points staged per call of the core's query (stack memory: 7 floats each).
 const QUERY_BLOCK: usize = 64;
 
-/// The opaque system handle (lives inside the caller's memory block).
+/// The opaque system handle: lives inside the caller's memory block; use it from
+/// one thread at a time.
 pub struct qqslam {
     magic: u64,
     // The arena slices borrow the caller's block, which the contract of
