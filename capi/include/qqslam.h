@@ -32,6 +32,10 @@
 // The SLAM core failed while processing a frame or a query.
 #define QQSLAM_ERR_PROCESSING 7
 
+// A saved map was refused: truncated, corrupted (checksum), another format
+// version, or made with a different configuration. The map is left unchanged.
+#define QQSLAM_ERR_MAP 8
+
 // The opaque system handle: lives inside the caller's memory block; use it from
 // one thread at a time.
 typedef struct qqslam qqslam;
@@ -203,6 +207,33 @@ int qqslam_get_pose_matrix(struct qqslam *h, float *out, size_t len);
 // # Safety
 // `h` NULL or a live handle; the arrays NULL or valid for their lengths.
 int qqslam_query(struct qqslam *h, const float *points, size_t n, float *sdf, float *rgb);
+
+// Bytes `qqslam_save_map` writes for the current map (networks, hash grid,
+// codebook, TSDF), or 0 for a NULL or invalid handle.
+//
+// # Safety
+// `h` NULL or a live handle.
+size_t qqslam_map_bytes(const struct qqslam *h);
+
+// Serialises the map into `buf` (`len` bytes, at least `qqslam_map_bytes`):
+// versioned, checksummed, little-endian, independent of the host. Writes the
+// byte count to `written` when it is not NULL. `QQSLAM_ERR_SIZE` when `buf` is
+// too small (nothing is written then).
+//
+// # Safety
+// `h` NULL or a live handle; `buf` NULL or writable for `len` bytes; `written`
+// NULL or a writable `size_t`.
+int qqslam_save_map(struct qqslam *h, uint8_t *buf, size_t len, size_t *written);
+
+// Replaces the map with one saved by `qqslam_save_map` from a system with the
+// same configuration. The whole buffer (length, version, checksum,
+// configuration fingerprint, every section) is checked before anything is
+// written: on `QQSLAM_ERR_MAP` the current map is unchanged. The trajectory
+// state (frame count, last poses) is kept.
+//
+// # Safety
+// `h` NULL or a live handle; `buf` NULL or readable for `len` bytes.
+int qqslam_load_map(struct qqslam *h, const uint8_t *buf, size_t len);
 
 // The code of the most recent failed call on `h` (`QQSLAM_OK` if none), or
 // `QQSLAM_ERR_NULL` / `QQSLAM_ERR_ARGUMENT` for a NULL or invalid handle.

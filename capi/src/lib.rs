@@ -26,6 +26,7 @@ use core::ptr;
 use qqslam_core::camera::{DepthView, FrameView, Intrinsics, Pose, RgbView};
 use qqslam_core::encoding::{HashGridConfig, QueryConfig, SceneBound, TsdfMode};
 use qqslam_core::glam::{Quat, Vec3};
+use qqslam_core::persist::{self, PersistError};
 use qqslam_core::render::SamplingConfig;
 use qqslam_core::scene::{SceneConfig, SceneError};
 use qqslam_core::slam::{
@@ -64,6 +65,9 @@ pub const QQSLAM_ERR_ARGUMENT: c_int = 5;
 pub const QQSLAM_ERR_STATE: c_int = 6;
 /// The SLAM core failed while processing a frame or a query.
 pub const QQSLAM_ERR_PROCESSING: c_int = 7;
+/// A saved map was refused: truncated, corrupted (checksum), another format
+/// version, or made with a different configuration. The map is left unchanged.
+pub const QQSLAM_ERR_MAP: c_int = 8;
 
 /// Every setting of a system. Fill it with `qqslam_config_default`, then adjust.
 /// Flags are integers (0 = off). Units: pixels, metres.
@@ -811,6 +815,80 @@ impl qqslam {
     }
 }
 
+fn map_error(e: PersistError) -> c_int {
+    match e {
+        PersistError::BufferTooSmall { .. } => QQSLAM_ERR_SIZE,
+        _ => QQSLAM_ERR_MAP,
+    }
+}
+
+/// Bytes `qqslam_save_map` writes for the current map (networks, hash grid,
+/// codebook, TSDF), or 0 for a NULL or invalid handle.
+///
+/// # Safety
+/// `h` NULL or a live handle.
+#[no_mangle]
+pub unsafe extern "C" fn qqslam_map_bytes(h: *const qqslam) -> usize {
+    // SAFETY: forwarded contract (read only).
+    match unsafe { handle(h.cast_mut()) } {
+        Ok(s) => persist::serialized_len(s.slam.model(), None),
+        Err(_) => 0,
+    }
+}
+
+/// Serialises the map into `buf` (`len` bytes, at least `qqslam_map_bytes`):
+/// versioned, checksummed, little-endian, independent of the host. Writes the
+/// byte count to `written` when it is not NULL. `QQSLAM_ERR_SIZE` when `buf` is
+/// too small (nothing is written then).
+///
+/// # Safety
+/// `h` NULL or a live handle; `buf` NULL or writable for `len` bytes; `written`
+/// NULL or a writable `size_t`.
+#[no_mangle]
+pub unsafe extern "C" fn qqslam_save_map(
+    h: *mut qqslam,
+    buf: *mut u8,
+    len: usize,
+    written: *mut usize,
+) -> c_int {
+    // SAFETY: forwarded contract.
+    unsafe {
+        with_handle(h, |s| {
+            if !written.is_null() && !aligned(written) {
+                return Err(QQSLAM_ERR_ARGUMENT);
+            }
+            // SAFETY: caller's contract on `buf`.
+            let out = output(buf, len)?;
+            let n = persist::serialize(s.slam.model(), None, out).map_err(map_error)?;
+            if !written.is_null() {
+                // SAFETY: non-NULL and aligned (checked); writable by contract.
+                written.write(n);
+            }
+            Ok(())
+        })
+    }
+}
+
+/// Replaces the map with one saved by `qqslam_save_map` from a system with the
+/// same configuration. The whole buffer (length, version, checksum,
+/// configuration fingerprint, every section) is checked before anything is
+/// written: on `QQSLAM_ERR_MAP` the current map is unchanged. The trajectory
+/// state (frame count, last poses) is kept.
+///
+/// # Safety
+/// `h` NULL or a live handle; `buf` NULL or readable for `len` bytes.
+#[no_mangle]
+pub unsafe extern "C" fn qqslam_load_map(h: *mut qqslam, buf: *const u8, len: usize) -> c_int {
+    // SAFETY: forwarded contract.
+    unsafe {
+        with_handle(h, |s| {
+            // SAFETY: caller's contract on `buf`.
+            let data = input(buf, len)?;
+            persist::restore(data, s.slam.model_mut()).map_err(map_error)
+        })
+    }
+}
+
 /// The code of the most recent failed call on `h` (`QQSLAM_OK` if none), or
 /// `QQSLAM_ERR_NULL` / `QQSLAM_ERR_ARGUMENT` for a NULL or invalid handle.
 ///
@@ -837,6 +915,7 @@ pub extern "C" fn qqslam_error_message(code: c_int) -> *const c_char {
         QQSLAM_ERR_ARGUMENT => c"invalid argument (misaligned pointer, depth scale, non-finite pose or point, or not a qqslam handle)",
         QQSLAM_ERR_STATE => c"call not valid now (no frame yet, first pose after the first frame, or u16 depth not enabled)",
         QQSLAM_ERR_PROCESSING => c"the SLAM core failed on this frame or query",
+        QQSLAM_ERR_MAP => c"saved map refused (truncated, corrupted, other version or configuration); map unchanged",
         _ => c"unknown qqslam error code",
     };
     m.as_ptr()
@@ -943,7 +1022,7 @@ mod tests {
 
     #[test]
     fn every_code_has_a_message() {
-        for code in [QQSLAM_OK, 1, 2, 3, 4, 5, 6, 7, 99, -1] {
+        for code in [QQSLAM_OK, 1, 2, 3, 4, 5, 6, 7, 8, 99, -1] {
             // SAFETY: static NUL-terminated strings.
             let m = unsafe { core::ffi::CStr::from_ptr(qqslam_error_message(code)) };
             assert!(!m.to_bytes().is_empty());

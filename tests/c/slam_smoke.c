@@ -325,6 +325,38 @@ int main(int argc, char **argv) {
   CHECK(isfinite(sdf[0]), "non-finite SDF outside the bound");
   CHECK_CODE(qqslam_last_error(h), QQSLAM_ERR_STATE);
 
+  /* Map save -> load into a fresh system: the same SDF bit for bit; a
+   * corrupted or truncated map is refused and leaves the map unchanged. */
+  {
+    size_t map_len = qqslam_map_bytes(h), written = 0;
+    CHECK(map_len > 0, "empty map");
+    unsigned char *map = malloc(map_len);
+    CHECK_CODE(qqslam_save_map(h, map, map_len - 1, &written), QQSLAM_ERR_SIZE);
+    CHECK_CODE(qqslam_save_map(h, NULL, map_len, &written), QQSLAM_ERR_NULL);
+    CHECK_CODE(qqslam_save_map(h, map, map_len, &written), QQSLAM_OK);
+    CHECK(written == map_len, "wrote %zu of %zu bytes", written, map_len);
+    unsigned char *mem3 = malloc(need);
+    qqslam *h3 = NULL;
+    float sdf_fresh[4], sdf_loaded[4];
+    CHECK_CODE(qqslam_create(&cfg, mem3, need, &h3), QQSLAM_OK);
+    CHECK_CODE(qqslam_query(h3, pts, 4, sdf_fresh, NULL), QQSLAM_OK);
+    CHECK_CODE(qqslam_load_map(h3, map, map_len - 1), QQSLAM_ERR_MAP);
+    map[map_len / 2] ^= 0x10;
+    CHECK_CODE(qqslam_load_map(h3, map, map_len), QQSLAM_ERR_MAP);
+    CHECK_CODE(qqslam_query(h3, pts, 4, sdf_loaded, NULL), QQSLAM_OK);
+    CHECK(memcmp(sdf_fresh, sdf_loaded, sizeof sdf_fresh) == 0,
+          "a refused map changed the model");
+    map[map_len / 2] ^= 0x10;
+    CHECK_CODE(qqslam_load_map(h3, map, map_len), QQSLAM_OK);
+    CHECK_CODE(qqslam_query(h3, pts, 4, sdf_loaded, NULL), QQSLAM_OK);
+    CHECK_CODE(qqslam_query(h, pts, 4, sdf, NULL), QQSLAM_OK);
+    CHECK(memcmp(sdf, sdf_loaded, sizeof sdf) == 0,
+          "restored map answers differently: %f vs %f", sdf_loaded[0], sdf[0]);
+    printf("map: %zu bytes, saved and restored bit-exactly\n", map_len);
+    free(mem3);
+    free(map);
+  }
+
   /* u16 depth needs its conversion buffer: without it, only float depth. */
   cfg.depth_u16 = 0;
   size_t need_f32 = qqslam_required_bytes(&cfg);

@@ -165,6 +165,13 @@ impl<'a> SlamSystem<'a> {
         &self.model
     }
 
+    /// The scene model, mutable: for restoring a saved map
+    /// ([`crate::persist::restore`]); the trajectory state is left as it is.
+    #[must_use]
+    pub fn model_mut(&mut self) -> &mut SceneModel<'a> {
+        &mut self.model
+    }
+
     /// The keyframe store (final keyframe poses).
     #[must_use]
     pub fn keyframes(&self) -> &KeyframeStore<'a> {
