@@ -51,6 +51,8 @@ pub struct SamplingConfig {
     /// samples more than the truncation behind the surface carry no loss and
     /// (once the surface is learned) no render weight, so this puts all 32
     /// where the free-space and surface terms can use them. 0: off (the paper).
+    /// Measured on the 100-frame synthetic room with known poses, 0.3 m made the
+    /// held-out depth L1 worse (1.35 vs 1.04 cm), so it stays off.
     pub depth_margin: f32,
 }
 
