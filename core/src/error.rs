@@ -67,6 +67,14 @@ impl fmt::Display for ShapeError {
 
 impl core::error::Error for ShapeError {}
 
+/// Copies `src` into `dst`, which must have the same length.
+#[inline]
+pub fn copy_exact<T: Copy>(dst: &mut [T], src: &[T]) -> Result<(), ShapeError> {
+    check_len(dst, src.len())?;
+    dst.copy_from_slice(src);
+    Ok(())
+}
+
 /// Checks that `buf` has exactly `expected` elements.
 #[inline]
 pub fn check_len<T>(buf: &[T], expected: usize) -> Result<(), ShapeError> {

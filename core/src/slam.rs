@@ -1,7 +1,8 @@
 //! The SLAM loop's building blocks, allocation-free: pose optimisation in the
 //! tangent space ([`pose_adam`]), per-frame tracking ([`tracking`]), the
-//! fixed-capacity keyframe ray store ([`keyframes`]), and bundle adjustment over
-//! keyframe rays ([`bundle`]).
+//! fixed-capacity keyframe ray store ([`keyframes`]), bundle adjustment over
+//! keyframe rays ([`bundle`]), and the loop ([`system`]) built from a tracking
+//! half ([`frontend`]) and a mapping half ([`mapper`]).
 //!
 //! Work that a runtime may want to parallelise (evaluating the loss and its
 //! gradients over a batch of rays) goes through the [`RayEvaluator`] trait:
@@ -9,7 +10,9 @@
 //! supplies a multi-threaded one.
 
 pub mod bundle;
+pub mod frontend;
 pub mod keyframes;
+pub mod mapper;
 pub mod pose_adam;
 pub mod system;
 pub mod tracking;
@@ -20,7 +23,9 @@ use crate::render::{pose_gradient_about, LossNormalizers, LossTerms};
 use crate::scene::{ChunkScratch, ModelGrads, Ray, SceneConfig, SceneError, SceneModel};
 
 pub use bundle::{BundleAdjuster, BundleConfig, BundleReport};
+pub use frontend::{TrackedFrame, TrackingFrontEnd};
 pub use keyframes::{KeyframeRay, KeyframeStore, KeyframeStoreConfig};
+pub use mapper::{KeyframeKind, KeyframeOutcome, Mapper};
 pub use pose_adam::{PoseAdam, PoseAdamConfig};
 pub use system::{FrameReport, SlamConfig, SlamSystem};
 pub use tracking::{

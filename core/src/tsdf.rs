@@ -24,7 +24,7 @@ use core::fmt;
 use crate::arena::{Arena, ArenaPlan};
 use crate::camera::{DepthView, Intrinsics, Pose};
 use crate::encoding::SceneBound;
-use crate::error::{check_len, ArenaError, ShapeError};
+use crate::error::{check_len, copy_exact, ArenaError, ShapeError};
 use crate::math;
 use glam::Vec3;
 use wide::f32x8;
@@ -279,6 +279,34 @@ impl<'a> TsdfVolume<'a> {
                 value.fill(quantize(self.config.empty_value));
             }
         }
+    }
+
+    /// Overwrites this volume with `other` (same configuration and bound):
+    /// sums and counts too, so that the copy can be fused into like the original.
+    pub fn copy_from(&mut self, other: &TsdfVolume<'_>) -> Result<(), TsdfError> {
+        if self.config != other.config || self.bound != other.bound {
+            return Err(TsdfError::BadConfig);
+        }
+        match (&mut self.storage, &other.storage) {
+            (Storage::F32 { sum, count }, Storage::F32 { sum: s, count: c }) => {
+                copy_exact(sum, s)?;
+                copy_exact(count, c)?;
+            }
+            (
+                Storage::Fixed { sum, count, value },
+                Storage::Fixed {
+                    sum: s,
+                    count: c,
+                    value: v,
+                },
+            ) => {
+                copy_exact(sum, s)?;
+                copy_exact(count, c)?;
+                copy_exact(value, v)?;
+            }
+            _ => return Err(TsdfError::BadConfig),
+        }
+        Ok(())
     }
 
     /// Linear index of vertex `(i, j, k)`.

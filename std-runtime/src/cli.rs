@@ -100,6 +100,9 @@ pub struct RunArgs {
     /// Start from the identity pose instead of the first ground-truth pose.
     #[arg(long)]
     pub identity_start: bool,
+    /// SLAM schedule (overrides `runtime.schedule`).
+    #[arg(long, value_enum)]
+    pub schedule: Option<crate::config::Schedule>,
     /// Overwrite existing outputs.
     #[arg(long)]
     pub force: bool,

@@ -340,6 +340,9 @@ pub fn run(
     if let Some(m) = a.max_frames {
         cfg.dataset.max_frames = m;
     }
+    if let Some(s) = a.schedule {
+        cfg.runtime.schedule = s;
+    }
     cfg.validate(std::path::Path::new("<command line>"))?;
     let name = a
         .dataset
@@ -371,6 +374,17 @@ pub fn run(
         s.mapping_evaluations,
         1e3 * s.mapping_seconds / s.mapping_evaluations.max(1) as f64
     );
+    if let Some(c) = &s.concurrent {
+        println!(
+            "  concurrent: initialisation {:.1} s; tracking thread busy {:.1} s, waiting {:.1} s, {} snapshot copies {:.2} s; mapping thread busy {:.1} s",
+            c.init_seconds,
+            c.tracking_busy_seconds,
+            c.tracking_wait_seconds,
+            c.copies,
+            c.copy_seconds,
+            c.mapping_busy_seconds
+        );
+    }
     if let Some(ate) = &s.ate {
         println!(
             "  ATE RMSE {:.2} cm over {} poses (rigid alignment)",

@@ -52,6 +52,27 @@ pub struct Config {
     pub mesh: MeshConfig,
     /// Evaluation.
     pub eval: EvalConfig,
+    /// How the runtime uses its threads.
+    pub runtime: RuntimeConfig,
+}
+
+/// How tracking and mapping share the machine's threads (`qqslam run`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Schedule {
+    /// One step at a time, each step's rays split over all threads.
+    #[default]
+    RayParallel,
+    /// Tracking and mapping on their own thread each, mapping one keyframe behind.
+    Concurrent,
+}
+
+/// Runtime settings.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RuntimeConfig {
+    /// SLAM schedule (`ray-parallel` or `concurrent`; reconstruction is always ray-parallel).
+    pub schedule: Schedule,
 }
 
 /// Input data.

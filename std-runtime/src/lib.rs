@@ -11,6 +11,7 @@ pub mod ablate;
 pub mod bench;
 pub mod cli;
 pub mod commands;
+pub mod concurrent;
 pub mod config;
 pub mod dataset;
 pub mod error;

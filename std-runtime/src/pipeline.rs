@@ -1,8 +1,10 @@
 //! `qqslam run` (SLAM) and `qqslam reconstruct` (known poses): load a dataset,
-//! drive the core's [`SlamSystem`] with a ray-parallel evaluator, and write the
-//! trajectory, mesh, previews and metrics.
+//! drive the core's [`SlamSystem`] with a ray-parallel evaluator (or its two
+//! halves on two threads, [`crate::concurrent`]), and write the trajectory, mesh,
+//! previews and metrics.
 
-use crate::config::Config;
+use crate::concurrent::{ConcurrentStats, TimedEvaluator};
+use crate::config::{Config, Schedule};
 use crate::dataset::{Dataset, Frame};
 use crate::eval::ate::{ate, AteResult};
 use crate::io::{write_bytes, Overwrite};
@@ -16,9 +18,8 @@ use anyhow::{bail, Context, Result};
 use glam::Vec3;
 use qqslam_core::camera::{Intrinsics, Pose};
 use qqslam_core::encoding::SceneBound;
-use qqslam_core::render::{LossNormalizers, LossTerms};
-use qqslam_core::scene::{ChunkScratch, Ray, SceneConfig, SceneError, SceneModel};
-use qqslam_core::slam::{FrameReport, GradientRequest, RayEvaluator, SlamConfig, SlamSystem};
+use qqslam_core::scene::{ChunkScratch, Ray, SceneConfig, SceneModel};
+use qqslam_core::slam::{FrameReport, KeyframeStore, Mapper, SlamConfig, SlamSystem};
 use qqslam_core::Arena;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -84,6 +85,37 @@ pub struct FrameRecord {
     gt: Option<Pose>,
 }
 
+impl FrameRecord {
+    fn new(dataset_index: usize, frame: &Frame, report: &FrameReport, ms: f64) -> Self {
+        let (iterations, best_iteration, converged_at, losses, rgb_losses) = match report.tracking {
+            Some(t) => (
+                t.iterations,
+                t.best_iteration,
+                t.converged_at,
+                t.losses[..t.iterations].to_vec(),
+                t.rgb_losses[..t.iterations].to_vec(),
+            ),
+            None => (0, 0, None, Vec::new(), Vec::new()),
+        };
+        Self {
+            dataset_index,
+            timestamp: frame.timestamp,
+            iterations,
+            best_iteration,
+            converged_at,
+            losses,
+            rgb_losses,
+            fell_back: report.fell_back,
+            keyframe: report.keyframe.is_some(),
+            ms,
+            reference: report.reference_keyframe,
+            relative: report.relative,
+            pose_at_time: report.pose,
+            gt: frame.gt_pose,
+        }
+    }
+}
+
 /// Summary written to `metrics.json`.
 #[derive(Clone, Debug, Serialize)]
 pub struct RunSummary {
@@ -95,6 +127,10 @@ pub struct RunSummary {
     pub frames: usize,
     /// Threads used.
     pub threads: usize,
+    /// How tracking and mapping shared the threads.
+    pub schedule: Schedule,
+    /// Where the time went under the concurrent schedule.
+    pub concurrent: Option<ConcurrentStats>,
     /// Frames per second over the whole loop (loading overlapped).
     pub fps: f64,
     /// Seconds spent evaluating tracking batches.
@@ -140,39 +176,6 @@ pub struct RunSummary {
     pub surface_hit_rate: Option<f64>,
     /// Mesh vertices / faces.
     pub mesh: Option<(usize, usize)>,
-}
-
-/// Wraps an evaluator and accumulates its wall time per kind of request.
-struct TimedEvaluator<'e, E: RayEvaluator> {
-    inner: &'e mut E,
-    tracking: f64,
-    mapping: f64,
-    tracking_calls: usize,
-    mapping_calls: usize,
-}
-
-impl<E: RayEvaluator> RayEvaluator for TimedEvaluator<'_, E> {
-    fn evaluate(
-        &mut self,
-        model: &SceneModel<'_>,
-        rays: &[Ray],
-        z: &[f32],
-        norm: &LossNormalizers,
-        request: GradientRequest<'_, '_>,
-    ) -> Result<LossTerms, SceneError> {
-        let map = matches!(request, GradientRequest::Map { .. });
-        let t = Instant::now();
-        let r = self.inner.evaluate(model, rays, z, norm, request);
-        let dt = t.elapsed().as_secs_f64();
-        if map {
-            self.mapping += dt;
-            self.mapping_calls += 1;
-        } else {
-            self.tracking += dt;
-            self.tracking_calls += 1;
-        }
-        r
-    }
 }
 
 /// The bound: from the configuration, or estimated from `first` seen from `pose`.
@@ -284,23 +287,7 @@ fn run_frames(
     dataset_path: &Path,
 ) -> Result<RunSummary> {
     let k = dataset.intrinsics();
-    let plan = SlamSystem::plan(slam_cfg)?;
-    let mut memory = vec![0u8; plan.bytes()];
-    let mut arena = Arena::new(&mut memory);
-    let mut system = SlamSystem::new(*slam_cfg, &mut arena)?;
     let threads = opts.threads.max(1);
-    let mut worker_memory: Vec<WorkerMemory> = (0..threads)
-        .map(|_| WorkerMemory::new(&slam_cfg.scene))
-        .collect::<Result<_, _>>()?;
-    let mut threaded = ThreadedEvaluator::new(&slam_cfg.scene, &mut worker_memory)?;
-    let mut eval = TimedEvaluator {
-        inner: &mut threaded,
-        tracking: 0.0,
-        mapping: 0.0,
-        tracking_calls: 0,
-        mapping_calls: 0,
-    };
-
     let pb = crate::commands::progress_bar(
         indices.len() as u64,
         if mode == Mode::Slam {
@@ -315,15 +302,85 @@ fn run_frames(
     // Decode frames on a second thread while the first one computes.
     let (tx, rx) = mpsc::sync_channel::<(usize, crate::Result<Frame>)>(3);
     let wanted = indices.to_vec();
-    std::thread::scope(|s| -> Result<()> {
-        let ds = &dataset;
-        s.spawn(move || {
-            for i in wanted {
-                if tx.send((i, ds.frame(i))).is_err() {
-                    break;
-                }
+    let ds = &dataset;
+    let loader = move |tx: mpsc::SyncSender<(usize, crate::Result<Frame>)>| {
+        for i in wanted {
+            if tx.send((i, ds.frame(i))).is_err() {
+                break;
             }
-        });
+        }
+    };
+    let schedule = match mode {
+        Mode::Slam => cfg.runtime.schedule,
+        Mode::Reconstruct => Schedule::RayParallel,
+    };
+    if schedule == Schedule::Concurrent {
+        let plan = Mapper::plan(slam_cfg)?;
+        let mut memory = vec![0u8; plan.bytes()];
+        let mut arena = Arena::new(&mut memory);
+        let mut mapper = Mapper::new(*slam_cfg, &mut arena)?;
+        let (slots, stats) = std::thread::scope(|s| {
+            s.spawn(move || loader(tx));
+            crate::concurrent::run(slam_cfg, &mut mapper, rx, &k, first_pose, threads, |t| {
+                records.push(FrameRecord::new(t.dataset_index, t.frame, &t.report, t.ms));
+                if t.report.fell_back && !opts.quiet {
+                    pb.println(format!(
+                        "frame {}: tracking diverged, using the constant-velocity pose",
+                        t.dataset_index
+                    ));
+                }
+                pb.inc(1);
+                let n = records.len();
+                if n % 10 == 0 || n == indices.len() {
+                    let fps = n as f64 / loop_start.elapsed().as_secs_f64();
+                    pb.set_message(format!("{fps:.2} fps"));
+                }
+                Ok(())
+            })
+        })?;
+        pb.finish_and_clear();
+        let loop_seconds = loop_start.elapsed().as_secs_f64();
+        // References were keyframe frame indices; now that mapping is done, slots.
+        for r in &mut records {
+            r.reference = *slots
+                .get(&(r.reference as u32))
+                .context("a frame's keyframe was never mapped")?;
+        }
+        let times = LoopTimes {
+            loop_seconds,
+            tracking_seconds: stats.tracking_eval_seconds,
+            mapping_seconds: stats.mapping_eval_seconds,
+            tracking_evaluations: stats.tracking_evaluations,
+            mapping_evaluations: stats.mapping_evaluations,
+            schedule,
+            concurrent: Some(stats),
+        };
+        let (model, store) = (mapper.model(), mapper.keyframes());
+        return finish_run(
+            &records,
+            model,
+            store,
+            times,
+            mode,
+            opts,
+            bound,
+            cfg,
+            dataset,
+            dataset_path,
+        );
+    }
+
+    let plan = SlamSystem::plan(slam_cfg)?;
+    let mut memory = vec![0u8; plan.bytes()];
+    let mut arena = Arena::new(&mut memory);
+    let mut system = SlamSystem::new(*slam_cfg, &mut arena)?;
+    let mut worker_memory: Vec<WorkerMemory> = (0..threads)
+        .map(|_| WorkerMemory::new(&slam_cfg.scene))
+        .collect::<Result<_, _>>()?;
+    let mut threaded = ThreadedEvaluator::new(&slam_cfg.scene, &mut worker_memory)?;
+    let mut eval = TimedEvaluator::new(&mut threaded);
+    std::thread::scope(|s| -> Result<()> {
+        s.spawn(move || loader(tx));
         for (n, (i, frame)) in rx.iter().enumerate() {
             let frame = frame?;
             let view = frame
@@ -340,33 +397,7 @@ fn run_frames(
                 }
             };
             let ms = t.elapsed().as_secs_f64() * 1e3;
-            let (iterations, best_iteration, converged_at, losses, rgb_losses) =
-                match report.tracking {
-                    Some(t) => (
-                        t.iterations,
-                        t.best_iteration,
-                        t.converged_at,
-                        t.losses[..t.iterations].to_vec(),
-                        t.rgb_losses[..t.iterations].to_vec(),
-                    ),
-                    None => (0, 0, None, Vec::new(), Vec::new()),
-                };
-            records.push(FrameRecord {
-                dataset_index: i,
-                timestamp: frame.timestamp,
-                iterations,
-                best_iteration,
-                converged_at,
-                losses,
-                rgb_losses,
-                fell_back: report.fell_back,
-                keyframe: report.keyframe.is_some(),
-                ms,
-                reference: report.reference_keyframe,
-                relative: report.relative,
-                pose_at_time: report.pose,
-                gt: frame.gt_pose,
-            });
+            records.push(FrameRecord::new(i, &frame, &report, ms));
             if report.fell_back && !opts.quiet {
                 pb.println(format!(
                     "frame {i}: tracking diverged, using the constant-velocity pose"
@@ -375,7 +406,7 @@ fn run_frames(
             pb.inc(1);
             if n % 10 == 9 || n + 1 == indices.len() {
                 let fps = (n + 1) as f64 / loop_start.elapsed().as_secs_f64();
-                let live = live_ate(&records, &system)
+                let live = live_ate(&records, system.keyframes())
                     .map(|a| format!(", ATE {:.2} cm", a * 100.0))
                     .unwrap_or_default();
                 pb.set_message(format!("{fps:.2} fps{live}"));
@@ -384,10 +415,59 @@ fn run_frames(
         Ok(())
     })?;
     pb.finish_and_clear();
-    let loop_seconds = loop_start.elapsed().as_secs_f64();
+    let times = LoopTimes {
+        loop_seconds: loop_start.elapsed().as_secs_f64(),
+        tracking_seconds: eval.tracking,
+        mapping_seconds: eval.mapping,
+        tracking_evaluations: eval.tracking_calls,
+        mapping_evaluations: eval.mapping_calls,
+        schedule,
+        concurrent: None,
+    };
+    finish_run(
+        &records,
+        system.model(),
+        system.keyframes(),
+        times,
+        mode,
+        opts,
+        bound,
+        cfg,
+        dataset,
+        dataset_path,
+    )
+}
 
+/// Timings of the frame loop.
+struct LoopTimes {
+    loop_seconds: f64,
+    tracking_seconds: f64,
+    mapping_seconds: f64,
+    tracking_evaluations: usize,
+    mapping_evaluations: usize,
+    schedule: Schedule,
+    concurrent: Option<ConcurrentStats>,
+}
+
+/// Trajectory, ATE, plots, previews, mesh and metrics of a finished loop.
+#[allow(clippy::too_many_arguments)]
+fn finish_run(
+    records: &[FrameRecord],
+    model: &SceneModel<'_>,
+    store: &KeyframeStore<'_>,
+    times: LoopTimes,
+    mode: Mode,
+    opts: &RunOptions,
+    bound: SceneBound,
+    cfg: &Config,
+    dataset: Box<dyn Dataset>,
+    dataset_path: &Path,
+) -> Result<RunSummary> {
+    let k = dataset.intrinsics();
+    let threads = opts.threads.max(1);
+    let loop_seconds = times.loop_seconds;
     // Final trajectory: every frame through its keyframe's final pose.
-    let est = final_trajectory(&records, &system, mode);
+    let est = final_trajectory(records, store, mode);
     let overwrite = Overwrite(opts.force);
     est.write_tum(&opts.out.join("trajectory.txt"), overwrite)?;
     let gt = Trajectory {
@@ -400,7 +480,7 @@ fn run_frames(
         .then(|| ate(&gt, &est, crate::eval::ate::EVO_MAX_DT, true))
         .transpose()?;
 
-    write_plots(&records, &est, &gt, ate.as_ref(), &opts.out, overwrite)?;
+    write_plots(records, &est, &gt, ate.as_ref(), &opts.out, overwrite)?;
 
     let tracked: Vec<&FrameRecord> = records.iter().filter(|r| r.iterations > 0).collect();
     let converged: Vec<usize> = tracked.iter().filter_map(|r| r.converged_at).collect();
@@ -422,9 +502,9 @@ fn run_frames(
     // Depth L1 at held-out views, previews at three of them.
     let depth_views = depth_view_picks(records.len(), cfg.mapping.keyframe_every as usize);
     let (depth_l1, surface) = previews(
-        system.model(),
+        model,
         dataset.as_ref(),
-        &records,
+        records,
         &depth_views,
         &est,
         &k,
@@ -437,7 +517,7 @@ fn run_frames(
         None
     } else {
         let mesh = extract_mesh(
-            system.model(),
+            model,
             bound,
             cfg.mesh.voxel,
             threads,
@@ -472,11 +552,13 @@ fn run_frames(
         frames: records.len(),
         threads,
         fps: records.len() as f64 / loop_seconds,
-        tracking_seconds: eval.tracking,
-        mapping_seconds: eval.mapping,
+        schedule: times.schedule,
+        concurrent: times.concurrent,
+        tracking_seconds: times.tracking_seconds,
+        mapping_seconds: times.mapping_seconds,
         loop_seconds,
-        tracking_evaluations: eval.tracking_calls,
-        mapping_evaluations: eval.mapping_calls,
+        tracking_evaluations: times.tracking_evaluations,
+        mapping_evaluations: times.mapping_evaluations,
         ate,
         mean_convergence_iteration,
         converged_share,
@@ -500,7 +582,7 @@ fn run_frames(
     write_bytes(
         &opts.out.join("frames.json"),
         overwrite,
-        serde_json::to_string(&records)?.as_bytes(),
+        serde_json::to_string(records)?.as_bytes(),
     )?;
     Ok(summary)
 }
@@ -600,11 +682,11 @@ fn write_plots(
     Ok(())
 }
 
-fn final_pose(r: &FrameRecord, system: &SlamSystem<'_>, mode: Mode) -> Pose {
+fn final_pose(r: &FrameRecord, store: &KeyframeStore<'_>, mode: Mode) -> Pose {
     if mode == Mode::Reconstruct {
         return r.pose_at_time;
     }
-    match system.keyframes().pose(r.reference) {
+    match store.pose(r.reference) {
         Some(kf) => {
             let p = kf.compose(&r.relative);
             if p.is_finite() {
@@ -617,17 +699,17 @@ fn final_pose(r: &FrameRecord, system: &SlamSystem<'_>, mode: Mode) -> Pose {
     }
 }
 
-fn final_trajectory(records: &[FrameRecord], system: &SlamSystem<'_>, mode: Mode) -> Trajectory {
+fn final_trajectory(records: &[FrameRecord], store: &KeyframeStore<'_>, mode: Mode) -> Trajectory {
     Trajectory {
         poses: records
             .iter()
-            .map(|r| StampedPose::from_pose(r.timestamp, &final_pose(r, system, mode)))
+            .map(|r| StampedPose::from_pose(r.timestamp, &final_pose(r, store, mode)))
             .collect(),
     }
 }
 
-fn live_ate(records: &[FrameRecord], system: &SlamSystem<'_>) -> Option<f64> {
-    let est = final_trajectory(records, system, Mode::Slam);
+fn live_ate(records: &[FrameRecord], store: &KeyframeStore<'_>) -> Option<f64> {
+    let est = final_trajectory(records, store, Mode::Slam);
     let gt = Trajectory {
         poses: records
             .iter()

@@ -1,7 +1,8 @@
 //! The whole SLAM loop on the bundled synthetic fixture: an ATE bound, every
-//! output written, and bit-identical trajectories from two runs with one seed.
+//! output written, and bit-identical trajectories from two runs with one seed,
+//! under both schedules (ray-parallel and concurrent tracking/mapping).
 
-use qqslam::config::Config;
+use qqslam::config::{Config, Schedule};
 use qqslam::pipeline::{run, Mode, RunOptions};
 use std::path::{Path, PathBuf};
 
@@ -91,5 +92,39 @@ fn existing_outputs_are_not_overwritten_without_force() {
     assert_eq!(
         std::fs::read_to_string(dir.path().join("trajectory.txt")).unwrap(),
         "keep me"
+    );
+}
+
+#[test]
+fn concurrent_schedule_tracks_within_bound_and_is_deterministic() {
+    let mut cfg = small_config();
+    cfg.runtime.schedule = Schedule::Concurrent;
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let s = run(&cfg, &fixture(), Mode::Slam, &options(&a)).unwrap();
+    let ate = s.ate.as_ref().expect("the fixture has ground truth");
+    let c = s.concurrent.expect("concurrent timings");
+    eprintln!(
+        "concurrent: ATE {:.2} cm over {} frames, {:.2} fps, {c:?}",
+        ate.rmse * 100.0,
+        s.frames,
+        s.fps
+    );
+    assert_eq!(s.schedule, Schedule::Concurrent);
+    assert_eq!(s.frames, 20);
+    assert!(ate.rmse < 0.03, "ATE {} m", ate.rmse);
+    assert_eq!(s.fallbacks, 0);
+    // Initialisation, then keyframes 5, 10, 15 (10 iterations each); after the
+    // initialisation's map, maps 5 and 10 are copied (for frames 11 and 16).
+    assert_eq!(s.mapping_evaluations, 60 + 3 * 10);
+    assert_eq!(c.copies, 2);
+    // Frame 1 runs the 30 warm-up iterations, frames 2..19 ten each.
+    assert_eq!(s.tracking_evaluations, 30 + 18 * 10);
+    let traj = std::fs::read_to_string(a.join("trajectory.txt")).unwrap();
+    assert!(!traj.contains("NaN") && !traj.contains("nan"));
+    run(&cfg, &fixture(), Mode::Slam, &options(&b)).unwrap();
+    assert_eq!(
+        traj,
+        std::fs::read_to_string(b.join("trajectory.txt")).unwrap()
     );
 }

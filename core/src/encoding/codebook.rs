@@ -12,7 +12,7 @@
 use super::oneblob::load;
 use super::EncodingError;
 use crate::arena::{Arena, ArenaPlan};
-use crate::error::check_len;
+use crate::error::{check_len, copy_exact};
 use crate::math;
 use crate::rng::SplitMix64;
 use wide::f32x8;
@@ -230,6 +230,15 @@ impl<'a> Codebook<'a> {
                 *u = u.saturating_add(1);
             }
         }
+    }
+
+    /// Overwrites codes and usage counts with `other`'s (same configuration).
+    pub fn copy_from(&mut self, other: &Codebook<'_>) -> Result<(), EncodingError> {
+        if self.config != other.config {
+            return Err(EncodingError::BadCodebook);
+        }
+        copy_exact(self.codes, other.codes)?;
+        Ok(copy_exact(self.usage, other.usage)?)
     }
 
     /// Clears the usage counts.

@@ -23,7 +23,7 @@
 use super::oneblob::{load, store};
 use super::EncodingError;
 use crate::arena::{Arena, ArenaPlan};
-use crate::error::check_len;
+use crate::error::{check_len, copy_exact};
 use crate::rng::SplitMix64;
 use wide::{f32x8, i32x8, u32x8};
 
@@ -383,6 +383,14 @@ impl<'a> HashGrid<'a> {
     #[inline]
     pub fn table_mut(&mut self) -> &mut [f32] {
         self.table
+    }
+
+    /// Overwrites the table with `other`'s (same configuration).
+    pub fn copy_from(&mut self, other: &HashGrid<'_>) -> Result<(), EncodingError> {
+        if self.config != other.config {
+            return Err(EncodingError::BadGrid);
+        }
+        Ok(copy_exact(self.table, other.table)?)
     }
 
     /// Interpolated features of `u` (SoA `3 * n`) into `out` (`2 L * n`, row `2 l + f`).

@@ -340,6 +340,15 @@ impl<'a> QueryEncoder<'a> {
         &mut self.codebook
     }
 
+    /// Overwrites hash table and codebook with `other`'s (same configuration).
+    pub fn copy_from(&mut self, other: &QueryEncoder<'_>) -> Result<(), EncodingError> {
+        if self.config != other.config {
+            return Err(EncodingError::BadGrid);
+        }
+        self.grid.copy_from(&other.grid)?;
+        self.codebook.copy_from(&other.codebook)
+    }
+
     /// Encodes world `points` (SoA `3 * n`) into the network input block `out`
     /// (`input_dim * n`). `tsdf` is required unless the TSDF mode is `Off`.
     pub fn forward(

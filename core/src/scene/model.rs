@@ -2,7 +2,7 @@
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::encoding::{EncodingError, QueryConfig, QueryEncoder, QueryGrads, QueryScratch};
-use crate::error::{check_len, ArenaError, ShapeError};
+use crate::error::{check_len, copy_exact, ArenaError, ShapeError};
 use crate::nn::{Activation, Backend, MlpScratch, MlpSpec};
 use crate::render::composite::cut_index;
 use crate::render::{
@@ -395,6 +395,20 @@ impl<'a> SceneModel<'a> {
     #[inline]
     pub fn rgb_params_mut(&mut self) -> &mut [f32] {
         self.rgb_params
+    }
+
+    /// Overwrites every parameter, the codebook and the TSDF prior with
+    /// `other`'s (same configuration), without allocating: a snapshot that a
+    /// tracking thread can read while the mapper keeps optimising the original.
+    pub fn copy_from(&mut self, other: &SceneModel<'_>) -> Result<(), SceneError> {
+        if self.config != other.config {
+            return Err(SceneError::BadConfig);
+        }
+        self.encoder.copy_from(&other.encoder)?;
+        self.tsdf.copy_from(&other.tsdf)?;
+        copy_exact(self.sdf_params, other.sdf_params)?;
+        copy_exact(self.rgb_params, other.rgb_params)?;
+        Ok(())
     }
 
     /// Adds the code choices of the last chunk to the codebook's usage counts.

@@ -4,19 +4,27 @@
 //! prior fused at each keyframe with its tracked pose and re-fused (exactly)
 //! with the pose bundle adjustment refined.
 //!
+//! [`SlamSystem`] runs the two halves in step on the caller's thread: the
+//! [`TrackingFrontEnd`] tracks every frame against the [`Mapper`]'s model, and a
+//! keyframe's bundle adjustment finishes before the next frame is tracked. A
+//! runtime may drive the halves on separate threads instead (the tracker then
+//! reads a snapshot of the map, see [`SceneModel::copy_from`]).
+//!
 //! Only keyframes enter the TSDF: it is a prior for the networks, and fusing a
 //! 256^3 volume for every frame would cost more than tracking. Older keyframes
 //! are not re-fused when later bundle adjustments move them again (that would
 //! need their depth images kept).
 
-use super::bundle::{BundleAdjuster, BundleConfig, BundleReport};
+use super::bundle::{BundleConfig, BundleReport};
+use super::frontend::TrackingFrontEnd;
 use super::keyframes::{KeyframeStore, KeyframeStoreConfig};
-use super::tracking::{constant_velocity, TrackResult, Tracker, TrackingConfig};
+use super::mapper::{KeyframeKind, KeyframeOutcome, Mapper};
+use super::tracking::{TrackResult, TrackingConfig};
 use super::RayEvaluator;
 use crate::arena::{Arena, ArenaPlan};
 use crate::camera::{FrameView, Intrinsics, Pose};
 use crate::rng::SplitMix64;
-use crate::scene::{MapLearningRates, MapOptimizer, SceneConfig, SceneError, SceneModel};
+use crate::scene::{MapLearningRates, SceneConfig, SceneError, SceneModel};
 
 /// Every setting of the SLAM loop.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -96,85 +104,57 @@ pub struct FrameReport {
     pub relative: Pose,
 }
 
-/// The SLAM system.
+/// The SLAM system: both halves in step, one random stream.
 #[derive(Debug)]
 pub struct SlamSystem<'a> {
-    config: SlamConfig,
-    model: SceneModel<'a>,
-    optimizer: MapOptimizer<'a>,
-    tracker: Tracker<'a>,
-    bundle: BundleAdjuster<'a>,
-    store: KeyframeStore<'a>,
+    front: TrackingFrontEnd<'a>,
+    mapper: Mapper<'a>,
     rng: SplitMix64,
-    frames: u32,
-    prev: Pose,
-    prev2: Pose,
-    last_keyframe: usize,
-    loss_average: f64,
 }
 
 impl<'a> SlamSystem<'a> {
     /// Arena memory of the whole system (the evaluator's scratch is separate).
     pub fn plan(config: &SlamConfig) -> Result<ArenaPlan, SceneError> {
-        let s = &config.scene;
-        Ok(SceneModel::plan(s)?
-            .then(MapOptimizer::plan(s)?)
-            .then(Tracker::plan(&config.tracking, s))
-            .then(BundleAdjuster::plan(
-                &config.bundle,
-                s,
-                config.keyframes.max_keyframes,
-            )?)
-            .then(KeyframeStore::plan(&config.keyframes)))
+        Ok(Mapper::plan(config)?.then(TrackingFrontEnd::plan(config)))
     }
 
     /// A fresh system.
     pub fn new(config: SlamConfig, arena: &mut Arena<'a>) -> Result<Self, SceneError> {
-        if config.keyframe_every == 0
-            || config.divergence_ratio.is_nan()
-            || config.divergence_ratio <= 1.0
-        {
-            return Err(SceneError::BadConfig);
-        }
-        let s = &config.scene;
         Ok(Self {
-            model: SceneModel::new(*s, arena)?,
-            optimizer: MapOptimizer::new(s, config.rates, arena)?,
-            tracker: Tracker::new(config.tracking, s, arena)?,
-            bundle: BundleAdjuster::new(config.bundle, s, config.keyframes.max_keyframes, arena)?,
-            store: KeyframeStore::new(config.keyframes, arena)?,
+            mapper: Mapper::new(config, arena)?,
+            front: TrackingFrontEnd::new(config, arena)?,
             rng: SplitMix64::new(config.seed),
-            frames: 0,
-            prev: Pose::IDENTITY,
-            prev2: Pose::IDENTITY,
-            last_keyframe: 0,
-            loss_average: f64::NAN,
-            config,
         })
     }
 
     /// The configuration.
     #[must_use]
     pub fn config(&self) -> &SlamConfig {
-        &self.config
+        self.mapper.config()
     }
 
     /// The scene model.
     #[must_use]
     pub fn model(&self) -> &SceneModel<'a> {
-        &self.model
+        self.mapper.model()
     }
 
     /// The keyframe store (final keyframe poses).
     #[must_use]
     pub fn keyframes(&self) -> &KeyframeStore<'a> {
-        &self.store
+        self.mapper.keyframes()
+    }
+
+    /// The mapping half.
+    #[must_use]
+    pub fn mapper(&self) -> &Mapper<'a> {
+        &self.mapper
     }
 
     /// Frames processed.
     #[must_use]
     pub fn frames(&self) -> u32 {
-        self.frames
+        self.front.frames()
     }
 
     /// Processes the next frame. `first_pose` sets the first frame's pose
@@ -186,72 +166,34 @@ impl<'a> SlamSystem<'a> {
         first_pose: Option<Pose>,
         eval: &mut dyn RayEvaluator,
     ) -> Result<FrameReport, SceneError> {
-        let index = self.frames;
-        let mut report = FrameReport {
-            index,
-            pose: Pose::IDENTITY,
-            tracking: None,
-            keyframe: None,
-            bundle: None,
-            fell_back: false,
-            reference_keyframe: self.last_keyframe,
-            relative: Pose::IDENTITY,
-        };
+        let index = self.front.frames();
+        let mut report = self.empty_report(index);
         let pose = if index == 0 {
             let pose = first_pose.filter(Pose::is_finite).unwrap_or(Pose::IDENTITY);
-            let (it, rays) = (self.config.init_iterations, self.config.init_rays);
-            self.add_keyframe(frame, k, pose, index, it, rays, false, eval, &mut report)?
+            let kind = KeyframeKind::Initial;
+            self.keyframe(frame, k, pose, index, kind, eval, &mut report)?
         } else {
-            let has_motion = index >= 2 && self.config.constant_velocity;
-            let guess = if has_motion {
-                constant_velocity(&self.prev, &self.prev2)
+            let t = self
+                .front
+                .track(self.mapper.model(), frame, k, &mut self.rng, eval)?;
+            report.tracking = Some(t.tracking);
+            report.fell_back = t.fell_back;
+            if self.front.is_keyframe(index) {
+                let kind = KeyframeKind::Tracked;
+                self.keyframe(frame, k, t.pose, index, kind, eval, &mut report)?
             } else {
-                self.prev
-            };
-            let iterations = if index == 1 {
-                self.config.tracking.warmup_iterations
-            } else {
-                self.config.tracking.iterations
-            };
-            let t = self.tracker.track_for(
-                &self.model,
-                frame,
-                k,
-                guess,
-                iterations,
-                &mut self.rng,
-                eval,
-            )?;
-            let too_high = self.loss_average.is_finite()
-                && t.best_loss > f64::from(self.config.divergence_ratio) * self.loss_average;
-            let diverged = t.diverged || too_high || !t.pose.is_finite();
-            report.tracking = Some(t);
-            report.fell_back = diverged;
-            let pose = if diverged { guess } else { t.pose };
-            if !diverged {
-                self.loss_average = if self.loss_average.is_finite() {
-                    0.9 * self.loss_average + 0.1 * t.best_loss
-                } else {
-                    t.best_loss
-                };
-            }
-            if index % self.config.keyframe_every == 0 {
-                let opt = self.config.optimize_keyframe_poses;
-                self.add_keyframe(frame, k, pose, index, 0, 0, opt, eval, &mut report)?
-            } else {
-                pose
+                t.pose
             }
         };
         report.pose = pose;
-        report.reference_keyframe = self.last_keyframe;
+        report.reference_keyframe = self.mapper.last_keyframe();
         let kf = self
-            .store
-            .pose(self.last_keyframe)
+            .mapper
+            .keyframes()
+            .pose(report.reference_keyframe)
             .unwrap_or(Pose::IDENTITY);
         report.relative = kf.inverse().compose(&pose);
-        self.prev2 = if index == 0 { pose } else { self.prev };
-        self.prev = pose;
-        self.frames += 1;
+        self.front.finish(pose);
         Ok(report)
     }
 
@@ -268,69 +210,50 @@ impl<'a> SlamSystem<'a> {
         if !pose.is_finite() {
             return Err(SceneError::BadConfig);
         }
-        let index = self.frames;
-        let mut report = FrameReport {
+        let index = self.front.frames();
+        let mut report = self.empty_report(index);
+        report.pose = pose;
+        if index == 0 {
+            let kind = KeyframeKind::Initial;
+            self.keyframe(frame, k, pose, index, kind, eval, &mut report)?;
+        } else if self.front.is_keyframe(index) {
+            let kind = KeyframeKind::KnownPose;
+            self.keyframe(frame, k, pose, index, kind, eval, &mut report)?;
+        }
+        self.front.finish(pose);
+        Ok(report)
+    }
+
+    fn empty_report(&self, index: u32) -> FrameReport {
+        FrameReport {
             index,
-            pose,
+            pose: Pose::IDENTITY,
             tracking: None,
             keyframe: None,
             bundle: None,
             fell_back: false,
-            reference_keyframe: self.last_keyframe,
+            reference_keyframe: self.mapper.last_keyframe(),
             relative: Pose::IDENTITY,
-        };
-        if index == 0 {
-            let (it, rays) = (self.config.init_iterations, self.config.init_rays);
-            self.add_keyframe(frame, k, pose, index, it, rays, false, eval, &mut report)?;
-        } else if index % self.config.keyframe_every == 0 {
-            self.add_keyframe(frame, k, pose, index, 0, 0, false, eval, &mut report)?;
         }
-        report.pose = pose;
-        self.prev2 = self.prev;
-        self.prev = pose;
-        self.frames += 1;
-        Ok(report)
     }
 
-    /// Stores a keyframe, fuses it, runs bundle adjustment, re-fuses it at the
-    /// refined pose; returns the refined pose.
+    /// Inserts a keyframe into the map and notes it in `report`; returns the refined pose.
     #[allow(clippy::too_many_arguments)]
-    fn add_keyframe(
+    fn keyframe(
         &mut self,
         frame: &FrameView<'_>,
         k: &Intrinsics,
         pose: Pose,
         index: u32,
-        iterations: usize,
-        rays: usize,
-        optimize_poses: bool,
+        kind: KeyframeKind,
         eval: &mut dyn RayEvaluator,
         report: &mut FrameReport,
     ) -> Result<Pose, SceneError> {
-        if self.config.fuse_tsdf {
-            self.model.tsdf_mut().fuse(&frame.depth, k, &pose)?;
-        }
-        let slot = self.store.add(frame, k, &pose, index, &mut self.rng)?;
-        let b = self.bundle.run(
-            &mut self.model,
-            &mut self.optimizer,
-            &mut self.store,
-            Some((frame, k, slot)),
-            iterations,
-            rays,
-            optimize_poses,
-            &mut self.rng,
-            eval,
-        )?;
-        let refined = self.store.pose(slot).unwrap_or(pose);
-        if self.config.fuse_tsdf && self.config.refuse_tsdf && refined != pose {
-            self.model
-                .tsdf_mut()
-                .refuse(&frame.depth, k, &pose, &refined)?;
-        }
-        report.keyframe = Some(slot);
-        report.bundle = Some(b);
-        self.last_keyframe = slot;
-        Ok(refined)
+        let o: KeyframeOutcome =
+            self.mapper
+                .add_keyframe(frame, k, pose, index, kind, &mut self.rng, eval)?;
+        report.keyframe = Some(o.slot);
+        report.bundle = Some(o.bundle);
+        Ok(o.pose)
     }
 }
