@@ -61,9 +61,11 @@ pub struct Config {
 #[serde(rename_all = "kebab-case")]
 pub enum Schedule {
     /// One step at a time, each step's rays split over all threads.
-    #[default]
     RayParallel,
-    /// Tracking and mapping on their own thread each, mapping one keyframe behind.
+    /// Tracking and mapping on one thread each, mapping one keyframe behind
+    /// (`--threads` then only sets the first frame's initialisation); the
+    /// default: faster on the 2-core machine it was measured on.
+    #[default]
     Concurrent,
 }
 

@@ -41,7 +41,8 @@ fn options(out: &Path) -> RunOptions {
 
 #[test]
 fn slam_on_the_fixture_tracks_within_bound_and_is_deterministic() {
-    let cfg = small_config();
+    let mut cfg = small_config();
+    cfg.runtime.schedule = Schedule::RayParallel;
     let dir = tempfile::tempdir().unwrap();
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
     let s = run(&cfg, &fixture(), Mode::Slam, &options(&a)).unwrap();
