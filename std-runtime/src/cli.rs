@@ -108,6 +108,9 @@ pub struct RunArgs {
     /// frames (separates tracking error from map drift).
     #[arg(long)]
     pub gt_keyframes: bool,
+    /// SLAM schedule (overrides `runtime.schedule`).
+    #[arg(long, value_enum)]
+    pub schedule: Option<crate::config::Schedule>,
     /// Overwrite existing outputs.
     #[arg(long)]
     pub force: bool,
