@@ -87,7 +87,6 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
             quiet,
             no_mesh: mode == Mode::Slam,
             identity_start: a.identity_start,
-            gt_keyframes: a.gt_keyframes,
         };
         eprintln!("ablation: {name}");
         let summary = pipeline::run(&cfg, &a.dataset, mode, &opts)?;

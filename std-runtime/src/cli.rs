@@ -104,10 +104,6 @@ pub struct RunArgs {
     /// Start from the identity pose instead of the first ground-truth pose.
     #[arg(long)]
     pub identity_start: bool,
-    /// Diagnosis: map keyframes at their ground-truth poses, track only the other
-    /// frames (separates tracking error from map drift).
-    #[arg(long)]
-    pub gt_keyframes: bool,
     /// SLAM schedule (overrides `runtime.schedule`).
     #[arg(long, value_enum)]
     pub schedule: Option<crate::config::Schedule>,

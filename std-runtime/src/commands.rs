@@ -435,7 +435,6 @@ pub fn run(
         quiet,
         no_mesh: a.no_mesh,
         identity_start: a.identity_start,
-        gt_keyframes: a.gt_keyframes,
     };
     let s = crate::pipeline::run(&cfg, &a.dataset, mode, &opts)?;
     println!(

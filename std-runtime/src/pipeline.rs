@@ -50,9 +50,6 @@ pub struct RunOptions {
     pub no_mesh: bool,
     /// Start from the identity instead of the first ground-truth pose.
     pub identity_start: bool,
-    /// Diagnosis: keyframes are mapped at their ground-truth poses and only the
-    /// other frames are tracked, which separates tracking error from map drift.
-    pub gt_keyframes: bool,
 }
 
 /// One processed frame.
@@ -327,9 +324,6 @@ fn run_frames(
         Mode::Slam => cfg.runtime.schedule,
         Mode::Reconstruct => Schedule::RayParallel,
     };
-    if schedule == Schedule::Concurrent && opts.gt_keyframes {
-        bail!("--gt-keyframes needs --schedule ray-parallel");
-    }
     if schedule == Schedule::Concurrent {
         let plan = Mapper::plan(slam_cfg)?;
         let mut memory = vec![0u8; plan.bytes()];
@@ -397,7 +391,6 @@ fn run_frames(
     let mut eval = TimedEvaluator::new(&mut threaded);
     std::thread::scope(|s| -> Result<()> {
         s.spawn(move || loader(tx));
-        let keyframe_every = slam_cfg.keyframe_every.max(1) as usize;
         for (n, (i, frame)) in rx.iter().enumerate() {
             let frame = frame?;
             let view = frame
@@ -405,10 +398,6 @@ fn run_frames(
                 .with_context(|| format!("frame {i} of {}", dataset_path.display()))?;
             let t = Instant::now();
             let report: FrameReport = match mode {
-                Mode::Slam if opts.gt_keyframes && n % keyframe_every == 0 => {
-                    let pose = frame.gt_pose.context("--gt-keyframes needs ground truth")?;
-                    system.map_known_pose(&view, &k, pose, &mut eval)?
-                }
                 Mode::Slam => {
                     system.process_frame(&view, &k, (n == 0).then_some(first_pose), &mut eval)?
                 }

@@ -36,7 +36,6 @@ fn options(out: &Path) -> RunOptions {
         quiet: true,
         no_mesh: true,
         identity_start: false,
-        gt_keyframes: false,
     }
 }
 
