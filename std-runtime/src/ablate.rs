@@ -86,6 +86,8 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
             force: true,
             quiet,
             no_mesh: mode == Mode::Slam,
+            // One map per variant would be ~180 MB each; the table needs none.
+            no_map: true,
             identity_start: a.identity_start,
         };
         eprintln!("ablation: {name}");

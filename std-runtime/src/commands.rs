@@ -434,6 +434,7 @@ pub fn run(
         force: a.force,
         quiet,
         no_mesh: a.no_mesh,
+        no_map: a.no_map,
         identity_start: a.identity_start,
     };
     let s = crate::pipeline::run(&cfg, &a.dataset, mode, &opts)?;

@@ -48,6 +48,8 @@ pub struct RunOptions {
     pub quiet: bool,
     /// Skip mesh extraction.
     pub no_mesh: bool,
+    /// Do not write the trained map (`map.qqm`).
+    pub no_map: bool,
     /// Start from the identity instead of the first ground-truth pose.
     pub identity_start: bool,
 }
@@ -562,7 +564,9 @@ fn finish_run(
     };
 
     // The trained map (float + fixed point), for `qqslam fixed-eval` and the C ABI.
-    crate::fixed_eval::save_map(model, &opts.out.join("map.qqm"), overwrite)?;
+    if !opts.no_map {
+        crate::fixed_eval::save_map(model, &opts.out.join("map.qqm"), overwrite)?;
+    }
 
     let summary = RunSummary {
         mode,

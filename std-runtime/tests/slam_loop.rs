@@ -35,6 +35,7 @@ fn options(out: &Path) -> RunOptions {
         force: true,
         quiet: true,
         no_mesh: true,
+        no_map: false,
         identity_start: false,
     }
 }
