@@ -5,7 +5,7 @@
 
 use crate::dataset::{self, LoadOptions};
 use crate::io::{write_bytes, Overwrite};
-use crate::mesh::marching_cubes::{marching_cubes_batched, McParams};
+use crate::mesh::marching_cubes::McParams;
 use crate::mesh::ply::{write_ply, PlyFormat};
 use anyhow::{bail, Context, Result};
 use glam::Vec3;
@@ -353,7 +353,6 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
         voxel: a.voxel,
         chunk: 64,
     };
-    let pb = crate::commands::progress_bar(1, "fixed mesh", quiet);
     let query_fixed = |p: &[Vec3], sdf: &mut [f32], rgb: Option<&mut [[f32; 3]]>| -> Result<()> {
         let mut items: Vec<(Vec3, f32, [f32; 3])> = p.iter().map(|&v| (v, 0.0, [0.0; 3])).collect();
         let want_rgb = rgb.is_some();
@@ -394,32 +393,9 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
         }
         Ok(())
     };
-    let mut failure = None;
-    let mut mesh = marching_cubes_batched(
-        |p, v| {
-            if let Err(e) = query_fixed(p, v, None) {
-                v.fill(f32::NAN);
-                failure.get_or_insert(e);
-            }
-        },
-        &params,
-        |done, total| {
-            pb.set_length(total);
-            pb.set_position(done);
-        },
-    );
-    pb.finish_and_clear();
-    if let Some(e) = failure {
-        return Err(e);
-    }
-    let mut sdf = vec![0.0f32; mesh.vertices.len()];
-    let mut rgb = vec![[0.0f32; 3]; mesh.vertices.len()];
-    query_fixed(&mesh.vertices, &mut sdf, Some(&mut rgb))?;
-    mesh.colors = Some(
-        rgb.iter()
-            .map(|c| c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
-            .collect(),
-    );
+    let (mut mesh, rgb) =
+        crate::pipeline::mesh_from_query(query_fixed, &params, "fixed mesh", quiet)?;
+    mesh.colors = Some(crate::pipeline::rgb8(&rgb));
     std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     let mesh_path = out_dir.join("mesh_fixed.ply");
     write_ply(&mesh_path, &mesh, PlyFormat::BinaryLittleEndian, overwrite)?;

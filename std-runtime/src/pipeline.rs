@@ -829,6 +829,49 @@ impl QueryWorkers {
     }
 }
 
+/// Marching cubes over `params` of the SDF that `query(points, sdf, rgb)` answers
+/// (the first failed query aborts the mesh with its error), with a progress bar
+/// labelled `label`; returns the mesh and the colour `query` gives each vertex.
+pub fn mesh_from_query(
+    mut query: impl FnMut(&[Vec3], &mut [f32], Option<&mut [[f32; 3]]>) -> Result<()>,
+    params: &McParams,
+    label: &str,
+    quiet: bool,
+) -> Result<(Mesh, Vec<[f32; 3]>)> {
+    let pb = crate::commands::progress_bar(1, label, quiet);
+    let mut failure = None;
+    let mesh = marching_cubes_batched(
+        |pts, vals| {
+            if let Err(e) = query(pts, vals, None) {
+                vals.fill(f32::NAN);
+                failure.get_or_insert(e);
+            }
+        },
+        params,
+        |done, total| {
+            pb.set_length(total);
+            pb.set_position(done);
+        },
+    );
+    pb.finish_and_clear();
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    let mut sdf = vec![0.0f32; mesh.vertices.len()];
+    let mut rgb = vec![[0.0f32; 3]; mesh.vertices.len()];
+    query(&mesh.vertices, &mut sdf, Some(&mut rgb))?;
+    Ok((mesh, rgb))
+}
+
+/// Colours in `[0, 1]` as 8-bit vertex colours.
+#[must_use]
+pub fn rgb8(colors: &[[f32; 3]]) -> Vec<[u8; 3]> {
+    colors
+        .iter()
+        .map(|c| c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
+        .collect()
+}
+
 /// Marching cubes of the model's SDF over `bound`, coloured by the colour network
 /// (or by code id).
 pub fn extract_mesh(
@@ -846,37 +889,17 @@ pub fn extract_mesh(
         voxel,
         chunk: 64,
     };
-    let pb = crate::commands::progress_bar(1, "mesh", quiet);
-    let mut failure = None;
-    let mut mesh = marching_cubes_batched(
-        |pts, vals| {
-            if let Err(e) = workers.query(model, pts, vals, None) {
-                vals.fill(f32::NAN);
-                failure.get_or_insert(e);
-            }
-        },
+    let (mut mesh, mut rgb) = mesh_from_query(
+        |pts, sdf, rgb| workers.query(model, pts, sdf, rgb),
         &params,
-        |done, total| {
-            pb.set_length(total);
-            pb.set_position(done);
-        },
-    );
-    pb.finish_and_clear();
-    if let Some(e) = failure {
-        return Err(e);
-    }
-    let mut sdf = vec![0.0f32; mesh.vertices.len()];
-    let mut rgb = vec![[0.0f32; 3]; mesh.vertices.len()];
-    workers.query(model, &mesh.vertices, &mut sdf, Some(&mut rgb))?;
+        "mesh",
+        quiet,
+    )?;
     // Colouring by code id needs codes: without the codebook, network colours stay.
     if by_code && model.config().query.use_codebook {
         rgb = code_colors(model, &mesh.vertices)?;
     }
-    let colors = rgb
-        .iter()
-        .map(|c| c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
-        .collect();
-    mesh.colors = Some(colors);
+    mesh.colors = Some(rgb8(&rgb));
     Ok(mesh)
 }
 
