@@ -513,9 +513,14 @@ fn finish_run(
 
     // Depth L1 at held-out views, previews at three of them.
     let depth_views = depth_view_picks(records.len(), cfg.mapping.keyframe_every as usize);
+    // Decoded once for the volume, zero-crossing and mesh depth errors.
+    let view_frames = depth_views
+        .iter()
+        .map(|&r| dataset.frame(records[r].dataset_index))
+        .collect::<crate::Result<Vec<Frame>>>()?;
     let (depth_l1, surface) = previews(
         model,
-        dataset.as_ref(),
+        &view_frames,
         records,
         &depth_views,
         &est,
@@ -555,7 +560,7 @@ fn finish_run(
             &opts.out.join("mesh_normals.png"),
             overwrite,
         )?;
-        let depth = mesh_depth_errors(&mesh, dataset.as_ref(), records, &depth_views, &est, &k)?;
+        let depth = mesh_depth_errors(&mesh, &view_frames, &depth_views, &est, &k);
         Some(((mesh.vertices.len(), mesh.faces.len()), depth))
     };
     let (mesh, mesh_depth) = match mesh {
@@ -1013,7 +1018,7 @@ fn preview_picks(views: &[usize]) -> Vec<usize> {
 #[allow(clippy::too_many_arguments)]
 fn previews(
     model: &SceneModel<'_>,
-    dataset: &dyn Dataset,
+    frames: &[Frame],
     records: &[FrameRecord],
     views: &[usize],
     est: &Trajectory,
@@ -1031,9 +1036,8 @@ fn previews(
     let mut mem: Vec<Vec<u8>> = (0..threads.max(1))
         .map(|_| vec![0u8; ChunkScratch::plan(&cfg).map(|p| p.bytes()).unwrap_or(0)])
         .collect();
-    for &r in views {
+    for (&r, frame) in views.iter().zip(frames) {
         let rec = &records[r];
-        let frame = dataset.frame(rec.dataset_index)?;
         let pose = est.poses[r].to_pose();
         let (w, h) = (k.width / step, k.height / step);
         let mut rays = Vec::with_capacity((w * h) as usize);
@@ -1122,19 +1126,17 @@ fn previews(
     Ok((volume, surface))
 }
 
-/// Depth errors of `mesh` rasterised at the held-out `views` against their depth
-/// images, and the share of valid pixels it covers.
+/// Depth errors of `mesh` rasterised at the held-out `views` (their decoded
+/// `frames`) against their depth images, and the share of valid pixels it covers.
 fn mesh_depth_errors(
     mesh: &crate::mesh::Mesh,
-    dataset: &dyn Dataset,
-    records: &[FrameRecord],
+    frames: &[Frame],
     views: &[usize],
     est: &Trajectory,
     k: &Intrinsics,
-) -> Result<Option<(DepthErrors, f64)>> {
+) -> Option<(DepthErrors, f64)> {
     let (mut errors, mut valid) = (Vec::new(), 0usize);
-    for &r in views {
-        let frame = dataset.frame(records[r].dataset_index)?;
+    for (&r, frame) in views.iter().zip(frames) {
         let rendered = crate::mesh::depth_map(mesh, k, &est.poses[r].to_pose());
         for (&d, &m) in frame.depth.iter().zip(&rendered) {
             if d > 0.0 && d.is_finite() {
@@ -1146,7 +1148,7 @@ fn mesh_depth_errors(
         }
     }
     let coverage = errors.len() as f64 / valid.max(1) as f64;
-    Ok(DepthErrors::of(&mut errors).map(|e| (e, coverage)))
+    DepthErrors::of(&mut errors).map(|e| (e, coverage))
 }
 
 /// Colour of an absolute depth error: black 0, through red to yellow at 10 cm and
