@@ -89,6 +89,7 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
             // One map per variant would be ~180 MB each; the table needs none.
             no_map: true,
             identity_start: a.identity_start,
+            gt_keyframes: false,
         };
         eprintln!("ablation: {name}");
         let summary = pipeline::run(&cfg, &a.dataset, mode, &opts)?;

@@ -42,6 +42,8 @@ pub enum Command {
     Ablate(AblateArgs),
     /// Compare the fixed-point (FPU-free) map in a map.qqm with its f32 map.
     FixedEval(crate::fixed_eval::FixedEvalArgs),
+    /// How precisely the tracker finds ground-truth poses on a saved map.
+    TrackCheck(crate::track_check::TrackCheckArgs),
 }
 
 /// `qqslam ablate`.
@@ -107,6 +109,10 @@ pub struct RunArgs {
     /// Start from the identity pose instead of the first ground-truth pose.
     #[arg(long)]
     pub identity_start: bool,
+    /// Diagnostic: map keyframes at their ground-truth poses and track every
+    /// frame on that map (tracking error without map drift; ray-parallel).
+    #[arg(long)]
+    pub gt_keyframes: bool,
     /// SLAM schedule (overrides `runtime.schedule`).
     #[arg(long, value_enum)]
     pub schedule: Option<crate::config::Schedule>,
@@ -304,6 +310,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             crate::ablate::run(&a.run, mode, a.losses, q).map(|_| ())
         }
         Command::FixedEval(a) => crate::fixed_eval::run(&a, q),
+        Command::TrackCheck(a) => crate::track_check::run(&a),
         Command::Bench(a) => {
             let r = crate::bench::run(
                 &a.threads,

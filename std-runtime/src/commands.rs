@@ -401,6 +401,9 @@ pub fn run(
     quiet: bool,
     mode: crate::pipeline::Mode,
 ) -> anyhow::Result<()> {
+    if a.gt_keyframes && mode != crate::pipeline::Mode::Slam {
+        anyhow::bail!("--gt-keyframes is a diagnostic of `qqslam run`");
+    }
     let mut source = a.source.clone();
     if source.preset.is_none() && source.config.is_none() {
         source.preset = Some(default_preset(&a.dataset, a.format)?.to_string());
@@ -436,6 +439,7 @@ pub fn run(
         no_mesh: a.no_mesh,
         no_map: a.no_map,
         identity_start: a.identity_start,
+        gt_keyframes: a.gt_keyframes,
     };
     let s = crate::pipeline::run(&cfg, &a.dataset, mode, &opts)?;
     println!(

@@ -52,6 +52,10 @@ pub struct RunOptions {
     pub no_map: bool,
     /// Start from the identity instead of the first ground-truth pose.
     pub identity_start: bool,
+    /// Diagnostic (SLAM only): keyframes enter the map at their ground-truth
+    /// poses, frames are still tracked (ray-parallel schedule); see
+    /// [`SlamSystem::process_frame_known_keyframes`].
+    pub gt_keyframes: bool,
 }
 
 /// One processed frame.
@@ -260,9 +264,10 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
         .with_context(|| format!("creating {}", opts.out.display()))?;
     let k = dataset.intrinsics();
     let first = dataset.frame(indices[0])?;
-    if mode == Mode::Reconstruct && indices.iter().any(|&i| dataset.gt_pose(i).is_none()) {
+    let needs_gt = mode == Mode::Reconstruct || opts.gt_keyframes;
+    if needs_gt && indices.iter().any(|&i| dataset.gt_pose(i).is_none()) {
         bail!(
-            "{}: reconstruction needs a ground-truth pose for every frame",
+            "{}: reconstruction and --gt-keyframes need a ground-truth pose for every frame",
             dataset_path.display()
         );
     }
@@ -323,8 +328,8 @@ fn run_frames(
         }
     };
     let schedule = match mode {
-        Mode::Slam => cfg.runtime.schedule,
-        Mode::Reconstruct => Schedule::RayParallel,
+        Mode::Slam if !opts.gt_keyframes => cfg.runtime.schedule,
+        _ => Schedule::RayParallel,
     };
     if schedule == Schedule::Concurrent {
         let plan = Mapper::plan(slam_cfg)?;
@@ -400,6 +405,10 @@ fn run_frames(
                 .with_context(|| format!("frame {i} of {}", dataset_path.display()))?;
             let t = Instant::now();
             let report: FrameReport = match mode {
+                Mode::Slam if opts.gt_keyframes => {
+                    let pose = frame.gt_pose.context("missing ground-truth pose")?;
+                    system.process_frame_known_keyframes(&view, &k, pose, &mut eval)?
+                }
                 Mode::Slam => {
                     system.process_frame(&view, &k, (n == 0).then_some(first_pose), &mut eval)?
                 }

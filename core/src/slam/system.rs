@@ -173,6 +173,36 @@ impl<'a> SlamSystem<'a> {
         first_pose: Option<Pose>,
         eval: &mut dyn RayEvaluator,
     ) -> Result<FrameReport, SceneError> {
+        self.step(frame, k, first_pose, None, eval)
+    }
+
+    /// Diagnostic: like [`Self::process_frame`], but a keyframe enters the map
+    /// at `known` (its ground truth) with poses fixed in bundle adjustment,
+    /// while every frame, keyframes included, is still tracked and reported at
+    /// its tracked pose. The trajectory then shows tracking error on a map
+    /// without drift; compared with a normal run it splits tracking error from
+    /// map drift.
+    pub fn process_frame_known_keyframes(
+        &mut self,
+        frame: &FrameView<'_>,
+        k: &Intrinsics,
+        known: Pose,
+        eval: &mut dyn RayEvaluator,
+    ) -> Result<FrameReport, SceneError> {
+        if !known.is_finite() {
+            return Err(SceneError::BadConfig);
+        }
+        self.step(frame, k, Some(known), Some(known), eval)
+    }
+
+    fn step(
+        &mut self,
+        frame: &FrameView<'_>,
+        k: &Intrinsics,
+        first_pose: Option<Pose>,
+        known_keyframe: Option<Pose>,
+        eval: &mut dyn RayEvaluator,
+    ) -> Result<FrameReport, SceneError> {
         let index = self.front.frames();
         let mut report = self.empty_report(index);
         let pose = if index == 0 {
@@ -185,11 +215,15 @@ impl<'a> SlamSystem<'a> {
                 .track(self.mapper.model(), frame, k, &mut self.rng, eval)?;
             report.tracking = Some(t.tracking);
             report.fell_back = t.fell_back;
-            if self.front.is_keyframe(index) {
+            if !self.front.is_keyframe(index) {
+                t.pose
+            } else if let Some(known) = known_keyframe {
+                let kind = KeyframeKind::KnownPose;
+                self.keyframe(frame, k, known, index, kind, eval, &mut report)?;
+                t.pose
+            } else {
                 let kind = KeyframeKind::Tracked;
                 self.keyframe(frame, k, t.pose, index, kind, eval, &mut report)?
-            } else {
-                t.pose
             }
         };
         report.pose = pose;
