@@ -374,6 +374,9 @@ pub struct TrackingConfig {
     /// Fresh pixels and sample depths every iteration (else one set per frame,
     /// re-cast from the current pose, so iterations' losses are comparable).
     pub resample_rays: bool,
+    /// Track on rays whose measured surface the TSDF prior has seen (pixels
+    /// of unmapped space are redrawn).
+    pub mapped_rays_only: bool,
 }
 
 impl Default for TrackingConfig {
@@ -388,6 +391,7 @@ impl Default for TrackingConfig {
             lr_final_ratio: 1.0,
             warmup_iterations: 30,
             resample_rays: false,
+            mapped_rays_only: false,
         }
     }
 }
@@ -424,6 +428,11 @@ pub struct MappingConfig {
     pub adam_beta2: f32,
     /// Update keyframe poses every n mapping iterations.
     pub pose_step_every: u32,
+    /// Keep each keyframe's pose-Adam moments between bundle adjustments
+    /// (false: fresh moments every time, as Co-SLAM).
+    pub keep_pose_moments: bool,
+    /// Optimise only keyframes within this many frames of the newest (0: all).
+    pub pose_window: u32,
     /// Colour loss below which an iteration counts as converged.
     pub convergence_threshold: f32,
 }
@@ -445,6 +454,8 @@ impl Default for MappingConfig {
             adam_beta1: 0.9,
             adam_beta2: 0.99,
             pose_step_every: 5,
+            keep_pose_moments: false,
+            pose_window: 0,
             convergence_threshold: 2e-4,
         }
     }

@@ -25,6 +25,7 @@ pub mod pipeline;
 pub mod plot;
 pub mod slam_config;
 pub mod synth;
+pub mod track_check;
 pub mod trajectory;
 
 pub use error::{Error, Result};

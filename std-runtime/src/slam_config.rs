@@ -102,6 +102,7 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
         lr_final_ratio: t.lr_final_ratio,
         warmup_iterations: t.warmup_iterations as usize,
         resample_rays: t.resample_rays,
+        mapped_rays_only: t.mapped_rays_only,
         ..TrackingConfig::default()
     };
     let bundle = BundleConfig {
@@ -114,6 +115,8 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
             ..PoseAdamConfig::default()
         },
         border: t.border,
+        keep_pose_moments: m.keep_pose_moments,
+        pose_window: m.pose_window,
         ..BundleConfig::default()
     };
     let adam = AdamConfig {

@@ -37,6 +37,7 @@ fn options(out: &Path) -> RunOptions {
         no_mesh: true,
         no_map: false,
         identity_start: false,
+        gt_keyframes: false,
     }
 }
 
@@ -129,4 +130,41 @@ fn concurrent_schedule_tracks_within_bound_and_is_deterministic() {
         traj,
         std::fs::read_to_string(b.join("trajectory.txt")).unwrap()
     );
+}
+
+#[test]
+fn track_check_pulls_an_offset_pose_back_on_a_ground_truth_map() {
+    let cfg = small_config();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("rec");
+    run(&cfg, &fixture(), Mode::Reconstruct, &options(&out)).unwrap();
+    let set = [
+        "tracking.rays=256",
+        "tracking.iterations=20",
+        "tracking.lr_rotation=2e-3",
+        "tracking.lr_translation=2e-3",
+    ];
+    let args = qqslam::track_check::TrackCheckArgs {
+        map: out.join("map.qqm"),
+        dataset: fixture(),
+        frames: 4,
+        max_frames: 0,
+        offset_cm: 3.0,
+        offset_deg: 1.5,
+        iterations: None,
+        threads: 2,
+        seed: 0,
+        gradient_check: false,
+        source: qqslam::cli::ConfigSource {
+            preset: Some("synthetic".into()),
+            config: None,
+            set: set.iter().map(|s| s.to_string()).collect(),
+        },
+    };
+    let r = qqslam::track_check::check(&args, false).unwrap();
+    eprintln!("{r:?}");
+    assert_eq!(r.frames, 4);
+    assert!(r.from_offset_cm < 1.5, "{r:?}");
+    assert!(r.from_offset_deg < 1.0, "{r:?}");
+    assert!(r.from_gt_cm < 1.5 && r.from_gt_deg < 1.0, "{r:?}");
 }
