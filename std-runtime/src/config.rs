@@ -377,6 +377,10 @@ pub struct TrackingConfig {
     /// Track on rays whose measured surface the TSDF prior has seen (pixels
     /// of unmapped space are redrawn).
     pub mapped_rays_only: bool,
+    /// When bundle adjustment moves a keyframe, move the previous pose of the
+    /// constant-velocity model with it (ray-parallel schedule; the concurrent
+    /// one extrapolates tracked poses only).
+    pub refined_motion_model: bool,
 }
 
 impl Default for TrackingConfig {
@@ -392,6 +396,7 @@ impl Default for TrackingConfig {
             warmup_iterations: 30,
             resample_rays: false,
             mapped_rays_only: false,
+            refined_motion_model: true,
         }
     }
 }

@@ -148,6 +148,7 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
         fuse_tsdf: cfg.tsdf.enabled,
         refuse_tsdf: cfg.tsdf.refuse_with_refined_poses,
         optimize_keyframe_poses: m.pose_step_every > 0,
+        refined_motion_model: t.refined_motion_model,
         seed: cfg.seed,
         ..SlamConfig::default()
     };

@@ -92,12 +92,7 @@ impl<'a> TrackingFrontEnd<'a> {
             // The first frame has a given pose; there is nothing to track against.
             return Err(SceneError::BadConfig);
         }
-        let has_motion = index >= 2 && self.config.constant_velocity;
-        let guess = if has_motion {
-            constant_velocity(&self.prev, &self.prev2)
-        } else {
-            self.prev
-        };
+        let guess = self.guess();
         let iterations = if index == 1 {
             self.config.tracking.warmup_iterations
         } else {
@@ -124,6 +119,17 @@ impl<'a> TrackingFrontEnd<'a> {
         })
     }
 
+    /// Where tracking of the next frame starts: the constant-velocity guess
+    /// (the previous pose before two frames are finished, or without the model).
+    #[must_use]
+    pub fn guess(&self) -> Pose {
+        if self.frames >= 2 && self.config.constant_velocity {
+            constant_velocity(&self.prev, &self.prev2)
+        } else {
+            self.prev
+        }
+    }
+
     /// Ends the current frame with its pose estimate (for a keyframe, whatever
     /// the caller has: the bundle-adjusted pose when mapping ran in step, the
     /// tracked pose when it runs behind), which the motion model extrapolates.
@@ -131,5 +137,70 @@ impl<'a> TrackingFrontEnd<'a> {
         self.prev2 = if self.frames == 0 { pose } else { self.prev };
         self.prev = pose;
         self.frames = self.frames.saturating_add(1);
+    }
+
+    /// Ends a keyframe that was tracked at `tracked` and that bundle adjustment
+    /// moved to `refined`: the previous pose moves with it, so the motion model
+    /// keeps the tracked velocity (with only the keyframe moved, the correction
+    /// would enter the velocity and be extrapolated twice into the next guess).
+    pub fn finish_refined(&mut self, tracked: Pose, refined: Pose) {
+        let correction = refined.compose(&tracked.inverse());
+        let prev = correction.compose(&self.prev);
+        self.finish(refined);
+        if self.frames > 1 && prev.is_finite() {
+            self.prev2 = prev;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::glam::{Quat, Vec3};
+    use crate::scene::SceneConfig;
+
+    fn front(buf: &mut [u8]) -> TrackingFrontEnd<'_> {
+        let mut config = SlamConfig::default();
+        config.tracking.rays = 4;
+        config.scene = SceneConfig {
+            chunk_rays: 4,
+            ..SceneConfig::default()
+        };
+        let mut arena = Arena::new(buf);
+        TrackingFrontEnd::new(config, &mut arena).unwrap()
+    }
+
+    fn close(a: &Pose, b: &Pose) -> bool {
+        (a.translation - b.translation).length() < 1e-5 && a.rotation_angle_to(b) < 1e-3
+    }
+
+    #[test]
+    fn a_refined_keyframe_moves_the_motion_model_with_it() {
+        let mut buf = [0u8; 1 << 16];
+        let mut f = front(&mut buf);
+        let step =
+            Pose::from_quat_translation(Quat::from_rotation_y(0.02), Vec3::new(0.01, 0.0, 0.0));
+        let p0 = Pose::IDENTITY;
+        let p1 = step.compose(&p0);
+        let tracked = step.compose(&p1);
+        f.finish(p0);
+        f.finish(p1);
+        assert!(close(&f.guess(), &tracked), "constant velocity");
+        // Bundle adjustment moved the keyframe by 5 mm: the next guess is the
+        // tracked motion continued from the refined pose, not extrapolated
+        // from a velocity that now contains the correction.
+        let correction = Pose::from_quat_translation(Quat::IDENTITY, Vec3::new(0.0, 0.005, 0.0));
+        let refined = correction.compose(&tracked);
+        f.finish_refined(tracked, refined);
+        let expected = correction.compose(&step.compose(&tracked));
+        assert!(close(&f.guess(), &expected));
+        // The plain finish would have doubled the correction.
+        let mut buf2 = [0u8; 1 << 16];
+        let mut g = front(&mut buf2);
+        g.finish(p0);
+        g.finish(p1);
+        g.finish(refined);
+        let off = (g.guess().translation - expected.translation).length();
+        assert!(off > 0.004, "plain finish is off by {off}");
     }
 }

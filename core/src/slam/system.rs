@@ -54,6 +54,9 @@ pub struct SlamConfig {
     pub refuse_tsdf: bool,
     /// Optimise keyframe poses in bundle adjustment.
     pub optimize_keyframe_poses: bool,
+    /// When bundle adjustment moves a keyframe, move the motion model's
+    /// previous pose with it (see [`TrackingFrontEnd::finish_refined`]).
+    pub refined_motion_model: bool,
     /// A frame whose best tracking loss exceeds this multiple of the running
     /// average is treated as diverged (falls back to the constant-velocity guess).
     pub divergence_ratio: f32,
@@ -76,6 +79,7 @@ impl Default for SlamConfig {
             fuse_tsdf: true,
             refuse_tsdf: true,
             optimize_keyframe_poses: true,
+            refined_motion_model: true,
             divergence_ratio: 20.0,
             seed: 1,
         }
@@ -205,6 +209,7 @@ impl<'a> SlamSystem<'a> {
     ) -> Result<FrameReport, SceneError> {
         let index = self.front.frames();
         let mut report = self.empty_report(index);
+        let mut tracked = None;
         let pose = if index == 0 {
             let pose = first_pose.filter(Pose::is_finite).unwrap_or(Pose::IDENTITY);
             let kind = KeyframeKind::Initial;
@@ -215,6 +220,7 @@ impl<'a> SlamSystem<'a> {
                 .track(self.mapper.model(), frame, k, &mut self.rng, eval)?;
             report.tracking = Some(t.tracking);
             report.fell_back = t.fell_back;
+            tracked = Some(t.pose);
             if !self.front.is_keyframe(index) {
                 t.pose
             } else if let Some(known) = known_keyframe {
@@ -234,7 +240,10 @@ impl<'a> SlamSystem<'a> {
             .pose(report.reference_keyframe)
             .unwrap_or(Pose::IDENTITY);
         report.relative = kf.inverse().compose(&pose);
-        self.front.finish(pose);
+        match tracked {
+            Some(t) if self.config().refined_motion_model => self.front.finish_refined(t, pose),
+            _ => self.front.finish(pose),
+        }
         #[cfg(feature = "defmt")]
         defmt::debug!(
             "qqslam frame {=u32}: loss {=f64}, keyframe {}, fell back {=bool}",
