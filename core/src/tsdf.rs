@@ -404,22 +404,6 @@ impl<'a> TsdfVolume<'a> {
         )
     }
 
-    /// Whether the vertex nearest to world point `p` has been fused from at
-    /// least one depth image (false outside the volume).
-    #[must_use]
-    pub fn observed(&self, p: Vec3) -> bool {
-        let b = self.bound.min;
-        let r = self.config.resolution as f32;
-        let axis = |d: usize, x: f32| {
-            let f = libm::roundf((x - b[d]) / self.voxel[d]);
-            (f >= 0.0 && f < r).then_some(f as u32)
-        };
-        match (axis(0, p.x), axis(1, p.y), axis(2, p.z)) {
-            (Some(i), Some(j), Some(k)) => self.vertex(i, j, k).is_some_and(|(_, c)| c > 0),
-            _ => false,
-        }
-    }
-
     /// Fused TSDF value of vertex `(i, j, k)` and its frame count (`None` outside).
     #[must_use]
     pub fn vertex(&self, i: u32, j: u32, k: u32) -> Option<(f32, u32)> {

@@ -308,30 +308,3 @@ fn pathological_inputs_do_not_panic() {
     vol.lookup(&u, 2, true, &mut t, Some(&mut g)).unwrap();
     assert!(t.iter().all(|x| x.is_finite()));
 }
-
-#[test]
-fn observed_marks_fused_surface_and_free_space_only() {
-    let k = intrinsics();
-    let mut buf = Vec::new();
-    let mut vol = volume(&mut buf, TsdfStorage::Fixed);
-    let pose = look_at(Vec3::new(1.1, 0.9, -0.4), Vec3::new(1.0, 1.0, 1.1));
-    let on_plane = Vec3::new(1.0, 1.0, 1.2);
-    assert!(!vol.observed(on_plane), "nothing is observed before fusion");
-    let depth = render(&pose, &k, &plane);
-    vol.fuse(&DepthView::new(W, W, &depth).unwrap(), &k, &pose)
-        .unwrap();
-    assert!(vol.observed(on_plane), "the surface in view is observed");
-    // Far behind the plane (beyond the truncation band) and outside the
-    // view frustum nothing was fused; outside the bound is never observed.
-    let behind = on_plane + Vec3::new(0.2, -0.1, -1.0).normalize() * -0.5;
-    assert!(!vol.observed(behind), "behind the surface is unobserved");
-    assert!(!vol.observed(Vec3::new(1.9, 1.9, 0.1)), "out of view");
-    assert!(
-        !vol.observed(Vec3::new(-1.0, 1.0, 1.0)),
-        "outside the bound"
-    );
-    assert!(
-        !vol.observed(Vec3::splat(f32::NAN)),
-        "NaN is never observed"
-    );
-}

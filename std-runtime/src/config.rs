@@ -374,9 +374,6 @@ pub struct TrackingConfig {
     /// Fresh pixels and sample depths every iteration (else one set per frame,
     /// re-cast from the current pose, so iterations' losses are comparable).
     pub resample_rays: bool,
-    /// Track on rays whose measured surface the TSDF prior has seen (pixels
-    /// of unmapped space are redrawn).
-    pub mapped_rays_only: bool,
     /// When bundle adjustment moves a keyframe, move the previous pose of the
     /// constant-velocity model with it (ray-parallel schedule; the concurrent
     /// one extrapolates tracked poses only).
@@ -395,7 +392,6 @@ impl Default for TrackingConfig {
             lr_final_ratio: 1.0,
             warmup_iterations: 30,
             resample_rays: false,
-            mapped_rays_only: false,
             refined_motion_model: true,
         }
     }

@@ -102,7 +102,6 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
         lr_final_ratio: t.lr_final_ratio,
         warmup_iterations: t.warmup_iterations as usize,
         resample_rays: t.resample_rays,
-        mapped_rays_only: t.mapped_rays_only,
         ..TrackingConfig::default()
     };
     let bundle = BundleConfig {

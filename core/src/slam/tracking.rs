@@ -47,12 +47,6 @@ pub struct TrackingConfig {
     /// best pose rather than the luckiest ray batch (with fresh rays the batch
     /// noise, ~10% of the loss, exceeds the change the pose makes).
     pub resample_rays: bool,
-    /// Track only on rays whose measured surface point lies where the TSDF
-    /// prior has been fused: a pixel that sees space no keyframe has seen
-    /// matches nothing in the map, and its residual pulls the pose towards
-    /// whatever the networks extrapolate there. Such pixels are redrawn (up
-    /// to a few times); with too few mapped pixels the rays are kept as drawn.
-    pub mapped_rays_only: bool,
 }
 
 impl Default for TrackingConfig {
@@ -67,7 +61,6 @@ impl Default for TrackingConfig {
             lr_final_ratio: 1.0,
             warmup_iterations: 30,
             resample_rays: false,
-            mapped_rays_only: false,
         }
     }
 }
@@ -133,75 +126,27 @@ pub fn sample_frame_rays(
     rng: &mut SplitMix64,
     out: &mut [Ray],
 ) -> usize {
-    let mut valid = 0;
-    for ray in out.iter_mut() {
-        *ray = random_pixel_ray(frame, k, pose, border, rng);
-        valid += usize::from(ray.depth > 0.0);
-    }
-    valid
-}
-
-/// The ray through one uniformly random pixel (see [`sample_frame_rays`]).
-fn random_pixel_ray(
-    frame: &FrameView<'_>,
-    k: &Intrinsics,
-    pose: &Pose,
-    border: u32,
-    rng: &mut SplitMix64,
-) -> Ray {
     let (w, h) = (frame.depth.width(), frame.depth.height());
     let b = border
         .min(w.saturating_sub(1) / 2)
         .min(h.saturating_sub(1) / 2);
-    let u = b + rng.below(w - 2 * b);
-    let v = b + rng.below(h - 2 * b);
-    let depth = frame.depth.valid_at(u, v).unwrap_or(0.0);
-    let rgb = frame.rgb.at(u, v).unwrap_or([0.0; 3]);
-    let dir = pose.transform_vector(k.ray_direction(u as f32, v as f32));
-    Ray {
-        origin: pose.translation.into(),
-        dir: dir.into(),
-        rgb,
-        depth,
+    let (uw, vh) = (w - 2 * b, h - 2 * b);
+    let mut valid = 0;
+    for ray in out.iter_mut() {
+        let u = b + rng.below(uw);
+        let v = b + rng.below(vh);
+        let depth = frame.depth.valid_at(u, v).unwrap_or(0.0);
+        valid += usize::from(depth > 0.0);
+        let rgb = frame.rgb.at(u, v).unwrap_or([0.0; 3]);
+        let dir = pose.transform_vector(k.ray_direction(u as f32, v as f32));
+        *ray = Ray {
+            origin: pose.translation.into(),
+            dir: dir.into(),
+            rgb,
+            depth,
+        };
     }
-}
-
-/// Draws attempts per pixel for [`TrackingConfig::mapped_rays_only`].
-const MAPPED_RAY_TRIES: usize = 8;
-
-/// Redraws the rays of `rays` whose measured surface point the TSDF has not
-/// seen (up to [`MAPPED_RAY_TRIES`] draws each). Returns how many rays now
-/// end in mapped space; leaves `rays` as drawn when fewer than a quarter of
-/// them did at first (a map too young to judge by).
-fn keep_mapped_rays(
-    tsdf: &crate::tsdf::TsdfVolume<'_>,
-    frame: &FrameView<'_>,
-    k: &Intrinsics,
-    pose: &Pose,
-    border: u32,
-    rng: &mut SplitMix64,
-    rays: &mut [Ray],
-) -> usize {
-    let mapped = |r: &Ray| {
-        r.depth > 0.0
-            && tsdf.observed(
-                crate::glam::Vec3::from(r.origin) + crate::glam::Vec3::from(r.dir) * r.depth,
-            )
-    };
-    let first = rays.iter().filter(|r| mapped(r)).count();
-    if 4 * first < rays.len() {
-        return first;
-    }
-    let mut count = 0;
-    for ray in rays.iter_mut() {
-        let mut tries = 0;
-        while ray.depth > 0.0 && !mapped(ray) && tries < MAPPED_RAY_TRIES {
-            *ray = random_pixel_ray(frame, k, pose, border, rng);
-            tries += 1;
-        }
-        count += usize::from(mapped(ray));
-    }
-    count
+    valid
 }
 
 /// Tracking buffers: the rays and sample depths of one iteration, and the rays
@@ -301,10 +246,6 @@ impl<'a> Tracker<'a> {
                     if result.valid_depth < cfg.min_valid_depth {
                         result.diverged = true;
                         return Ok(result);
-                    }
-                    if cfg.mapped_rays_only {
-                        let tsdf = model.tsdf();
-                        keep_mapped_rays(tsdf, frame, k, &pose, cfg.border, rng, self.rays);
                     }
                     self.cast.copy_from_slice(self.rays);
                 }
