@@ -397,6 +397,42 @@ impl<'a> HashGrid<'a> {
     pub fn forward(&self, u: &[f32], n: usize, out: &mut [f32]) -> Result<(), EncodingError> {
         check_len(u, 3 * n)?;
         check_len(out, self.dim() * n)?;
+        self.forward_impl::<false>(u, n, out, &mut [])
+    }
+
+    /// Floats of the Jacobian [`Self::forward_with_jacobian`] writes for `n` points
+    /// (`3 * dim * n`).
+    #[inline]
+    #[must_use]
+    pub fn jacobian_len(&self, n: usize) -> usize {
+        3 * self.dim() * n
+    }
+
+    /// [`Self::forward`] that also writes `jac` (`3 * dim * n`, row `3 r + d`):
+    /// `d out_r / d u_d` of each point, from the corner features the forward
+    /// gathers anyway, so that [`Self::input_grad_from_jacobian`] gets `dL/du`
+    /// without gathering the table again.
+    pub fn forward_with_jacobian(
+        &self,
+        u: &[f32],
+        n: usize,
+        out: &mut [f32],
+        jac: &mut [f32],
+    ) -> Result<(), EncodingError> {
+        check_len(u, 3 * n)?;
+        check_len(out, self.dim() * n)?;
+        check_len(jac, self.jacobian_len(n))?;
+        self.forward_impl::<true>(u, n, out, jac)
+    }
+
+    #[inline(always)]
+    fn forward_impl<const JAC: bool>(
+        &self,
+        u: &[f32],
+        n: usize,
+        out: &mut [f32],
+        jac: &mut [f32],
+    ) -> Result<(), EncodingError> {
         for (l, level) in self.levels().iter().enumerate() {
             let lt =
                 &self.table[2 * level.offset as usize..2 * (level.offset + level.size) as usize];
@@ -404,6 +440,7 @@ impl<'a> HashGrid<'a> {
             let (r0, r1) = out.split_at_mut((2 * l + 1) * n);
             let o0 = &mut r0[2 * l * n..];
             let o1 = &mut r1[..n];
+            let s = f32x8::splat(level.scale);
             let mut i = 0;
             while i < n {
                 let lanes = (n - i).min(8);
@@ -414,21 +451,87 @@ impl<'a> HashGrid<'a> {
                 ];
                 let c = corners(level, uu);
                 let w = weights(&c.frac);
+                let one = f32x8::ONE;
+                let fr = &c.frac;
+                let wx = [one - fr[0], fr[0]];
+                let wy = [one - fr[1], fr[1]];
+                let wz = [one - fr[2], fr[2]];
                 let (mut a0, mut a1) = (f32x8::ZERO, f32x8::ZERO);
+                // j[f][d] = d out_f / d frac_d = sum_c (d w_c / d frac_d) feat_c,f.
+                let mut j = [[f32x8::ZERO; 3]; 2];
                 for k in 0..8 {
                     let (mut f0, mut f1) = ([0.0f32; 8], [0.0f32; 8]);
-                    for j in 0..8 {
-                        let [x0, x1] = lt[c.idx[k][j] as usize];
-                        f0[j] = x0;
-                        f1[j] = x1;
+                    for jj in 0..8 {
+                        let [x0, x1] = lt[c.idx[k][jj] as usize];
+                        f0[jj] = x0;
+                        f1[jj] = x1;
                     }
-                    a0 = w[k].mul_add(f32x8::new(f0), a0);
-                    a1 = w[k].mul_add(f32x8::new(f1), a1);
+                    let (f0, f1) = (f32x8::new(f0), f32x8::new(f1));
+                    a0 = w[k].mul_add(f0, a0);
+                    a1 = w[k].mul_add(f1, a1);
+                    if JAC {
+                        let (bx, by, bz) = (k & 1, (k >> 1) & 1, (k >> 2) & 1);
+                        let cx = wy[by] * wz[bz];
+                        let cy = wx[bx] * wz[bz];
+                        let cz = wx[bx] * wy[by];
+                        let cs = [
+                            if bx == 1 { cx } else { -cx },
+                            if by == 1 { cy } else { -cy },
+                            if bz == 1 { cz } else { -cz },
+                        ];
+                        for d in 0..3 {
+                            j[0][d] = cs[d].mul_add(f0, j[0][d]);
+                            j[1][d] = cs[d].mul_add(f1, j[1][d]);
+                        }
+                    }
                 }
                 store(&mut o0[i..i + lanes], a0);
                 store(&mut o1[i..i + lanes], a1);
+                if JAC {
+                    for f in 0..2 {
+                        for d in 0..3 {
+                            let row = (3 * (2 * l + f) + d) * n + i;
+                            store(&mut jac[row..row + lanes], j[f][d] * s);
+                        }
+                    }
+                }
                 i += lanes;
             }
+        }
+        Ok(())
+    }
+
+    /// `d_u += J^T d_out` with the Jacobian of [`Self::forward_with_jacobian`]
+    /// (at the same points): the input part of [`Self::backward`] without
+    /// touching the table.
+    pub fn input_grad_from_jacobian(
+        &self,
+        jac: &[f32],
+        n: usize,
+        d_out: &[f32],
+        d_u: &mut [f32],
+    ) -> Result<(), EncodingError> {
+        check_len(jac, self.jacobian_len(n))?;
+        check_len(d_out, self.dim() * n)?;
+        check_len(d_u, 3 * n)?;
+        let rows = self.dim();
+        let mut i = 0;
+        while i < n {
+            let lanes = (n - i).min(8);
+            let mut acc = [f32x8::ZERO; 3];
+            for r in 0..rows {
+                let g = load(&d_out[r * n + i..r * n + i + lanes]);
+                for (d, a) in acc.iter_mut().enumerate() {
+                    let row = (3 * r + d) * n + i;
+                    *a = g.mul_add(load(&jac[row..row + lanes]), *a);
+                }
+            }
+            for (d, a) in acc.iter().enumerate() {
+                let dst = &mut d_u[d * n + i..d * n + i + lanes];
+                let prev = load(dst);
+                store(dst, prev + *a);
+            }
+            i += lanes;
         }
         Ok(())
     }

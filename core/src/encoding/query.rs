@@ -162,6 +162,9 @@ pub struct QueryScratch<'a> {
     dg: &'a mut [f32],
     du: &'a mut [f32],
     tgrad: &'a mut [f32],
+    /// Hash-grid Jacobian `d g_raw / d u` (`3 * fd * n`), when forward made it.
+    jac: &'a mut [f32],
+    jac_ready: bool,
 }
 
 impl<'a> QueryScratch<'a> {
@@ -179,6 +182,7 @@ impl<'a> QueryScratch<'a> {
             .with::<f32>(fd * n)
             .with::<f32>(3 * n)
             .with::<f32>(3 * n)
+            .with::<f32>(3 * fd * n)
     }
 
     /// Scratch for up to `max_points` points.
@@ -202,6 +206,8 @@ impl<'a> QueryScratch<'a> {
             dg: arena.alloc(fd * n)?,
             du: arena.alloc(3 * n)?,
             tgrad: arena.alloc(3 * n)?,
+            jac: arena.alloc(3 * fd * n)?,
+            jac_ready: false,
         })
     }
 
@@ -359,6 +365,21 @@ impl<'a> QueryEncoder<'a> {
         scratch: &mut QueryScratch<'_>,
         out: &mut [f32],
     ) -> Result<(), EncodingError> {
+        self.forward_for(points, n, tsdf, scratch, out, false)
+    }
+
+    /// [`Self::forward`] for a batch whose backward will want point gradients
+    /// (`point_grads`): the hash grid then keeps its Jacobian, so that the
+    /// backward need not gather the table a second time. Same outputs.
+    pub fn forward_for(
+        &self,
+        points: &[f32],
+        n: usize,
+        tsdf: Option<&TsdfVolume<'_>>,
+        scratch: &mut QueryScratch<'_>,
+        out: &mut [f32],
+        point_grads: bool,
+    ) -> Result<(), EncodingError> {
         let c = &self.config;
         if n > scratch.capacity {
             return Err(EncodingError::BatchTooLarge {
@@ -374,13 +395,19 @@ impl<'a> QueryEncoder<'a> {
             }
         }
         scratch.ready = false;
+        scratch.jac_ready = false;
         scratch.n = n;
         let fd = c.feature_dim();
         let u = &mut scratch.u[..3 * n];
         let uq = &mut scratch.uq[..3 * n];
         let g = &mut scratch.g[..fd * n];
         self.quantizer.forward(points, n, u, uq)?;
-        self.grid.forward(uq, n, g)?;
+        if point_grads {
+            let jac = &mut scratch.jac[..3 * fd * n];
+            self.grid.forward_with_jacobian(uq, n, g, jac)?;
+        } else {
+            self.grid.forward(uq, n, g)?;
+        }
         if c.normalize_features {
             normalize_features(g, fd, n, &mut scratch.norms[..n])?;
         }
@@ -401,6 +428,7 @@ impl<'a> QueryEncoder<'a> {
             }
         }
         scratch.dg_live = false;
+        scratch.jac_ready = point_grads;
         scratch.ready = true;
         Ok(())
     }
@@ -495,7 +523,14 @@ impl<'a> QueryEncoder<'a> {
         let want_points = grads.points.is_some();
         let du = &mut scratch.du[..3 * n];
         du.fill(0.0);
-        if grads.table.is_some() || want_points {
+        if want_points && scratch.jac_ready {
+            // The forward kept d g / d u: only the table needs the corners again.
+            if grads.table.is_some() {
+                self.grid.backward(uq, n, dg, grads.table, None)?;
+            }
+            let jac = &scratch.jac[..3 * fd * n];
+            self.grid.input_grad_from_jacobian(jac, n, dg, du)?;
+        } else if grads.table.is_some() || want_points {
             self.grid.backward(
                 uq,
                 n,

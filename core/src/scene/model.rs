@@ -526,8 +526,14 @@ impl<'a> SceneModel<'a> {
 
         // Forward: query -> f_s -> [geo, h] -> f_c.
         let input = &mut scratch.input[..sdf_in * n];
-        self.encoder
-            .forward(pts, n, Some(&self.tsdf), &mut scratch.query, input)?;
+        self.encoder.forward_for(
+            pts,
+            n,
+            Some(&self.tsdf),
+            &mut scratch.query,
+            input,
+            point_grads,
+        )?;
         on_stage(Stage::Encode);
         let sdf_out = self
             .sdf_spec
