@@ -6,7 +6,7 @@
 //! Tile shapes are chosen so accumulators + operands fit the 16 AVX registers:
 //! `gemm` keeps 4 output rows x 3 vectors (12 accumulators, 3 loads + 4 broadcasts
 //! per 12 FMAs); `weight_grad` keeps 4 x 2 dot products (8 accumulators, 6 loads
-//! per 8 FMAs). The last `n % 8` points go through the scalar reference.
+//! per 8 FMAs). The last `n % 8` points are one zero-padded vector.
 
 use super::{scalar, WeightView};
 use crate::nn::Activation;
@@ -24,6 +24,20 @@ fn load(s: &[f32], at: usize) -> f32x8 {
 #[inline(always)]
 fn store(s: &mut [f32], at: usize, v: f32x8) {
     s[at..at + LANES].copy_from_slice(v.as_array());
+}
+
+/// `lanes <= 8` floats from `at`, zero-padded (the ragged end of a batch).
+#[inline(always)]
+fn load_part(s: &[f32], at: usize, lanes: usize) -> f32x8 {
+    let mut a = [0.0f32; LANES];
+    a[..lanes].copy_from_slice(&s[at..at + lanes]);
+    f32x8::new(a)
+}
+
+/// The first `lanes <= 8` lanes of `v` to `at`.
+#[inline(always)]
+fn store_part(s: &mut [f32], at: usize, lanes: usize, v: f32x8) {
+    s[at..at + lanes].copy_from_slice(&v.as_array()[..lanes]);
 }
 
 /// Same contract as [`scalar::gemm`] over all `n` points.
@@ -59,7 +73,49 @@ pub(crate) fn gemm(
         m0 += rows;
     }
     if n8 < n {
-        scalar::gemm(a, bias, m_dim, k_dim, x, y, n, n8, n, accumulate);
+        // The ragged end as one zero-padded vector (a scalar loop here cost as
+        // much as a tenth of the vector work on 516-point chunks).
+        let lanes = n - n8;
+        let mut m0 = 0;
+        while m0 < m_dim {
+            let rows = (m_dim - m0).min(4);
+            match rows {
+                4 => gemm_tail::<4>(&args, m0, y, n8, lanes),
+                3 => gemm_tail::<3>(&args, m0, y, n8, lanes),
+                2 => gemm_tail::<2>(&args, m0, y, n8, lanes),
+                _ => gemm_tail::<1>(&args, m0, y, n8, lanes),
+            }
+            m0 += rows;
+        }
+    }
+}
+
+#[inline(always)]
+fn gemm_tail<const MO: usize>(
+    args: &GemmArgs<'_, '_>,
+    m0: usize,
+    y: &mut [f32],
+    i0: usize,
+    lanes: usize,
+) {
+    let n = args.n;
+    let mut acc = [f32x8::ZERO; MO];
+    for (r, a) in acc.iter_mut().enumerate() {
+        let b = f32x8::splat(args.bias.map_or(0.0, |b| b[m0 + r]));
+        *a = if args.accumulate {
+            b + load_part(y, (m0 + r) * n + i0, lanes)
+        } else {
+            b
+        };
+    }
+    for k in 0..args.k_dim {
+        let xv = load_part(args.x, k * n + i0, lanes);
+        for (r, a) in acc.iter_mut().enumerate() {
+            *a = f32x8::splat(args.a.get(m0 + r, k)).mul_add(xv, *a);
+        }
+    }
+    for (r, a) in acc.iter().enumerate() {
+        store_part(y, (m0 + r) * n + i0, lanes, *a);
     }
 }
 
@@ -161,17 +217,6 @@ pub(crate) fn weight_grad(
         }
         o0 += rows;
     }
-    if n8 < n {
-        for o in 0..out_dim {
-            for k in 0..in_dim {
-                let mut s = 0.0;
-                for i in n8..n {
-                    s += dz[o * n + i] * x[k * n + i];
-                }
-                dw[o * in_dim + k] += s;
-            }
-        }
-    }
 }
 
 struct WgTile<'a> {
@@ -197,6 +242,19 @@ fn wg_tile<const MO: usize, const KO: usize>(t: &WgTile<'_>, dw: &mut [f32]) {
             }
         }
         i += LANES;
+    }
+    if t.n8 < t.n {
+        // The ragged end, zero-padded: padded lanes add 0 * 0.
+        let lanes = t.n - t.n8;
+        let d: [f32x8; MO] =
+            core::array::from_fn(|r| load_part(t.dz, (t.o0 + r) * t.n + t.n8, lanes));
+        let xv: [f32x8; KO] =
+            core::array::from_fn(|c| load_part(t.x, (t.k0 + c) * t.n + t.n8, lanes));
+        for (row, d) in acc.iter_mut().zip(d.iter()) {
+            for (a, xv) in row.iter_mut().zip(xv.iter()) {
+                *a = d.mul_add(*xv, *a);
+            }
+        }
     }
     for (r, row) in acc.iter().enumerate() {
         for (c, a) in row.iter().enumerate() {
