@@ -153,18 +153,63 @@ impl<'a> Adam<'a> {
     ) -> Result<(), ShapeError> {
         check_len(params, self.m.len())?;
         check_len(grads, self.m.len())?;
+        let (step, m, v) = self.begin_step(cfg);
+        step.apply(params, grads, m, v)
+    }
+
+    /// Advances the step count and returns that step's constants with the
+    /// moment buffers, so that a caller can apply the step to disjoint ranges
+    /// (e.g. on several threads) with [`AdamStep::apply`]; applied to every
+    /// element, this is exactly [`Self::step`].
+    pub fn begin_step(&mut self, cfg: &AdamConfig) -> (AdamStep, &mut [f32], &mut [f32]) {
         self.steps = self.steps.saturating_add(1);
         let t = self.steps as f32;
         let bc1 = 1.0 - libm::powf(cfg.beta1, t);
         let bc2 = 1.0 - libm::powf(cfg.beta2, t);
-        let step_size = cfg.lr / bc1;
-        let inv_sqrt_bc2 = 1.0 / math::sqrt(bc2);
-        let (b1, b2, eps, wd) = (cfg.beta1, cfg.beta2, cfg.eps, cfg.weight_decay);
+        let step = AdamStep {
+            step_size: cfg.lr / bc1,
+            inv_sqrt_bc2: 1.0 / math::sqrt(bc2),
+            beta1: cfg.beta1,
+            beta2: cfg.beta2,
+            eps: cfg.eps,
+            weight_decay: cfg.weight_decay,
+        };
+        (step, &mut *self.m, &mut *self.v)
+    }
+}
+
+/// The constants of one Adam step (bias corrections folded in), from
+/// [`Adam::begin_step`]; elementwise, so any split of a group gives the same result.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct AdamStep {
+    step_size: f32,
+    inv_sqrt_bc2: f32,
+    beta1: f32,
+    beta2: f32,
+    eps: f32,
+    weight_decay: f32,
+}
+
+impl AdamStep {
+    /// Updates `params` and their moments `m`, `v` (all the same length) with `grads`.
+    pub fn apply(
+        &self,
+        params: &mut [f32],
+        grads: &[f32],
+        m: &mut [f32],
+        v: &mut [f32],
+    ) -> Result<(), ShapeError> {
+        check_len(grads, params.len())?;
+        check_len(m, params.len())?;
+        check_len(v, params.len())?;
+        let (b1, b2, eps, wd) = (self.beta1, self.beta2, self.eps, self.weight_decay);
+        let (step_size, inv_sqrt_bc2) = (self.step_size, self.inv_sqrt_bc2);
         for (((p, &g), m), v) in params
             .iter_mut()
             .zip(grads)
-            .zip(self.m.iter_mut())
-            .zip(self.v.iter_mut())
+            .zip(m.iter_mut())
+            .zip(v.iter_mut())
         {
             let g = if g.is_finite() { g } else { 0.0 };
             let g = g + wd * *p;

@@ -16,4 +16,5 @@ pub use grads::ModelGrads;
 pub use model::{ChunkScratch, Ray, SceneConfig, SceneError, SceneModel, Stage};
 pub use optimizer::{
     map_iteration, map_iteration_staged, sample_batch, MapLearningRates, MapOptimizer, MapScratch,
+    TableStep,
 };

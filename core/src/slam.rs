@@ -20,7 +20,9 @@ pub mod tracking;
 use crate::arena::{Arena, ArenaPlan};
 use crate::glam::Vec3;
 use crate::render::{pose_gradient_about, LossNormalizers, LossTerms};
-use crate::scene::{ChunkScratch, ModelGrads, Ray, SceneConfig, SceneError, SceneModel};
+use crate::scene::{
+    ChunkScratch, MapOptimizer, ModelGrads, Ray, SceneConfig, SceneError, SceneModel,
+};
 
 pub use bundle::{BundleAdjuster, BundleConfig, BundleReport};
 pub use frontend::{TrackedFrame, TrackingFrontEnd};
@@ -70,6 +72,22 @@ pub trait RayEvaluator {
         norm: &LossNormalizers,
         request: GradientRequest<'_, '_>,
     ) -> Result<LossTerms, SceneError>;
+
+    /// Zeroes `grads` before a batch (a threaded evaluator splits the work).
+    fn zero_grads(&mut self, grads: &mut ModelGrads<'_>) {
+        grads.zero();
+    }
+
+    /// `optimizer.step(model, grads)` (a threaded evaluator splits the hash
+    /// table's update across its threads; the result is the same).
+    fn optimizer_step(
+        &mut self,
+        optimizer: &mut MapOptimizer<'_>,
+        model: &mut SceneModel<'_>,
+        grads: &ModelGrads<'_>,
+    ) -> Result<(), SceneError> {
+        optimizer.step(model, grads)
+    }
 }
 
 /// Runs the chunks of a batch one after the other on the calling thread.

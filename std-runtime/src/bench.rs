@@ -92,7 +92,7 @@ pub fn step_times(threads: usize, iters: usize) -> Result<StepTimes> {
         let t = Instant::now();
         let zb = &mut z[..b.len() * per_ray];
         let norm = sample_batch(&cfg, b, zb, &mut rng)?;
-        grads.zero();
+        eval.zero_grads(&mut grads);
         let mut pose_g = [[0.0f32; 6]; 1];
         let centres = [Vec3::ZERO];
         let groups = vec![0u16; b.len()];
@@ -114,7 +114,7 @@ pub fn step_times(threads: usize, iters: usize) -> Result<StepTimes> {
         model
             .encoder()
             .diversity_loss(-cfg.loss.diversity, Some(grads.codes))?;
-        opt.step(&mut model, &grads)?;
+        eval.optimizer_step(&mut opt, &mut model, &grads)?;
         if it >= 2 {
             map_ms.push(t.elapsed().as_secs_f64() * 1e3);
         }

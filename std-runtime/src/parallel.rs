@@ -6,9 +6,12 @@
 //! a given thread count.
 
 use qqslam_core::render::{LossNormalizers, LossTerms};
-use qqslam_core::scene::{ChunkScratch, ModelGrads, Ray, SceneConfig, SceneError, SceneModel};
+use qqslam_core::scene::{
+    ChunkScratch, MapOptimizer, ModelGrads, Ray, SceneConfig, SceneError, SceneModel,
+};
 use qqslam_core::slam::{evaluate_chunks, GradientRequest, PoseGroups, RayEvaluator};
 use qqslam_core::Arena;
+use qqslam_core::ShapeError;
 
 /// Memory of one worker: owned bytes that its scratch and gradients are carved from.
 pub struct WorkerMemory {
@@ -175,8 +178,34 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
             terms.add(&r?);
         }
         if let Some(g) = grads {
+            // Elementwise, worker by worker in a fixed order: the same sums as a
+            // serial `g.add(w)` loop, with the hash table split across the threads.
+            let others: Vec<&[f32]> = self
+                .workers
+                .iter()
+                .take(threads)
+                .skip(1)
+                .map(|w| &*w.grads.table)
+                .collect();
+            for_each_part(g.table, threads, |lo, part| {
+                let len = part.len();
+                for o in &others {
+                    let src = o.get(lo..lo + len).unwrap_or(&[]);
+                    for (a, b) in part.iter_mut().zip(src) {
+                        *a += b;
+                    }
+                }
+            });
             for w in self.workers.iter().take(threads).skip(1) {
-                g.add(&w.grads);
+                for (a, b) in [
+                    (&mut *g.codes, &*w.grads.codes),
+                    (&mut *g.sdf, &*w.grads.sdf),
+                    (&mut *g.rgb, &*w.grads.rgb),
+                ] {
+                    for (x, y) in a.iter_mut().zip(b) {
+                        *x += y;
+                    }
+                }
             }
         }
         if let Some(p) = poses {
@@ -190,4 +219,73 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
         }
         Ok(terms)
     }
+
+    fn zero_grads(&mut self, grads: &mut ModelGrads<'_>) {
+        for_each_part(grads.table, self.workers.len(), |_, part| part.fill(0.0));
+        grads.codes.fill(0.0);
+        grads.sdf.fill(0.0);
+        grads.rgb.fill(0.0);
+    }
+
+    fn optimizer_step(
+        &mut self,
+        optimizer: &mut MapOptimizer<'_>,
+        model: &mut SceneModel<'_>,
+        grads: &ModelGrads<'_>,
+    ) -> Result<(), SceneError> {
+        let threads = self.workers.len();
+        optimizer.step_with(model, grads, &mut |step, p, g, m, v| {
+            if threads <= 1 || p.len() < PARALLEL_MIN {
+                return step.apply(p, g, m, v);
+            }
+            let part = part_len(p.len(), threads);
+            let results: Vec<Result<(), ShapeError>> = std::thread::scope(|s| {
+                let mut parts = p
+                    .chunks_mut(part)
+                    .zip(g.chunks(part))
+                    .zip(m.chunks_mut(part))
+                    .zip(v.chunks_mut(part));
+                let first = parts.next();
+                let handles: Vec<_> = parts
+                    .map(|(((p, g), m), v)| s.spawn(move || step.apply(p, g, m, v)))
+                    .collect();
+                let mut out = vec![first.map_or(Ok(()), |(((p, g), m), v)| step.apply(p, g, m, v))];
+                for h in handles {
+                    out.push(h.join().unwrap_or(Err(ShapeError::Zero)));
+                }
+                out
+            });
+            results.into_iter().collect()
+        })
+    }
+}
+
+/// Below this many floats a split is not worth a thread spawn.
+const PARALLEL_MIN: usize = 1 << 16;
+
+/// Part length of a `len`-element split into `parts` (a multiple of 16 floats,
+/// so parts start on cache lines).
+fn part_len(len: usize, parts: usize) -> usize {
+    len.div_ceil(parts.max(1)).next_multiple_of(16).max(16)
+}
+
+/// Runs `f(offset, part)` on contiguous parts of `data`, one per thread (the
+/// calling thread takes the first); small slices stay on the calling thread.
+fn for_each_part(data: &mut [f32], threads: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
+    if threads <= 1 || data.len() < PARALLEL_MIN {
+        f(0, data);
+        return;
+    }
+    let part = part_len(data.len(), threads);
+    let f = &f;
+    std::thread::scope(|s| {
+        let mut parts = data.chunks_mut(part).enumerate();
+        let first = parts.next();
+        for (k, p) in parts {
+            s.spawn(move || f(k * part, p));
+        }
+        if let Some((_, p)) = first {
+            f(0, p);
+        }
+    });
 }

@@ -5,7 +5,9 @@ use qqslam_core::camera::Pose;
 use qqslam_core::encoding::{QueryConfig, SceneBound};
 use qqslam_core::glam::Vec3;
 use qqslam_core::rng::SplitMix64;
-use qqslam_core::scene::{sample_batch, ModelGrads, Ray, SceneConfig, SceneModel};
+use qqslam_core::scene::{
+    sample_batch, MapLearningRates, MapOptimizer, ModelGrads, Ray, SceneConfig, SceneModel,
+};
 use qqslam_core::slam::{GradientRequest, PoseGroups, RayEvaluator, SerialEvaluator};
 use qqslam_core::tsdf::TsdfConfig;
 use qqslam_core::Arena;
@@ -120,4 +122,65 @@ fn two_threads_match_one() {
         assert!(close(p, q), "{p:?} vs {q:?}");
     }
     assert!(g_serial.table.iter().any(|&v| v != 0.0));
+}
+
+/// The threaded zeroing and Adam step (the hash table split across threads) give
+/// bit for bit what the serial ones give, step after step.
+#[test]
+fn threaded_optimizer_step_is_the_serial_step() {
+    let cfg = config();
+    let plan = SceneModel::plan(&cfg)
+        .unwrap()
+        .then(SceneModel::plan(&cfg).unwrap())
+        .then(MapOptimizer::plan(&cfg).unwrap())
+        .then(MapOptimizer::plan(&cfg).unwrap())
+        .then(ModelGrads::plan(&cfg).unwrap())
+        .then(SerialEvaluator::plan(&cfg).unwrap());
+    let mut buf = vec![0u8; plan.bytes()];
+    let mut arena = Arena::new(&mut buf);
+    let mut model_a = SceneModel::new(cfg, &mut arena).unwrap();
+    let mut model_b = SceneModel::new(cfg, &mut arena).unwrap();
+    let rates = MapLearningRates::default();
+    let mut opt_a = MapOptimizer::new(&cfg, rates, &mut arena).unwrap();
+    let mut opt_b = MapOptimizer::new(&cfg, rates, &mut arena).unwrap();
+    let mut grads = ModelGrads::new(&cfg, &mut arena).unwrap();
+    let mut serial = SerialEvaluator::new(&cfg, &mut arena).unwrap();
+    let mut memory: Vec<WorkerMemory> = (0..2).map(|_| WorkerMemory::new(&cfg).unwrap()).collect();
+    let mut threaded = ThreadedEvaluator::new(&cfg, &mut memory).unwrap();
+    assert!(
+        grads.table.len() >= 1 << 17,
+        "the table must be big enough to split"
+    );
+    let mut rng = SplitMix64::new(9);
+    for step in 0..3 {
+        let batch = rays(40, &mut rng);
+        let mut z = vec![0.0; 40 * cfg.sampling.per_ray()];
+        let norm = sample_batch(&cfg, &batch, &mut z, &mut rng).unwrap();
+        grads.table.fill(1.0);
+        threaded.zero_grads(&mut grads);
+        assert!(grads.table.iter().all(|&v| v == 0.0));
+        serial
+            .evaluate(
+                &model_a,
+                &batch,
+                &z,
+                &norm,
+                GradientRequest::Map {
+                    grads: &mut grads,
+                    poses: None,
+                },
+            )
+            .unwrap();
+        assert!(grads.table.iter().any(|&v| v != 0.0));
+        opt_a.step(&mut model_a, &grads).unwrap();
+        threaded
+            .optimizer_step(&mut opt_b, &mut model_b, &grads)
+            .unwrap();
+        let ta = model_a.encoder().grid().table();
+        let tb = model_b.encoder().grid().table();
+        assert!(ta == tb, "table differs after step {step}");
+        assert!(model_a.sdf_params() == model_b.sdf_params());
+        assert!(model_a.rgb_params() == model_b.rgb_params());
+        assert!(model_a.encoder().codebook().codes() == model_b.encoder().codebook().codes());
+    }
 }

@@ -350,33 +350,28 @@ impl<'a> Codebook<'a> {
         }
         let lambda = self.config.lambda;
         let inv_n = 1.0 / n as f32;
-        let mut sum = 0.0f64;
+        let kg = 2.0 * weight * inv_n;
+        let kc = 2.0 * weight * lambda * inv_n;
+        let (mut d_g, mut d_codes) = (d_g, d_codes);
+        // One pass per feature row (each code entry gathered once); eight f64
+        // partial sums, so that the loss is not one long chain of dependent adds.
+        let mut acc = [0.0f64; 8];
         for f in 0..dim {
             let row = &g[f * n..(f + 1) * n];
-            for (i, &gv) in row.iter().enumerate() {
-                let ev = self.codes[ids[i] as usize * dim + f];
+            for (i, (&gv, &id)) in row.iter().zip(ids).enumerate() {
+                let at = id as usize * dim + f;
+                let ev = self.codes[at];
                 let r = ev - gv;
-                sum += f64::from(r * r);
-            }
-        }
-        if let Some(d) = d_g {
-            let k = 2.0 * weight * inv_n;
-            for f in 0..dim {
-                for i in 0..n {
-                    let ev = self.codes[ids[i] as usize * dim + f];
-                    d[f * n + i] += k * (g[f * n + i] - ev);
+                acc[i % 8] += f64::from(r * r);
+                if let Some(d) = d_g.as_deref_mut() {
+                    d[f * n + i] += kg * (gv - ev);
+                }
+                if let Some(d) = d_codes.as_deref_mut() {
+                    d[at] += kc * r;
                 }
             }
         }
-        if let Some(d) = d_codes {
-            let k = 2.0 * weight * lambda * inv_n;
-            for f in 0..dim {
-                for i in 0..n {
-                    let id = ids[i] as usize;
-                    d[id * dim + f] += k * (self.codes[id * dim + f] - g[f * n + i]);
-                }
-            }
-        }
+        let sum: f64 = acc.iter().sum();
         Ok((sum as f32) * inv_n * (1.0 + lambda))
     }
 

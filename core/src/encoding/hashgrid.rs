@@ -291,6 +291,23 @@ fn corners(level: &Level, u: [f32x8; 3]) -> Corners {
     Corners { idx, frac }
 }
 
+/// `d/dfrac_d` of the trilinear interpolation of corner values `c` (corner
+/// `k`: bit 0 = x, bit 1 = y, bit 2 = z), by nested differences and lerps.
+#[inline(always)]
+fn trilinear_jacobian(c: &[f32x8; 8], frac: &[f32x8; 3]) -> [f32x8; 3] {
+    let [fx, fy, fz] = *frac;
+    // Along x for each (y, z) = (0,0), (1,0), (0,1), (1,1).
+    let dx: [f32x8; 4] = core::array::from_fn(|yz| c[2 * yz + 1] - c[2 * yz]);
+    let ex: [f32x8; 4] = core::array::from_fn(|yz| fx.mul_add(dx[yz], c[2 * yz]));
+    let lerp = |a: f32x8, b: f32x8, t: f32x8| t.mul_add(b - a, a);
+    let jx = lerp(lerp(dx[0], dx[1], fy), lerp(dx[2], dx[3], fy), fz);
+    let dy = [ex[1] - ex[0], ex[3] - ex[2]];
+    let jy = lerp(dy[0], dy[1], fz);
+    let g0 = fy.mul_add(dy[0], ex[0]);
+    let g1 = fy.mul_add(dy[1], ex[2]);
+    [jx, jy, g1 - g0]
+}
+
 /// Trilinear weights of the 8 corners.
 #[inline(always)]
 fn weights(frac: &[f32x8; 3]) -> [f32x8; 8] {
@@ -451,14 +468,8 @@ impl<'a> HashGrid<'a> {
                 ];
                 let c = corners(level, uu);
                 let w = weights(&c.frac);
-                let one = f32x8::ONE;
-                let fr = &c.frac;
-                let wx = [one - fr[0], fr[0]];
-                let wy = [one - fr[1], fr[1]];
-                let wz = [one - fr[2], fr[2]];
                 let (mut a0, mut a1) = (f32x8::ZERO, f32x8::ZERO);
-                // j[f][d] = d out_f / d frac_d = sum_c (d w_c / d frac_d) feat_c,f.
-                let mut j = [[f32x8::ZERO; 3]; 2];
+                let mut feats = [[f32x8::ZERO; 8]; 2];
                 for k in 0..8 {
                     let (mut f0, mut f1) = ([0.0f32; 8], [0.0f32; 8]);
                     for jj in 0..8 {
@@ -469,22 +480,17 @@ impl<'a> HashGrid<'a> {
                     let (f0, f1) = (f32x8::new(f0), f32x8::new(f1));
                     a0 = w[k].mul_add(f0, a0);
                     a1 = w[k].mul_add(f1, a1);
-                    if JAC {
-                        let (bx, by, bz) = (k & 1, (k >> 1) & 1, (k >> 2) & 1);
-                        let cx = wy[by] * wz[bz];
-                        let cy = wx[bx] * wz[bz];
-                        let cz = wx[bx] * wy[by];
-                        let cs = [
-                            if bx == 1 { cx } else { -cx },
-                            if by == 1 { cy } else { -cy },
-                            if bz == 1 { cz } else { -cz },
-                        ];
-                        for d in 0..3 {
-                            j[0][d] = cs[d].mul_add(f0, j[0][d]);
-                            j[1][d] = cs[d].mul_add(f1, j[1][d]);
-                        }
-                    }
+                    feats[0][k] = f0;
+                    feats[1][k] = f1;
                 }
+                let j = if JAC {
+                    [
+                        trilinear_jacobian(&feats[0], &c.frac),
+                        trilinear_jacobian(&feats[1], &c.frac),
+                    ]
+                } else {
+                    [[f32x8::ZERO; 3]; 2]
+                };
                 store(&mut o0[i..i + lanes], a0);
                 store(&mut o1[i..i + lanes], a1);
                 if JAC {

@@ -4,7 +4,8 @@
 use super::grads::ModelGrads;
 use super::model::{ChunkScratch, Ray, SceneConfig, SceneError, SceneModel, Stage};
 use crate::arena::{Arena, ArenaPlan};
-use crate::optim::{Adam, AdamConfig};
+use crate::error::ShapeError;
+use crate::optim::{Adam, AdamConfig, AdamStep};
 use crate::render::{classify, sample_ray, LossNormalizers, LossTerms, SampleZone};
 use crate::rng::SplitMix64;
 
@@ -40,6 +41,11 @@ impl Default for MapLearningRates {
         }
     }
 }
+
+/// The hash table's Adam update handed out by [`MapOptimizer::step_with`]:
+/// `(step, params, grads, m, v)`.
+pub type TableStep<'f> =
+    dyn FnMut(&AdamStep, &mut [f32], &[f32], &mut [f32], &mut [f32]) -> Result<(), ShapeError> + 'f;
 
 /// Adam state of the hash table, codebook and both networks.
 #[derive(Debug)]
@@ -97,11 +103,23 @@ impl<'a> MapOptimizer<'a> {
         model: &mut SceneModel<'_>,
         grads: &ModelGrads<'_>,
     ) -> Result<(), SceneError> {
-        self.table.step(
-            &self.rates.grid,
-            model.encoder_mut().grid_mut().table_mut(),
-            grads.table,
-        )?;
+        self.step_with(model, grads, &mut |step, p, g, m, v| step.apply(p, g, m, v))
+    }
+
+    /// [`Self::step`] handing the hash table's update (nearly all the work) to
+    /// `table_step(step, params, grads, m, v)`, which must apply `step` to every
+    /// element (a runtime splits it across threads; the result is the same).
+    pub fn step_with(
+        &mut self,
+        model: &mut SceneModel<'_>,
+        grads: &ModelGrads<'_>,
+        table_step: &mut TableStep<'_>,
+    ) -> Result<(), SceneError> {
+        let params = model.encoder_mut().grid_mut().table_mut();
+        crate::error::check_len(params, self.table.len())?;
+        crate::error::check_len(grads.table, self.table.len())?;
+        let (step, m, v) = self.table.begin_step(&self.rates.grid);
+        table_step(&step, params, grads.table, m, v)?;
         if model.config().query.use_codebook {
             self.codes.step(
                 &self.rates.codes,

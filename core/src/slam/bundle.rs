@@ -181,7 +181,7 @@ impl<'a> BundleAdjuster<'a> {
             for (id, c) in self.centres[..kfs].iter_mut().enumerate() {
                 *c = store.pose(id).map_or(Vec3::ZERO, |p| p.translation);
             }
-            self.grads.zero();
+            eval.zero_grads(&mut self.grads);
             let poses = if poses_on {
                 Some(PoseGroups {
                     groups: Some(&self.groups[..n]),
@@ -209,7 +209,7 @@ impl<'a> BundleAdjuster<'a> {
                         .diversity_loss(-gamma, Some(self.grads.codes))?,
                 );
             }
-            optimizer.step(model, &self.grads)?;
+            eval.optimizer_step(optimizer, model, &self.grads)?;
             if it == 0 {
                 report.first = terms;
             }
