@@ -120,3 +120,130 @@ fn query_forward_for_point_grads_matches_forward() {
     assert!(dp_a.iter().any(|&x| x != 0.0));
     close(&dp_b, &dp_a, 1e-5, "dL/dp");
 }
+
+/// A one-blob input block (rows `start..start + 48`) between dense rows, its
+/// windows, and the sparse first-layer kernels against the dense ones: the
+/// forward and the weight gradient agree, the dense rows of dL/dx agree, and the
+/// one-blob backward of the sparse dL/dx block gives the dense block's dL/du.
+#[test]
+fn sparse_oneblob_layer_matches_dense() {
+    use qqslam_core::encoding::OneBlob;
+    use qqslam_core::nn::kernels::sparse::{self, SparseRows};
+    use qqslam_core::nn::kernels::{backward_input, forward, weight_grad};
+    use qqslam_core::nn::{Activation, Backend};
+    let ob = OneBlob::new(16).unwrap();
+    let mut rng = TestRng::new(21);
+    for (out_dim, before, after, n) in [(32, 32, 1, 37), (13, 15, 0, 16), (32, 0, 3, 9)] {
+        let bins = 16;
+        let in_dim = before + 3 * bins + after;
+        let mut u = rng.vec(3 * n, -0.2, 1.2);
+        // Faces, wrap-around and exact bin edges.
+        for (j, v) in [0.0, 1.0, 0.5, 1.0 / 16.0, 15.0 / 16.0, 2.0 / 16.0]
+            .iter()
+            .enumerate()
+        {
+            u[j] = *v;
+        }
+        let mut x = rng.vec(in_dim * n, -1.0, 1.0);
+        ob.forward(&u, n, &mut x[before * n..(before + 3 * bins) * n])
+            .unwrap();
+        let mut starts = vec![0u8; 3 * n];
+        ob.windows(&u, n, &mut starts).unwrap();
+        let blk = SparseRows {
+            start: before,
+            bins,
+            window: ob.window(),
+            starts: &starts,
+        };
+        // The block really is sparse: most entries lie outside the windows.
+        let nonzero = x[before * n..(before + 3 * bins) * n]
+            .iter()
+            .filter(|&&v| v != 0.0)
+            .count();
+        assert!(nonzero <= 15 * n, "{nonzero} non-zeros");
+        let w = rng.vec(out_dim * in_dim, -0.5, 0.5);
+        let mut buf = vec![0f32; SparseRows::scratch_len(bins, out_dim)];
+        let mut y_dense = vec![0f32; out_dim * n];
+        let mut y_sparse = vec![0f32; out_dim * n];
+        forward(
+            Backend::Simd,
+            &w,
+            None,
+            out_dim,
+            in_dim,
+            Activation::Identity,
+            &x,
+            &mut y_dense,
+            n,
+        )
+        .unwrap();
+        sparse::forward(&w, out_dim, in_dim, &x, &mut y_sparse, n, &blk, &mut buf).unwrap();
+        close(&y_sparse, &y_dense, 1e-5, "forward");
+
+        let dz = rng.vec(out_dim * n, -1.0, 1.0);
+        let mut gw_dense = rng.vec(out_dim * in_dim, -1.0, 1.0);
+        let mut gw_sparse = gw_dense.clone();
+        weight_grad(
+            Backend::Simd,
+            &dz,
+            &x,
+            out_dim,
+            in_dim,
+            n,
+            &mut gw_dense,
+            None,
+        )
+        .unwrap();
+        sparse::weight_grad(&dz, &x, out_dim, in_dim, n, &mut gw_sparse, &blk, &mut buf).unwrap();
+        close(&gw_sparse, &gw_dense, 1e-5, "weight grad");
+
+        let mut dx_dense = vec![0f32; in_dim * n];
+        let mut dx_sparse = vec![7f32; in_dim * n];
+        backward_input(
+            Backend::Simd,
+            &w,
+            out_dim,
+            in_dim,
+            &dz,
+            &mut dx_dense,
+            n,
+            false,
+        )
+        .unwrap();
+        sparse::backward_input(
+            &w,
+            out_dim,
+            in_dim,
+            in_dim,
+            &dz,
+            &mut dx_sparse,
+            n,
+            &blk,
+            &mut buf,
+        )
+        .unwrap();
+        let (b0, b1) = (before * n, (before + 3 * bins) * n);
+        close(&dx_sparse[..b0], &dx_dense[..b0], 1e-5, "dx before");
+        close(&dx_sparse[b1..], &dx_dense[b1..], 1e-5, "dx after");
+        let mut du_dense = vec![0f32; 3 * n];
+        let mut du_sparse = vec![0f32; 3 * n];
+        ob.backward(&u, n, &dx_dense[b0..b1], &mut du_dense)
+            .unwrap();
+        ob.backward(&u, n, &dx_sparse[b0..b1], &mut du_sparse)
+            .unwrap();
+        assert!(du_dense.iter().any(|&v| v != 0.0));
+        close(&du_sparse, &du_dense, 1e-5, "one-blob dL/du");
+    }
+    // A window start past the bins is an error, not a wrong row.
+    let starts = [16u8, 0, 0];
+    let blk = SparseRows {
+        start: 0,
+        bins: 16,
+        window: 5,
+        starts: &starts,
+    };
+    let mut buf = vec![0f32; SparseRows::scratch_len(16, 4)];
+    let (w, x) = (vec![0f32; 4 * 48], vec![0f32; 48]);
+    let mut y = vec![0f32; 4];
+    assert!(sparse::forward(&w, 4, 48, &x, &mut y, 1, &blk, &mut buf).is_err());
+}

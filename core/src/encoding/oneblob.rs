@@ -82,6 +82,35 @@ impl OneBlob {
         3 * self.bins as usize
     }
 
+    /// Width of the per-axis windows of [`Self::windows`] (`min(5, bins)`).
+    #[inline]
+    #[must_use]
+    pub fn window(&self) -> usize {
+        (self.bins as usize).min(5)
+    }
+
+    /// First bin of each point's window per axis into `starts` (`3 * n`): bins
+    /// `(start + j) % bins`, `j < window()`, hold every non-zero value and
+    /// every non-zero derivative of that axis. A bin's kernel terms are
+    /// non-zero only within one bin width of `x n` (mod `bins`, with the
+    /// wrap-around), i.e. in bins `m - 1 ..= m + 1` for `m = floor(x n)`; the
+    /// window `m - 2 ..= m + 2` adds a bin of margin on each side.
+    pub fn windows(&self, u: &[f32], n: usize, starts: &mut [u8]) -> Result<(), EncodingError> {
+        check_len(u, 3 * n)?;
+        check_len(starts, 3 * n)?;
+        let nb = self.bins as i64;
+        if self.window() >= self.bins as usize {
+            starts.fill(0);
+            return Ok(());
+        }
+        for (s, &x) in starts.iter_mut().zip(u) {
+            // Saturating cast; far outside [0, 1] every bin is 0 anyway.
+            let m = crate::math::floor(x * nb as f32) as i64;
+            *s = (m - 2).rem_euclid(nb) as u8;
+        }
+        Ok(())
+    }
+
     /// Whether every coordinate lies in `[2/n, 1 - 2/n]`, where the wrapped
     /// kernel terms `F(v - 1)` and `F(v + 1)` are exactly 0 and 1 (their
     /// arguments are at least two bin widths outside the kernel support).

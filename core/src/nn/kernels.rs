@@ -7,6 +7,7 @@
 
 pub mod scalar;
 pub mod simd;
+pub mod sparse;
 
 use super::Activation;
 use crate::error::{check_len, ShapeError};

@@ -1,6 +1,7 @@
 //! A multi-layer perceptron as a list of [`LayerSpec`]s over one flat
 //! parameter slice, with its activations kept in an arena-backed [`MlpScratch`].
 
+use super::kernels::sparse::{self, SparseRows, MAX_SPARSE_OUT};
 use super::kernels::{self, Backend};
 use super::Activation;
 use crate::arena::{Arena, ArenaPlan};
@@ -166,6 +167,24 @@ impl MlpSpec {
         n: usize,
         scratch: &'s mut MlpScratch<'_>,
     ) -> Result<&'s [f32], ShapeError> {
+        self.forward_sparse(backend, params, input, n, scratch, None)
+    }
+
+    /// [`Self::forward`] whose first layer skips the zero entries of a sparse
+    /// input block (`sparse`: the block and the kernels' scratch, at least
+    /// [`SparseRows::scratch_len`] floats). Same outputs up to summation order.
+    /// The sparse kernels need the SIMD backend, a bias-free first layer and at
+    /// most [`MAX_SPARSE_OUT`] outputs; otherwise the dense path runs.
+    pub fn forward_sparse<'s>(
+        &self,
+        backend: Backend,
+        params: &[f32],
+        input: &[f32],
+        n: usize,
+        scratch: &'s mut MlpScratch<'_>,
+        sparse: Option<(SparseRows<'_>, &mut [f32])>,
+    ) -> Result<&'s [f32], ShapeError> {
+        let mut sparse = sparse.filter(|_| self.sparse_ok(backend));
         check_len(params, self.param_count())?;
         check_len(input, self.in_dim() * n)?;
         scratch.check_capacity(n)?;
@@ -182,17 +201,23 @@ impl MlpSpec {
                 &before[a_off - layer.in_dim * n..]
             };
             let y = &mut rest[..out_len];
-            kernels::forward(
-                backend,
-                w,
-                b,
-                layer.out_dim,
-                layer.in_dim,
-                layer.activation,
-                x,
-                y,
-                n,
-            )?;
+            match sparse.as_mut() {
+                Some((blk, buf)) if l == 0 => {
+                    sparse::forward(w, layer.out_dim, layer.in_dim, x, y, n, blk, buf)?;
+                    kernels::activate(backend, layer.activation, y);
+                }
+                _ => kernels::forward(
+                    backend,
+                    w,
+                    b,
+                    layer.out_dim,
+                    layer.in_dim,
+                    layer.activation,
+                    x,
+                    y,
+                    n,
+                )?,
+            }
             p_off += layer.param_count();
             a_off += out_len;
         }
@@ -220,6 +245,36 @@ impl MlpSpec {
         )
     }
 
+    fn sparse_ok(&self, backend: Backend) -> bool {
+        let l = self.layers[0];
+        backend == Backend::Simd && !l.bias && l.out_dim <= MAX_SPARSE_OUT
+    }
+
+    /// [`Self::backward_rows`] after [`Self::forward_sparse`]: the first layer's
+    /// weight gradient skips the block's zero entries, and when `input_rows`
+    /// covers the block its dL/d(input) rows hold `W^T dz` inside each point's
+    /// windows and 0 outside (where, by [`SparseRows`]' contract, the block's
+    /// derivative is 0, so nothing downstream changes).
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward_rows_sparse(
+        &self,
+        backend: Backend,
+        params: &[f32],
+        input: &[f32],
+        n: usize,
+        scratch: &mut MlpScratch<'_>,
+        d_output: &[f32],
+        grads: Option<&mut [f32]>,
+        d_input: Option<&mut [f32]>,
+        input_rows: usize,
+        sparse: Option<(SparseRows<'_>, &mut [f32])>,
+    ) -> Result<(), ShapeError> {
+        let sparse = sparse.filter(|_| self.sparse_ok(backend));
+        self.backward_impl(
+            backend, params, input, n, scratch, d_output, grads, d_input, input_rows, sparse,
+        )
+    }
+
     /// [`backward`](Self::backward) writing only the first `input_rows` rows of
     /// dL/d(input) (the rest of `d_input` is left untouched), which saves the
     /// first layer's work on inputs whose gradient nobody needs.
@@ -235,6 +290,25 @@ impl MlpSpec {
         grads: Option<&mut [f32]>,
         d_input: Option<&mut [f32]>,
         input_rows: usize,
+    ) -> Result<(), ShapeError> {
+        self.backward_impl(
+            backend, params, input, n, scratch, d_output, grads, d_input, input_rows, None,
+        )
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn backward_impl(
+        &self,
+        backend: Backend,
+        params: &[f32],
+        input: &[f32],
+        n: usize,
+        scratch: &mut MlpScratch<'_>,
+        d_output: &[f32],
+        grads: Option<&mut [f32]>,
+        d_input: Option<&mut [f32]>,
+        input_rows: usize,
+        mut sparse: Option<(SparseRows<'_>, &mut [f32])>,
     ) -> Result<(), ShapeError> {
         check_len(params, self.param_count())?;
         check_len(input, self.in_dim() * n)?;
@@ -280,7 +354,21 @@ impl MlpSpec {
                 let (gw, gb) = g[p_off..p_off + layer.param_count()]
                     .split_at_mut(layer.in_dim * layer.out_dim);
                 let gb = if layer.bias { Some(gb) } else { None };
-                kernels::weight_grad(backend, dz, x, layer.out_dim, layer.in_dim, n, gw, gb)?;
+                match sparse.as_mut() {
+                    Some((blk, buf)) if l == 0 => {
+                        sparse::weight_grad(dz, x, layer.out_dim, layer.in_dim, n, gw, blk, buf)?;
+                    }
+                    _ => kernels::weight_grad(
+                        backend,
+                        dz,
+                        x,
+                        layer.out_dim,
+                        layer.in_dim,
+                        n,
+                        gw,
+                        gb,
+                    )?,
+                }
             }
             let in_len = layer.in_dim * n;
             if l > 0 {
@@ -297,6 +385,22 @@ impl MlpSpec {
                 core::mem::swap(grad_a, grad_b);
             } else if let Some(d) = d_input.as_deref_mut() {
                 let rows = input_rows.min(layer.in_dim);
+                if let Some((blk, buf)) = sparse.as_mut().filter(|(b, _)| rows >= b.end()) {
+                    sparse::backward_input(
+                        w,
+                        layer.out_dim,
+                        layer.in_dim,
+                        rows,
+                        dz,
+                        d,
+                        n,
+                        blk,
+                        buf,
+                    )?;
+                    p_end = p_off;
+                    a_end = a_off;
+                    continue;
+                }
                 kernels::backward_input_rows(
                     backend,
                     w,

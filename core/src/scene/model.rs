@@ -3,6 +3,7 @@
 use crate::arena::{Arena, ArenaPlan};
 use crate::encoding::{EncodingError, QueryConfig, QueryEncoder, QueryGrads, QueryScratch};
 use crate::error::{check_len, copy_exact, ArenaError, ShapeError};
+use crate::nn::kernels::sparse::SparseRows;
 use crate::nn::{Activation, Backend, MlpScratch, MlpSpec};
 use crate::render::composite::cut_index;
 use crate::render::{
@@ -212,6 +213,11 @@ pub struct ChunkScratch<'a> {
     kept: &'a mut [u32],
     rgb_full: &'a mut [f32],
     d_rgb_kept: &'a mut [f32],
+    /// One-blob window starts (`3 x P`) of all samples and of the kept ones,
+    /// and the sparse first-layer kernels' scratch.
+    ob_starts: &'a mut [u8],
+    ob_starts_kept: &'a mut [u8],
+    sparse_buf: &'a mut [f32],
     last_points: usize,
     last_rays: usize,
 }
@@ -238,7 +244,10 @@ impl<'a> ChunkScratch<'a> {
             .with::<f32>(4 * r)
             .with::<u32>(p)
             .with::<f32>(3 * p)
-            .with::<f32>(3 * p))
+            .with::<f32>(3 * p)
+            .with::<u8>(3 * p)
+            .with::<u8>(3 * p)
+            .with::<f32>(sparse_scratch_len(config, &sdf, &rgb)))
     }
 
     /// Scratch carved from `arena` in the order of [`Self::plan`].
@@ -264,6 +273,9 @@ impl<'a> ChunkScratch<'a> {
             kept: arena.alloc(p)?,
             rgb_full: arena.alloc(3 * p)?,
             d_rgb_kept: arena.alloc(3 * p)?,
+            ob_starts: arena.alloc(3 * p)?,
+            ob_starts_kept: arena.alloc(3 * p)?,
+            sparse_buf: arena.alloc(sparse_scratch_len(config, &sdf, &rgb))?,
             last_points: 0,
             last_rays: 0,
         })
@@ -292,6 +304,13 @@ impl<'a> ChunkScratch<'a> {
     pub fn code_ids(&self) -> &[u32] {
         self.query.code_ids()
     }
+}
+
+/// Floats of the sparse first-layer scratch: the one-blob block of the wider
+/// of the two first layers.
+fn sparse_scratch_len(config: &SceneConfig, sdf: &MlpSpec, rgb: &MlpSpec) -> usize {
+    let out = sdf.layers()[0].out_dim.max(rgb.layers()[0].out_dim);
+    SparseRows::scratch_len(config.query.oneblob_bins as usize, out)
 }
 
 /// Quantized query + networks + TSDF prior, all in arena memory.
@@ -534,10 +553,26 @@ impl<'a> SceneModel<'a> {
             input,
             point_grads,
         )?;
+        let oneblob = self.encoder.oneblob();
+        let (bins, window) = (oneblob.bins() as usize, oneblob.window());
+        let starts = &mut scratch.ob_starts[..3 * n];
+        oneblob.windows(scratch.query.quantized_coords(), n, starts)?;
+        let starts: &[u8] = starts;
         on_stage(Stage::Encode);
-        let sdf_out = self
-            .sdf_spec
-            .forward(b, self.sdf_params, input, n, &mut scratch.sdf_mlp)?;
+        let sdf_blk = SparseRows {
+            start: ob.start,
+            bins,
+            window,
+            starts,
+        };
+        let sdf_out = self.sdf_spec.forward_sparse(
+            b,
+            self.sdf_params,
+            input,
+            n,
+            &mut scratch.sdf_mlp,
+            Some((sdf_blk, &mut *scratch.sparse_buf)),
+        )?;
         // The colour network only sees the samples in front of each ray's
         // first-surface cut: the rest get zero render weight, so their colour and
         // its gradient are exactly zero (this skips about half of f_c's work).
@@ -572,12 +607,30 @@ impl<'a> SceneModel<'a> {
                 *dst = src[i as usize];
             }
         }
+        let starts_kept = &mut scratch.ob_starts_kept[..3 * m];
+        for d in 0..3 {
+            for (dst, &i) in starts_kept[d * m..(d + 1) * m].iter_mut().zip(kept) {
+                *dst = starts[d * n + i as usize];
+            }
+        }
+        let starts_kept: &[u8] = starts_kept;
+        let rgb_blk = SparseRows {
+            start: geo,
+            bins,
+            window,
+            starts: starts_kept,
+        };
         let rgb_full = &mut scratch.rgb_full[..3 * n];
         rgb_full.fill(0.0);
         if m > 0 {
-            let rgb_kept =
-                self.rgb_spec
-                    .forward(b, self.rgb_params, rgb_in, m, &mut scratch.rgb_mlp)?;
+            let rgb_kept = self.rgb_spec.forward_sparse(
+                b,
+                self.rgb_params,
+                rgb_in,
+                m,
+                &mut scratch.rgb_mlp,
+                Some((rgb_blk, &mut *scratch.sparse_buf)),
+            )?;
             for c in 0..3 {
                 for (j, &i) in kept.iter().enumerate() {
                     rgb_full[c * n + i as usize] = rgb_kept[c * m + j];
@@ -628,7 +681,7 @@ impl<'a> SceneModel<'a> {
             }
             // The one-blob rows' gradient only matters for point (pose) gradients.
             let rows = if point_grads { rgb_in_dim } else { geo };
-            self.rgb_spec.backward_rows(
+            self.rgb_spec.backward_rows_sparse(
                 b,
                 self.rgb_params,
                 rgb_in,
@@ -638,6 +691,7 @@ impl<'a> SceneModel<'a> {
                 grads.as_deref_mut().map(|g| &mut *g.rgb),
                 Some(d_rgb_in),
                 rows,
+                Some((rgb_blk, &mut *scratch.sparse_buf)),
             )?;
             for f in 0..geo {
                 let dst = &mut d_geo[f * n..(f + 1) * n];
@@ -654,7 +708,7 @@ impl<'a> SceneModel<'a> {
         } else {
             self.config.query.feature_rows().end
         };
-        self.sdf_spec.backward_rows(
+        self.sdf_spec.backward_rows_sparse(
             b,
             self.sdf_params,
             input,
@@ -664,6 +718,7 @@ impl<'a> SceneModel<'a> {
             grads.as_deref_mut().map(|g| &mut *g.sdf),
             Some(d_input),
             rows,
+            Some((sdf_blk, &mut *scratch.sparse_buf)),
         )?;
         if !point_grads {
             d_input[rows * n..].fill(0.0);

@@ -187,6 +187,22 @@ pub(crate) fn weight_grad(
     n: usize,
     dw: &mut [f32],
 ) {
+    weight_grad_cols(dz, x, out_dim, in_dim, n, dw, in_dim, 0);
+}
+
+/// [`weight_grad`] into columns `col0..col0 + in_dim` of a `dw` with rows of
+/// `dw_stride` floats (a column range of a wider layer).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn weight_grad_cols(
+    dz: &[f32],
+    x: &[f32],
+    out_dim: usize,
+    in_dim: usize,
+    n: usize,
+    dw: &mut [f32],
+    dw_stride: usize,
+    col0: usize,
+) {
     let n8 = n - n % LANES;
     let mut o0 = 0;
     while o0 < out_dim {
@@ -201,7 +217,8 @@ pub(crate) fn weight_grad(
                 n8,
                 o0,
                 k0,
-                in_dim,
+                dw_stride,
+                col0,
             };
             match (rows, cols) {
                 (4, 2) => wg_tile::<4, 2>(&t, dw),
@@ -226,7 +243,8 @@ struct WgTile<'a> {
     n8: usize,
     o0: usize,
     k0: usize,
-    in_dim: usize,
+    dw_stride: usize,
+    col0: usize,
 }
 
 #[inline(always)]
@@ -258,7 +276,7 @@ fn wg_tile<const MO: usize, const KO: usize>(t: &WgTile<'_>, dw: &mut [f32]) {
     }
     for (r, row) in acc.iter().enumerate() {
         for (c, a) in row.iter().enumerate() {
-            dw[(t.o0 + r) * t.in_dim + t.k0 + c] += a.reduce_add();
+            dw[(t.o0 + r) * t.dw_stride + t.col0 + t.k0 + c] += a.reduce_add();
         }
     }
 }

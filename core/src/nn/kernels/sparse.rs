@@ -1,0 +1,424 @@
+//! First-layer kernels for an input block that is zero outside a small window
+//! per point and axis (the one-blob rows: about 9 of 48 entries are non-zero).
+//! Only the window entries are multiplied; the other rows go through the dense
+//! SIMD kernels. Exactly the dense products up to summation order, because the
+//! skipped entries are exactly zero (and, for the input gradient, so is the
+//! derivative of the block there; see [`SparseRows`]).
+
+use super::{check_dims, simd, WeightView};
+use crate::error::{check_len, ShapeError};
+use wide::f32x8;
+
+/// Widest layer output the sparse kernels handle (wider layers fall back to dense).
+pub const MAX_SPARSE_OUT: usize = 64;
+
+/// A block of `3 * bins` input rows starting at row `start`: rows
+/// `start + d * bins + k` for axis `d < 3` and bin `k`. For point `i` and axis
+/// `d`, only bins `(starts[d * n + i] + j) % bins`, `j < window`, may be
+/// non-zero (and carry a non-zero derivative); `window >= bins` means every bin.
+#[derive(Clone, Copy, Debug)]
+pub struct SparseRows<'a> {
+    /// First row of the block.
+    pub start: usize,
+    /// Bins per axis.
+    pub bins: usize,
+    /// Window width in bins.
+    pub window: usize,
+    /// First bin of each point's window per axis (`3 * n`, axis-major).
+    pub starts: &'a [u8],
+}
+
+impl SparseRows<'_> {
+    fn check(&self, in_dim: usize, n: usize) -> Result<(), ShapeError> {
+        check_len(self.starts, 3 * n)?;
+        if self.bins == 0
+            || self.bins > 255
+            || self.window == 0
+            || self.start + 3 * self.bins > in_dim
+        {
+            return Err(ShapeError::TooLarge {
+                got: self.start + 3 * self.bins,
+                max: in_dim,
+            });
+        }
+        if let Some(&s) = self.starts.iter().find(|&&s| usize::from(s) >= self.bins) {
+            return Err(ShapeError::TooLarge {
+                got: usize::from(s),
+                max: self.bins - 1,
+            });
+        }
+        Ok(())
+    }
+
+    /// One past the block's last row.
+    #[must_use]
+    pub fn end(&self) -> usize {
+        self.start + 3 * self.bins
+    }
+
+    /// The block rows of point `i` that may be non-zero, relative to `start`
+    /// (starts are checked to be below `bins`).
+    #[inline(always)]
+    fn rows(&self, i: usize, n: usize, mut f: impl FnMut(usize)) {
+        let w = self.window.min(self.bins);
+        for d in 0..3 {
+            let s = usize::from(self.starts[d * n + i]);
+            for j in 0..w {
+                let mut k = s + j;
+                if k >= self.bins {
+                    k -= self.bins;
+                }
+                f(d * self.bins + k);
+            }
+        }
+    }
+
+    /// Scratch floats of [`forward`] / [`backward_input`] / [`weight_grad`]
+    /// for a layer of `out_dim` outputs.
+    #[must_use]
+    pub const fn scratch_len(bins: usize, out_dim: usize) -> usize {
+        3 * bins * out_dim.div_ceil(8) * 8
+    }
+}
+
+/// Columns of the block, transposed into `wt` (row `j` = column `start + j`,
+/// `8 C` floats, zero-padded).
+fn transpose_block<const C: usize>(
+    w: &[f32],
+    in_dim: usize,
+    out_dim: usize,
+    blk: &SparseRows<'_>,
+    wt: &mut [f32],
+) {
+    let cols = 3 * blk.bins;
+    let ps = 8 * C;
+    wt[..cols * ps].fill(0.0);
+    for j in 0..cols {
+        for o in 0..out_dim {
+            wt[j * ps + o] = w[o * in_dim + blk.start + j];
+        }
+    }
+}
+
+fn scratch_block(s: &mut [f32], bins: usize, out_dim: usize) -> Result<&mut [f32], ShapeError> {
+    let len = SparseRows::scratch_len(bins, out_dim);
+    let have = s.len();
+    s.get_mut(..len).ok_or(ShapeError::TooLarge {
+        got: len,
+        max: have,
+    })
+}
+
+#[inline(always)]
+fn load8(s: &[f32], at: usize) -> f32x8 {
+    let a: [f32; 8] = s[at..at + 8].try_into().unwrap_or([0.0; 8]);
+    f32x8::new(a)
+}
+
+fn check_out(out_dim: usize) -> Result<(), ShapeError> {
+    if out_dim > MAX_SPARSE_OUT {
+        return Err(ShapeError::TooLarge {
+            got: out_dim,
+            max: MAX_SPARSE_OUT,
+        });
+    }
+    Ok(())
+}
+
+/// Calls `$f::<C>(args)` with `C = ceil(out_dim / 8)` (at most 8).
+macro_rules! dispatch {
+    ($out:expr, $f:ident($($a:expr),*)) => {
+        match $out.div_ceil(8) {
+            1 => $f::<1>($($a),*),
+            2 => $f::<2>($($a),*),
+            3 => $f::<3>($($a),*),
+            4 => $f::<4>($($a),*),
+            5 => $f::<5>($($a),*),
+            6 => $f::<6>($($a),*),
+            7 => $f::<7>($($a),*),
+            _ => $f::<8>($($a),*),
+        }
+    };
+}
+
+/// `dz[:, i0 + p]` of 8 points as `C` vectors each (outputs `8 c ..`), by 8x8
+/// transposes; rows past `out_dim` and points past `lanes` are 0.
+#[inline(always)]
+fn columns<const C: usize>(
+    dz: &[f32],
+    out_dim: usize,
+    n: usize,
+    i0: usize,
+    lanes: usize,
+) -> [[f32x8; C]; 8] {
+    let mut g = [[f32x8::ZERO; C]; 8];
+    for c in 0..C {
+        let rows: [f32x8; 8] = core::array::from_fn(|l| {
+            let o = 8 * c + l;
+            if o >= out_dim {
+                return f32x8::ZERO;
+            }
+            if lanes == 8 {
+                load8(dz, o * n + i0)
+            } else {
+                let mut a = [0.0f32; 8];
+                a[..lanes].copy_from_slice(&dz[o * n + i0..o * n + i0 + lanes]);
+                f32x8::new(a)
+            }
+        });
+        let t = f32x8::transpose(rows);
+        for p in 0..8 {
+            g[p][c] = t[p];
+        }
+    }
+    g
+}
+
+/// `y = W x` (no activation, no bias) with the block's window entries only.
+/// `scratch` holds at least [`SparseRows::scratch_len`] floats.
+#[allow(clippy::too_many_arguments)]
+pub fn forward(
+    w: &[f32],
+    out_dim: usize,
+    in_dim: usize,
+    x: &[f32],
+    y: &mut [f32],
+    n: usize,
+    blk: &SparseRows<'_>,
+    scratch: &mut [f32],
+) -> Result<(), ShapeError> {
+    check_dims(out_dim, in_dim, n)?;
+    check_len(w, out_dim * in_dim)?;
+    check_len(x, in_dim * n)?;
+    check_len(y, out_dim * n)?;
+    blk.check(in_dim, n)?;
+    check_out(out_dim)?;
+    let wt = scratch_block(scratch, blk.bins, out_dim)?;
+    // Dense rows before and after the block.
+    y.fill(0.0);
+    for (c0, c1) in [(0, blk.start), (blk.end(), in_dim)] {
+        if c1 > c0 {
+            let a = WeightView::normal(&w[c0..], in_dim);
+            simd::gemm(a, None, out_dim, c1 - c0, &x[c0 * n..c1 * n], y, n, true);
+        }
+    }
+    dispatch!(out_dim, forward_block(w, out_dim, in_dim, x, y, n, blk, wt));
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn forward_block<const C: usize>(
+    w: &[f32],
+    out_dim: usize,
+    in_dim: usize,
+    x: &[f32],
+    y: &mut [f32],
+    n: usize,
+    blk: &SparseRows<'_>,
+    wt: &mut [f32],
+) {
+    transpose_block::<C>(w, in_dim, out_dim, blk, wt);
+    let ps = 8 * C;
+    let xb = &x[blk.start * n..blk.end() * n];
+    let mut i0 = 0;
+    while i0 < n {
+        let lanes = (n - i0).min(8);
+        // Per point, all outputs as C vectors; then 8x8 transposes back to rows.
+        let mut acc = [[f32x8::ZERO; C]; 8];
+        for (p, a) in acc.iter_mut().enumerate().take(lanes) {
+            let i = i0 + p;
+            // Accumulate in registers; no test for zero (a mispredicted branch
+            // costs more than the FMAs).
+            // One accumulator set per axis: three independent FMA chains.
+            let mut loc = [[f32x8::ZERO; C]; 3];
+            let win = blk.window.min(blk.bins);
+            for (d, ld) in loc.iter_mut().enumerate() {
+                let s = usize::from(blk.starts[d * n + i]);
+                for j in 0..win {
+                    let mut k = s + j;
+                    if k >= blk.bins {
+                        k -= blk.bins;
+                    }
+                    let r = d * blk.bins + k;
+                    let vv = f32x8::splat(xb[r * n + i]);
+                    for (c, l) in ld.iter_mut().enumerate() {
+                        *l = vv.mul_add(load8(wt, r * ps + 8 * c), *l);
+                    }
+                }
+            }
+            *a = core::array::from_fn(|c| loc[0][c] + loc[1][c] + loc[2][c]);
+        }
+        for c in 0..C {
+            let t = f32x8::transpose(core::array::from_fn(|p| acc[p][c]));
+            for (l, tv) in t.iter().enumerate() {
+                let o = 8 * c + l;
+                if o >= out_dim {
+                    break;
+                }
+                let at = o * n + i0;
+                if lanes == 8 {
+                    let sum = load8(y, at) + *tv;
+                    y[at..at + 8].copy_from_slice(sum.as_array());
+                } else {
+                    for (dst, &v) in y[at..at + lanes].iter_mut().zip(tv.as_array()) {
+                        *dst += v;
+                    }
+                }
+            }
+        }
+        i0 += lanes;
+    }
+}
+
+/// `dx = W^T dz` for the first `rows` input rows (`rows` at least the block's
+/// end), the block through its windows only (its other entries set to 0).
+#[allow(clippy::too_many_arguments)]
+pub fn backward_input(
+    w: &[f32],
+    out_dim: usize,
+    in_dim: usize,
+    rows: usize,
+    dz: &[f32],
+    dx: &mut [f32],
+    n: usize,
+    blk: &SparseRows<'_>,
+    scratch: &mut [f32],
+) -> Result<(), ShapeError> {
+    check_dims(out_dim, in_dim, n)?;
+    check_len(w, out_dim * in_dim)?;
+    check_len(dz, out_dim * n)?;
+    check_len(dx, in_dim * n)?;
+    blk.check(in_dim, n)?;
+    check_out(out_dim)?;
+    if rows < blk.end() || rows > in_dim {
+        return Err(ShapeError::TooLarge {
+            got: rows,
+            max: in_dim,
+        });
+    }
+    let wt = scratch_block(scratch, blk.bins, out_dim)?;
+    for (r0, r1) in [(0, blk.start), (blk.end(), rows)] {
+        if r1 > r0 {
+            // Rows r0..r1 of W^T: element (m, k) = W[k][r0 + m].
+            let a = WeightView::transposed(&w[r0..], in_dim);
+            simd::gemm(
+                a,
+                None,
+                r1 - r0,
+                out_dim,
+                dz,
+                &mut dx[r0 * n..r1 * n],
+                n,
+                false,
+            );
+        }
+    }
+    let dxb = &mut dx[blk.start * n..blk.end() * n];
+    dxb.fill(0.0);
+    dispatch!(
+        out_dim,
+        backward_block(w, out_dim, in_dim, dz, dxb, n, blk, wt)
+    );
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn backward_block<const C: usize>(
+    w: &[f32],
+    out_dim: usize,
+    in_dim: usize,
+    dz: &[f32],
+    dxb: &mut [f32],
+    n: usize,
+    blk: &SparseRows<'_>,
+    wt: &mut [f32],
+) {
+    transpose_block::<C>(w, in_dim, out_dim, blk, wt);
+    let ps = 8 * C;
+    let mut i0 = 0;
+    while i0 < n {
+        let lanes = (n - i0).min(8);
+        let g = columns::<C>(dz, out_dim, n, i0, lanes);
+        for (p, gp) in g.iter().enumerate().take(lanes) {
+            let i = i0 + p;
+            blk.rows(i, n, |r| {
+                let mut s = f32x8::ZERO;
+                for (c, gv) in gp.iter().enumerate() {
+                    s = gv.mul_add(load8(wt, r * ps + 8 * c), s);
+                }
+                dxb[r * n + i] = s.reduce_add();
+            });
+        }
+        i0 += lanes;
+    }
+}
+
+/// `dW += dz x^T` with the block's window entries only.
+#[allow(clippy::too_many_arguments)]
+pub fn weight_grad(
+    dz: &[f32],
+    x: &[f32],
+    out_dim: usize,
+    in_dim: usize,
+    n: usize,
+    dw: &mut [f32],
+    blk: &SparseRows<'_>,
+    scratch: &mut [f32],
+) -> Result<(), ShapeError> {
+    check_dims(out_dim, in_dim, n)?;
+    check_len(dz, out_dim * n)?;
+    check_len(x, in_dim * n)?;
+    check_len(dw, out_dim * in_dim)?;
+    blk.check(in_dim, n)?;
+    check_out(out_dim)?;
+    let dwt = scratch_block(scratch, blk.bins, out_dim)?;
+    for (c0, c1) in [(0, blk.start), (blk.end(), in_dim)] {
+        if c1 > c0 {
+            simd::weight_grad_cols(dz, &x[c0 * n..c1 * n], out_dim, c1 - c0, n, dw, in_dim, c0);
+        }
+    }
+    dispatch!(
+        out_dim,
+        weight_grad_block(dz, x, out_dim, in_dim, n, dw, blk, dwt)
+    );
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn weight_grad_block<const C: usize>(
+    dz: &[f32],
+    x: &[f32],
+    out_dim: usize,
+    in_dim: usize,
+    n: usize,
+    dw: &mut [f32],
+    blk: &SparseRows<'_>,
+    dwt: &mut [f32],
+) {
+    let ps = 8 * C;
+    let cols = 3 * blk.bins;
+    dwt[..cols * ps].fill(0.0);
+    let xb = &x[blk.start * n..blk.end() * n];
+    let mut i0 = 0;
+    while i0 < n {
+        let lanes = (n - i0).min(8);
+        let g = columns::<C>(dz, out_dim, n, i0, lanes);
+        for (p, gp) in g.iter().enumerate().take(lanes) {
+            let i = i0 + p;
+            blk.rows(i, n, |r| {
+                let vv = f32x8::splat(xb[r * n + i]);
+                for (c, gv) in gp.iter().enumerate() {
+                    let at = r * ps + 8 * c;
+                    let upd = vv.mul_add(*gv, load8(dwt, at));
+                    dwt[at..at + 8].copy_from_slice(upd.as_array());
+                }
+            });
+        }
+        i0 += lanes;
+    }
+    for j in 0..cols {
+        for o in 0..out_dim {
+            dw[o * in_dim + blk.start + j] += dwt[j * ps + o];
+        }
+    }
+}
