@@ -124,16 +124,24 @@ fn query_forward_for_point_grads_matches_forward() {
 /// A one-blob input block (rows `start..start + 48`) between dense rows, its
 /// windows, and the sparse first-layer kernels against the dense ones: the
 /// forward and the weight gradient agree, the dense rows of dL/dx agree, and the
-/// one-blob backward of the sparse dL/dx block gives the dense block's dL/du.
+/// one-blob backward of the sparse dL/dx block gives the dense block's dL/du;
+/// with code rows, their table lookup and per-code weight gradient too.
 #[test]
 fn sparse_oneblob_layer_matches_dense() {
     use qqslam_core::encoding::OneBlob;
-    use qqslam_core::nn::kernels::sparse::{self, SparseRows};
+    use qqslam_core::nn::kernels::sparse::{self, CodeRows, SparseRows};
     use qqslam_core::nn::kernels::{backward_input, forward, weight_grad};
     use qqslam_core::nn::{Activation, Backend};
     let ob = OneBlob::new(16).unwrap();
     let mut rng = TestRng::new(21);
-    for (out_dim, before, after, n) in [(32, 32, 1, 37), (13, 15, 0, 16), (32, 0, 3, 9)] {
+    let cases = [
+        (32, 32, 1, 37, 0),
+        (32, 32, 1, 37, 32),
+        (13, 15, 0, 16, 0),
+        (13, 15, 0, 16, 10),
+        (32, 0, 3, 9, 0),
+    ];
+    for (out_dim, before, after, n, code_dim) in cases {
         let bins = 16;
         let in_dim = before + 3 * bins + after;
         let mut u = rng.vec(3 * n, -0.2, 1.2);
@@ -149,11 +157,24 @@ fn sparse_oneblob_layer_matches_dense() {
             .unwrap();
         let mut starts = vec![0u8; 3 * n];
         ob.windows(&u, n, &mut starts).unwrap();
+        // Rows 0..code_dim: code ids[i] of a 128-code book.
+        let codes = rng.vec(128 * code_dim, -1.0, 1.0);
+        let ids: Vec<u32> = (0..n).map(|i| ((i * 37 + 5) % 128) as u32).collect();
+        for f in 0..code_dim {
+            for i in 0..n {
+                x[f * n + i] = codes[ids[i] as usize * code_dim + f];
+            }
+        }
         let blk = SparseRows {
             start: before,
             bins,
             window: ob.window(),
             starts: &starts,
+            codes: (code_dim > 0).then_some(CodeRows {
+                dim: code_dim,
+                codes: &codes,
+                ids: &ids,
+            }),
         };
         // The block really is sparse: most entries lie outside the windows.
         let nonzero = x[before * n..(before + 3 * bins) * n]
@@ -162,7 +183,7 @@ fn sparse_oneblob_layer_matches_dense() {
             .count();
         assert!(nonzero <= 15 * n, "{nonzero} non-zeros");
         let w = rng.vec(out_dim * in_dim, -0.5, 0.5);
-        let mut buf = vec![0f32; SparseRows::scratch_len(bins, out_dim)];
+        let mut buf = vec![0f32; SparseRows::scratch_len_with_codes(bins, out_dim, 128, code_dim)];
         let mut y_dense = vec![0f32; out_dim * n];
         let mut y_sparse = vec![0f32; out_dim * n];
         forward(
@@ -241,6 +262,7 @@ fn sparse_oneblob_layer_matches_dense() {
         bins: 16,
         window: 5,
         starts: &starts,
+        codes: None,
     };
     let mut buf = vec![0f32; SparseRows::scratch_len(16, 4)];
     let (w, x) = (vec![0f32; 4 * 48], vec![0f32; 48]);

@@ -3,7 +3,7 @@
 use crate::arena::{Arena, ArenaPlan};
 use crate::encoding::{EncodingError, QueryConfig, QueryEncoder, QueryGrads, QueryScratch};
 use crate::error::{check_len, copy_exact, ArenaError, ShapeError};
-use crate::nn::kernels::sparse::SparseRows;
+use crate::nn::kernels::sparse::{CodeRows, SparseRows};
 use crate::nn::{Activation, Backend, MlpScratch, MlpSpec};
 use crate::render::composite::cut_index;
 use crate::render::{
@@ -309,8 +309,11 @@ impl<'a> ChunkScratch<'a> {
 /// Floats of the sparse first-layer scratch: the one-blob block of the wider
 /// of the two first layers.
 fn sparse_scratch_len(config: &SceneConfig, sdf: &MlpSpec, rgb: &MlpSpec) -> usize {
-    let out = sdf.layers()[0].out_dim.max(rgb.layers()[0].out_dim);
-    SparseRows::scratch_len(config.query.oneblob_bins as usize, out)
+    let bins = config.query.oneblob_bins as usize;
+    let cb = &config.query.codebook;
+    let (count, dim) = (cb.codes as usize, cb.dim as usize);
+    let s = SparseRows::scratch_len_with_codes(bins, sdf.layers()[0].out_dim, count, dim);
+    s.max(SparseRows::scratch_len(bins, rgb.layers()[0].out_dim))
 }
 
 /// Quantized query + networks + TSDF prior, all in arena memory.
@@ -559,11 +562,19 @@ impl<'a> SceneModel<'a> {
         oneblob.windows(scratch.query.quantized_coords(), n, starts)?;
         let starts: &[u8] = starts;
         on_stage(Stage::Encode);
+        // With the codebook on, the feature rows are codes: f_s's product with
+        // them is a lookup in a per-chunk table of W_e code_b.
+        let codes = self.config.query.use_codebook.then(|| CodeRows {
+            dim: self.config.query.feature_dim(),
+            codes: self.encoder.codebook().codes(),
+            ids: scratch.query.code_ids(),
+        });
         let sdf_blk = SparseRows {
             start: ob.start,
             bins,
             window,
             starts,
+            codes,
         };
         let sdf_out = self.sdf_spec.forward_sparse(
             b,
@@ -619,6 +630,7 @@ impl<'a> SceneModel<'a> {
             bins,
             window,
             starts: starts_kept,
+            codes: None,
         };
         let rgb_full = &mut scratch.rgb_full[..3 * n];
         rgb_full.fill(0.0);

@@ -26,11 +26,48 @@ pub struct SparseRows<'a> {
     pub window: usize,
     /// First bin of each point's window per axis (`3 * n`, axis-major).
     pub starts: &'a [u8],
+    /// Rows `0..codes.dim` are codebook codes (the quantized feature), if given.
+    pub codes: Option<CodeRows<'a>>,
+}
+
+/// Input rows `0..dim` that hold, for point `i`, code `ids[i]` of a codebook:
+/// the first layer's product with them is a lookup in a table of `W_e code_b`
+/// (one per code, made once per call), and their weight gradient is
+/// `sum_b (sum of dz over the points that chose b) code_b^T`.
+#[derive(Clone, Copy, Debug)]
+pub struct CodeRows<'a> {
+    /// Code width (the rows `0..dim`).
+    pub dim: usize,
+    /// The codes, code-major (`count * dim`).
+    pub codes: &'a [f32],
+    /// Chosen code per point (`n`).
+    pub ids: &'a [u32],
+}
+
+impl CodeRows<'_> {
+    fn count(&self) -> usize {
+        self.codes.len() / self.dim.max(1)
+    }
 }
 
 impl SparseRows<'_> {
     fn check(&self, in_dim: usize, n: usize) -> Result<(), ShapeError> {
         check_len(self.starts, 3 * n)?;
+        if let Some(c) = &self.codes {
+            check_len(c.ids, n)?;
+            if c.dim == 0 || c.dim > self.start || c.codes.len() != c.count() * c.dim {
+                return Err(ShapeError::TooLarge {
+                    got: c.dim,
+                    max: self.start,
+                });
+            }
+            if let Some(&id) = c.ids.iter().find(|&&id| id as usize >= c.count()) {
+                return Err(ShapeError::TooLarge {
+                    got: id as usize,
+                    max: c.count(),
+                });
+            }
+        }
         if self.bins == 0
             || self.bins > 255
             || self.window == 0
@@ -77,7 +114,25 @@ impl SparseRows<'_> {
     /// for a layer of `out_dim` outputs.
     #[must_use]
     pub const fn scratch_len(bins: usize, out_dim: usize) -> usize {
-        3 * bins * out_dim.div_ceil(8) * 8
+        Self::scratch_len_with_codes(bins, out_dim, 0, 0)
+    }
+
+    /// [`Self::scratch_len`] with [`CodeRows`] of `count` codes of width `dim`.
+    #[must_use]
+    pub const fn scratch_len_with_codes(
+        bins: usize,
+        out_dim: usize,
+        count: usize,
+        dim: usize,
+    ) -> usize {
+        (3 * bins + dim + count) * out_dim.div_ceil(8) * 8
+    }
+
+    fn scratch_need(&self, out_dim: usize) -> usize {
+        match &self.codes {
+            Some(c) => Self::scratch_len_with_codes(self.bins, out_dim, c.count(), c.dim),
+            None => Self::scratch_len(self.bins, out_dim),
+        }
     }
 }
 
@@ -100,8 +155,12 @@ fn transpose_block<const C: usize>(
     }
 }
 
-fn scratch_block(s: &mut [f32], bins: usize, out_dim: usize) -> Result<&mut [f32], ShapeError> {
-    let len = SparseRows::scratch_len(bins, out_dim);
+fn scratch_block<'s>(
+    s: &'s mut [f32],
+    blk: &SparseRows<'_>,
+    out_dim: usize,
+) -> Result<&'s mut [f32], ShapeError> {
+    let len = blk.scratch_need(out_dim);
     let have = s.len();
     s.get_mut(..len).ok_or(ShapeError::TooLarge {
         got: len,
@@ -123,6 +182,39 @@ fn check_out(out_dim: usize) -> Result<(), ShapeError> {
         });
     }
     Ok(())
+}
+
+/// `W_e code_b` for every code (`count x 8 C` in `rest`, after `dim x 8 C`
+/// of transposed code columns of `W`).
+fn code_table<'s, const C: usize>(
+    w: &[f32],
+    in_dim: usize,
+    out_dim: usize,
+    c: &CodeRows<'_>,
+    rest: &'s mut [f32],
+) -> &'s [f32] {
+    let ps = 8 * C;
+    let (we, table) = rest.split_at_mut(c.dim * ps);
+    we.fill(0.0);
+    for f in 0..c.dim {
+        for o in 0..out_dim {
+            we[f * ps + o] = w[o * in_dim + f];
+        }
+    }
+    let table = &mut table[..c.count() * ps];
+    for (b, code) in c.codes.chunks_exact(c.dim).enumerate() {
+        let mut acc = [f32x8::ZERO; C];
+        for (f, &v) in code.iter().enumerate() {
+            let vv = f32x8::splat(v);
+            for (k, a) in acc.iter_mut().enumerate() {
+                *a = vv.mul_add(load8(we, f * ps + 8 * k), *a);
+            }
+        }
+        for (k, a) in acc.iter().enumerate() {
+            table[b * ps + 8 * k..b * ps + 8 * k + 8].copy_from_slice(a.as_array());
+        }
+    }
+    table
 }
 
 /// Calls `$f::<C>(args)` with `C = ceil(out_dim / 8)` (at most 8).
@@ -193,10 +285,11 @@ pub fn forward(
     check_len(y, out_dim * n)?;
     blk.check(in_dim, n)?;
     check_out(out_dim)?;
-    let wt = scratch_block(scratch, blk.bins, out_dim)?;
-    // Dense rows before and after the block.
+    let wt = scratch_block(scratch, blk, out_dim)?;
+    // Dense rows before and after the block (the code rows by table lookup).
     y.fill(0.0);
-    for (c0, c1) in [(0, blk.start), (blk.end(), in_dim)] {
+    let first = blk.codes.map_or(0, |c| c.dim);
+    for (c0, c1) in [(first, blk.start), (blk.end(), in_dim)] {
         if c1 > c0 {
             let a = WeightView::normal(&w[c0..], in_dim);
             simd::gemm(a, None, out_dim, c1 - c0, &x[c0 * n..c1 * n], y, n, true);
@@ -219,6 +312,12 @@ fn forward_block<const C: usize>(
 ) {
     transpose_block::<C>(w, in_dim, out_dim, blk, wt);
     let ps = 8 * C;
+    let (wt, rest) = wt.split_at_mut(3 * blk.bins * ps);
+    let table = match &blk.codes {
+        Some(c) => code_table::<C>(w, in_dim, out_dim, c, rest),
+        None => &[][..],
+    };
+    let ids = blk.codes.map_or(&[][..], |c| c.ids);
     let xb = &x[blk.start * n..blk.end() * n];
     let mut i0 = 0;
     while i0 < n {
@@ -247,6 +346,11 @@ fn forward_block<const C: usize>(
                 }
             }
             *a = core::array::from_fn(|c| loc[0][c] + loc[1][c] + loc[2][c]);
+            if let Some(&id) = ids.get(i) {
+                for (c, a) in a.iter_mut().enumerate() {
+                    *a += load8(table, id as usize * ps + 8 * c);
+                }
+            }
         }
         for c in 0..C {
             let t = f32x8::transpose(core::array::from_fn(|p| acc[p][c]));
@@ -296,7 +400,7 @@ pub fn backward_input(
             max: in_dim,
         });
     }
-    let wt = scratch_block(scratch, blk.bins, out_dim)?;
+    let wt = scratch_block(scratch, blk, out_dim)?;
     for (r0, r1) in [(0, blk.start), (blk.end(), rows)] {
         if r1 > r0 {
             // Rows r0..r1 of W^T: element (m, k) = W[k][r0 + m].
@@ -371,8 +475,9 @@ pub fn weight_grad(
     check_len(dw, out_dim * in_dim)?;
     blk.check(in_dim, n)?;
     check_out(out_dim)?;
-    let dwt = scratch_block(scratch, blk.bins, out_dim)?;
-    for (c0, c1) in [(0, blk.start), (blk.end(), in_dim)] {
+    let dwt = scratch_block(scratch, blk, out_dim)?;
+    let first = blk.codes.map_or(0, |c| c.dim);
+    for (c0, c1) in [(first, blk.start), (blk.end(), in_dim)] {
         if c1 > c0 {
             simd::weight_grad_cols(dz, &x[c0 * n..c1 * n], out_dim, c1 - c0, n, dw, in_dim, c0);
         }
@@ -397,7 +502,14 @@ fn weight_grad_block<const C: usize>(
 ) {
     let ps = 8 * C;
     let cols = 3 * blk.bins;
-    dwt[..cols * ps].fill(0.0);
+    let (dwt, rest) = dwt.split_at_mut(cols * ps);
+    dwt.fill(0.0);
+    // Per-code sums of dz (after the code columns' slot in `rest`).
+    let (count, dim) = blk.codes.map_or((0, 0), |c| (c.count(), c.dim));
+    let (dwe, sums) = rest.split_at_mut(dim * ps);
+    let sums = &mut sums[..count * ps];
+    sums.fill(0.0);
+    let ids = blk.codes.map_or(&[][..], |c| c.ids);
     let xb = &x[blk.start * n..blk.end() * n];
     let mut i0 = 0;
     while i0 < n {
@@ -413,12 +525,39 @@ fn weight_grad_block<const C: usize>(
                     dwt[at..at + 8].copy_from_slice(upd.as_array());
                 }
             });
+            if let Some(&id) = ids.get(i) {
+                for (c, gv) in gp.iter().enumerate() {
+                    let at = id as usize * ps + 8 * c;
+                    let upd = load8(sums, at) + *gv;
+                    sums[at..at + 8].copy_from_slice(upd.as_array());
+                }
+            }
         }
         i0 += lanes;
     }
     for j in 0..cols {
         for o in 0..out_dim {
             dw[o * in_dim + blk.start + j] += dwt[j * ps + o];
+        }
+    }
+    if let Some(c) = &blk.codes {
+        // dW_e^T = sum_b code_b (sum of dz over b's points)^T.
+        dwe.fill(0.0);
+        for (b, code) in c.codes.chunks_exact(c.dim).enumerate() {
+            let s: [f32x8; C] = core::array::from_fn(|k| load8(sums, b * ps + 8 * k));
+            for (f, &v) in code.iter().enumerate() {
+                let vv = f32x8::splat(v);
+                for (k, sv) in s.iter().enumerate() {
+                    let at = f * ps + 8 * k;
+                    let upd = vv.mul_add(*sv, load8(dwe, at));
+                    dwe[at..at + 8].copy_from_slice(upd.as_array());
+                }
+            }
+        }
+        for f in 0..c.dim {
+            for o in 0..out_dim {
+                dw[o * in_dim + f] += dwe[f * ps + o];
+            }
         }
     }
 }
