@@ -429,11 +429,6 @@ pub struct MappingConfig {
     pub adam_beta2: f32,
     /// Update keyframe poses every n mapping iterations.
     pub pose_step_every: u32,
-    /// Keep each keyframe's pose-Adam moments between bundle adjustments
-    /// (false: fresh moments every time, as Co-SLAM).
-    pub keep_pose_moments: bool,
-    /// Optimise only keyframes within this many frames of the newest (0: all).
-    pub pose_window: u32,
     /// Colour loss below which an iteration counts as converged.
     pub convergence_threshold: f32,
 }
@@ -455,8 +450,6 @@ impl Default for MappingConfig {
             adam_beta1: 0.9,
             adam_beta2: 0.99,
             pose_step_every: 5,
-            keep_pose_moments: false,
-            pose_window: 0,
             convergence_threshold: 2e-4,
         }
     }

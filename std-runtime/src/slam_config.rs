@@ -114,8 +114,6 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
             ..PoseAdamConfig::default()
         },
         border: t.border,
-        keep_pose_moments: m.keep_pose_moments,
-        pose_window: m.pose_window,
         ..BundleConfig::default()
     };
     let adam = AdamConfig {

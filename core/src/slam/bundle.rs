@@ -32,14 +32,6 @@ pub struct BundleConfig {
     pub pose_adam: PoseAdamConfig,
     /// Border excluded when sampling the current frame.
     pub border: u32,
-    /// Keep each keyframe's Adam moments from one bundle adjustment to the
-    /// next. Fresh moments (Co-SLAM's choice) make every first step exactly
-    /// `lr` per axis whatever the gradient's size, so a settled keyframe still
-    /// moves by `lr` at every bundle adjustment: a random walk.
-    pub keep_pose_moments: bool,
-    /// Optimise only the poses of keyframes taken within this many frames of
-    /// the current one (0: every keyframe but the first).
-    pub pose_window: u32,
 }
 
 impl Default for BundleConfig {
@@ -51,8 +43,6 @@ impl Default for BundleConfig {
             pose_every: 5,
             pose_adam: PoseAdamConfig::default(),
             border: 20,
-            keep_pose_moments: false,
-            pose_window: 0,
         }
     }
 }
@@ -160,20 +150,9 @@ impl<'a> BundleAdjuster<'a> {
         }
         let kfs = store.keyframes().min(self.max_keyframes);
         let mut report = BundleReport::default();
-        let current_slot = current.map(|(_, _, slot)| slot);
-        if cfg.keep_pose_moments {
-            // Only a keyframe new to its slot starts afresh.
-            if let Some(a) = current_slot.and_then(|s| self.adams.get_mut(s)) {
-                *a = PoseAdam::new();
-            }
-        } else {
-            self.adams[..kfs].fill(PoseAdam::new());
-        }
+        self.adams[..kfs].fill(PoseAdam::new());
         self.pose_grads[..kfs].fill([0.0; 6]);
         let poses_on = optimize_poses && cfg.pose_every > 0 && kfs > 1;
-        let newest = current_slot
-            .and_then(|s| store.frame_index(s))
-            .unwrap_or(u32::MAX);
         for it in 0..iterations {
             // Current-frame share, then keyframe rays.
             let mut n = 0;
@@ -239,13 +218,6 @@ impl<'a> BundleAdjuster<'a> {
             if poses_on && (it + 1) % cfg.pose_every == 0 {
                 // Slot 0 anchors the map.
                 for id in 1..kfs {
-                    let in_window = cfg.pose_window == 0
-                        || store
-                            .frame_index(id)
-                            .is_some_and(|f| newest.saturating_sub(f) <= cfg.pose_window);
-                    if !in_window {
-                        continue;
-                    }
                     if let Some(mut pose) = store.pose(id) {
                         let g = self.pose_grads[id];
                         self.adams[id].step(&cfg.pose_adam, &mut pose, g);
