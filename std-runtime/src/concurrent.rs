@@ -157,6 +157,7 @@ pub fn run(
     k: &Intrinsics,
     first_pose: Pose,
     init_threads: usize,
+    tracking_threads: usize,
     mut on_frame: impl FnMut(Tracked<'_>) -> Result<()>,
 ) -> Result<(HashMap<u32, usize>, ConcurrentStats)> {
     let ke = cfg.keyframe_every.max(1);
@@ -165,7 +166,9 @@ pub fn run(
     let mut arena = Arena::new(&mut memory);
     let mut snapshot = SceneModel::new(cfg.scene, &mut arena)?;
     let mut front = TrackingFrontEnd::new(*cfg, &mut arena)?;
-    let mut track_memory = vec![WorkerMemory::new(&cfg.scene)?];
+    let mut track_memory: Vec<WorkerMemory> = (0..tracking_threads.max(1))
+        .map(|_| WorkerMemory::new(&cfg.scene))
+        .collect::<Result<_, _>>()?;
     let mut track_threaded = ThreadedEvaluator::new(&cfg.scene, &mut track_memory)?;
     let mut track_eval = TimedEvaluator::new(&mut track_threaded);
     // Separate streams: what each thread draws cannot depend on the other's timing.

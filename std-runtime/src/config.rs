@@ -78,11 +78,24 @@ pub enum Schedule {
 }
 
 /// Runtime settings.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RuntimeConfig {
     /// SLAM schedule (`ray-parallel` or `concurrent`; reconstruction is always ray-parallel).
     pub schedule: Schedule,
+    /// Threads the tracker splits its rays over in the `concurrent` schedule
+    /// (1..=64). More threads than the cores left by mapping lets tracking
+    /// use a core whenever the mapping thread idles between keyframes.
+    pub tracking_threads: usize,
+}
+
+impl Default for RuntimeConfig {
+    fn default() -> Self {
+        Self {
+            schedule: Schedule::default(),
+            tracking_threads: 1,
+        }
+    }
 }
 
 /// Input data.
@@ -719,6 +732,9 @@ impl Config {
         if self.rendering.chunk_rays == 0 {
             return bad("rendering.chunk_rays", "must be at least 1");
         }
+        if !(1..=64).contains(&self.runtime.tracking_threads) {
+            return bad("runtime.tracking_threads", "must be in 1..=64");
+        }
         if self.mapping.max_keyframes < 2 {
             return bad("mapping.max_keyframes", "must be at least 2");
         }
@@ -801,5 +817,15 @@ mod tests {
             e.contains("iterationz") && e.contains("<command line>"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn tracking_threads_out_of_range_is_named() {
+        let e = Config::resolve(None, None, &["runtime.tracking_threads=0".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("runtime.tracking_threads"), "{e}");
+        let c = Config::resolve(None, None, &["runtime.tracking_threads=2".into()]).unwrap();
+        c.validate(Path::new("x.toml")).unwrap();
     }
 }

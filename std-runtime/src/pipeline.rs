@@ -338,22 +338,32 @@ fn run_frames(
         let mut mapper = Mapper::new(*slam_cfg, &mut arena)?;
         let (slots, stats) = std::thread::scope(|s| {
             s.spawn(move || loader(tx));
-            crate::concurrent::run(slam_cfg, &mut mapper, rx, &k, first_pose, threads, |t| {
-                records.push(FrameRecord::new(t.dataset_index, t.frame, &t.report, t.ms));
-                if t.report.fell_back && !opts.quiet {
-                    pb.println(format!(
-                        "frame {}: tracking diverged, using the constant-velocity pose",
-                        t.dataset_index
-                    ));
-                }
-                pb.inc(1);
-                let n = records.len();
-                if n % 10 == 0 || n == indices.len() {
-                    let fps = n as f64 / loop_start.elapsed().as_secs_f64();
-                    pb.set_message(format!("{fps:.2} fps"));
-                }
-                Ok(())
-            })
+            let tracking_threads = cfg.runtime.tracking_threads;
+            crate::concurrent::run(
+                slam_cfg,
+                &mut mapper,
+                rx,
+                &k,
+                first_pose,
+                threads,
+                tracking_threads,
+                |t| {
+                    records.push(FrameRecord::new(t.dataset_index, t.frame, &t.report, t.ms));
+                    if t.report.fell_back && !opts.quiet {
+                        pb.println(format!(
+                            "frame {}: tracking diverged, using the constant-velocity pose",
+                            t.dataset_index
+                        ));
+                    }
+                    pb.inc(1);
+                    let n = records.len();
+                    if n % 10 == 0 || n == indices.len() {
+                        let fps = n as f64 / loop_start.elapsed().as_secs_f64();
+                        pb.set_message(format!("{fps:.2} fps"));
+                    }
+                    Ok(())
+                },
+            )
         })?;
         pb.finish_and_clear();
         let loop_seconds = loop_start.elapsed().as_secs_f64();
