@@ -72,7 +72,8 @@ pub enum Schedule {
     RayParallel,
     /// Tracking and mapping on one thread each, mapping one keyframe behind
     /// (`--threads` then only sets the first frame's initialisation); the
-    /// default: faster on the 2-core machine it was measured on.
+    /// default: within 3% of `ray-parallel`'s speed on the 2-core machine it
+    /// was measured on, and more accurate there (README, "Using the `qqslam` tool").
     #[default]
     Concurrent,
 }
