@@ -248,11 +248,13 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
         "convergence.png",
         "mesh_view.png",
         "mesh_normals.png",
-        "map.qqm",
     ]
     .iter()
     .map(|s| s.to_string())
     .collect();
+    if !opts.no_map {
+        outputs.push("map.qqm".into());
+    }
     let depth_views = depth_view_picks(indices.len(), cfg.mapping.keyframe_every as usize);
     for r in preview_picks(&depth_views) {
         outputs.push(format!("preview_{:06}.png", indices[r]));

@@ -96,6 +96,17 @@ fn existing_outputs_are_not_overwritten_without_force() {
         std::fs::read_to_string(dir.path().join("trajectory.txt")).unwrap(),
         "keep me"
     );
+    // map.qqm is an output (refused up front) only when the run writes it.
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("map.qqm"), "keep me").unwrap();
+    let mut o = options(dir.path());
+    o.force = false;
+    let e = run(&cfg, &fixture(), Mode::Slam, &o).unwrap_err();
+    assert!(format!("{e:#}").contains("map.qqm"), "{e:#}");
+    assert_eq!(
+        std::fs::read_to_string(dir.path().join("map.qqm")).unwrap(),
+        "keep me"
+    );
 }
 
 #[test]
