@@ -291,12 +291,20 @@ impl Pose {
         }
     }
 
-    /// Rotation angle (radians) of `self^-1 * other`.
+    /// Rotation angle (radians) of `self^-1 * other`: atan2 of the
+    /// skew-symmetric part's norm (2 sin) and the trace minus one (2 cos),
+    /// which keeps small angles precise (acos of the trace loses them in f32,
+    /// resolving nothing below ~0.02 degrees).
     #[must_use]
     pub fn rotation_angle_to(&self, other: &Self) -> f32 {
         let r = self.rotation.transpose() * other.rotation;
-        let tr = (r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0) * 0.5;
-        libm::acosf(tr.clamp(-1.0, 1.0))
+        let skew = Vec3::new(
+            r.y_axis.z - r.z_axis.y,
+            r.z_axis.x - r.x_axis.z,
+            r.x_axis.y - r.y_axis.x,
+        );
+        let cos2 = r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0;
+        libm::atan2f(skew.length(), cos2)
     }
 }
 
@@ -466,6 +474,16 @@ impl<'a> FrameView<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rotation_angle_is_precise_from_tiny_to_half_turn() {
+        for angle in [1e-5f32, 1e-4, 1e-3, 0.5, 2.0, 3.1] {
+            let r = Pose::exp([0.0, 0.0, 0.0, angle * 0.6, -angle * 0.8, 0.0]);
+            let got = Pose::IDENTITY.rotation_angle_to(&r);
+            assert!((got - angle).abs() <= 0.01 * angle, "{angle}: {got}");
+        }
+        assert_eq!(Pose::IDENTITY.rotation_angle_to(&Pose::IDENTITY), 0.0);
+    }
 
     #[test]
     fn exp_is_finite_at_identity_and_inverse_roundtrips() {

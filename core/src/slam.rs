@@ -31,7 +31,7 @@ pub use mapper::{KeyframeKind, KeyframeOutcome, Mapper};
 pub use pose_adam::{PoseAdam, PoseAdamConfig};
 pub use system::{FrameReport, SlamConfig, SlamSystem};
 pub use tracking::{
-    constant_velocity, sample_frame_rays, TrackResult, Tracker, TrackingConfig,
+    constant_velocity, recast_rays, sample_frame_rays, TrackResult, Tracker, TrackingConfig,
     MAX_TRACKING_ITERATIONS,
 };
 

@@ -16,7 +16,9 @@ use qqslam_core::persist;
 use qqslam_core::render::LossNormalizers;
 use qqslam_core::rng::SplitMix64;
 use qqslam_core::scene::{sample_batch, Ray, SceneModel};
-use qqslam_core::slam::{sample_frame_rays, GradientRequest, PoseGroups, RayEvaluator, Tracker};
+use qqslam_core::slam::{
+    recast_rays, sample_frame_rays, GradientRequest, PoseGroups, RayEvaluator, Tracker,
+};
 use qqslam_core::Arena;
 use std::path::PathBuf;
 
@@ -58,19 +60,10 @@ pub struct TrackCheckArgs {
     pub source: ConfigSource,
 }
 
-/// Translation (m) and rotation (degrees) between two poses; the angle from
-/// atan2 of the skew and symmetric parts, which keeps precision near zero
-/// (acos of the trace loses it in f32).
+/// Translation (m) and rotation (degrees) between two poses.
 fn pose_error(a: &Pose, b: &Pose) -> (f32, f32) {
-    let r = a.inverse().compose(b).rotation;
-    let skew = Vec3::new(
-        r.y_axis.z - r.z_axis.y,
-        r.z_axis.x - r.x_axis.z,
-        r.x_axis.y - r.y_axis.x,
-    );
-    let cos = r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0;
-    let angle = skew.length().atan2(cos);
-    ((a.translation - b.translation).length(), angle.to_degrees())
+    let t = (a.translation - b.translation).length();
+    (t, a.rotation_angle_to(b).to_degrees())
 }
 
 /// A unit vector in a random direction.
@@ -103,15 +96,8 @@ fn loss_at(
     pose: &Pose,
     eval: &mut ThreadedEvaluator<'_>,
 ) -> Result<(f64, [f32; 6])> {
-    let delta = pose.compose(&base.inverse());
-    let rays: Vec<Ray> = cast
-        .iter()
-        .map(|r| Ray {
-            origin: pose.translation.into(),
-            dir: delta.transform_vector(r.dir.into()).into(),
-            ..*r
-        })
-        .collect();
+    let mut rays = cast.to_vec();
+    recast_rays(cast, base, pose, &mut rays);
     let mut g = [[0.0f32; 6]; 1];
     let centres = [pose.translation];
     let terms = eval.evaluate(

@@ -149,6 +149,20 @@ pub fn sample_frame_rays(
     valid
 }
 
+/// Writes into `out` the rays of `cast` (cast from `from`) seen from `pose`:
+/// the same pixels, colours, depths and sample depths along the ray, with the
+/// origin and direction moved by `pose from^-1`.
+pub fn recast_rays(cast: &[Ray], from: &Pose, pose: &Pose, out: &mut [Ray]) {
+    let delta = pose.compose(&from.inverse());
+    for (ray, c) in out.iter_mut().zip(cast) {
+        *ray = Ray {
+            origin: pose.translation.into(),
+            dir: delta.transform_vector(c.dir.into()).into(),
+            ..*c
+        };
+    }
+}
+
 /// Tracking buffers: the rays and sample depths of one iteration, and the rays
 /// as first cast (re-cast from the current pose when rays are not resampled).
 #[derive(Debug)]
@@ -251,12 +265,7 @@ impl<'a> Tracker<'a> {
                 }
                 norm = sample_batch(scene, self.rays, self.z, rng)?;
             } else {
-                // The same pixels and sample depths, seen from the current pose.
-                let delta = pose.compose(&initial.inverse());
-                for (ray, cast) in self.rays.iter_mut().zip(self.cast.iter()) {
-                    ray.origin = pose.translation.into();
-                    ray.dir = delta.transform_vector(cast.dir.into()).into();
-                }
+                recast_rays(self.cast, &initial, &pose, self.rays);
             }
             let mut g = [[0.0f32; 6]; 1];
             let centres = [pose.translation];
