@@ -38,6 +38,7 @@ use qqslam_core::slam::{
 use qqslam_core::{Arena, ArenaPlan};
 use serde::Serialize;
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{mpsc, Mutex};
 use std::time::Instant;
 
@@ -60,6 +61,9 @@ pub struct ConcurrentStats {
     pub tracking_eval_seconds: f64,
     /// Tracking evaluations.
     pub tracking_evaluations: usize,
+    /// Of those, how many kept to the tracker's own thread because the mapper
+    /// was busy (the rest also ran on the mapper's idle core).
+    pub tracking_single_thread_evaluations: usize,
     /// Seconds spent evaluating mapping batches (initialisation included).
     pub mapping_eval_seconds: f64,
     /// Mapping evaluations (initialisation included).
@@ -169,7 +173,11 @@ pub fn run(
     let mut track_memory: Vec<WorkerMemory> = (0..tracking_threads.max(1))
         .map(|_| WorkerMemory::new(&cfg.scene))
         .collect::<Result<_, _>>()?;
-    let mut track_threaded = ThreadedEvaluator::new(&cfg.scene, &mut track_memory)?;
+    // Keyframes handed to the mapper and not yet mapped: while there are any, the
+    // tracker keeps to its own thread; otherwise it borrows the mapper's idle core.
+    let mapping_jobs = AtomicUsize::new(0);
+    let mut track_threaded =
+        ThreadedEvaluator::new(&cfg.scene, &mut track_memory)?.lend_while_idle(&mapping_jobs);
     let mut track_eval = TimedEvaluator::new(&mut track_threaded);
     // Separate streams: what each thread draws cannot depend on the other's timing.
     let mut track_rng = SplitMix64::new(cfg.seed ^ 0x7EAC_0000_0000_0001);
@@ -181,6 +189,7 @@ pub fn run(
 
     let mapping = std::thread::scope(|s| -> Result<(f64, usize)> {
         let shared = &shared;
+        let mapping_jobs = &mapping_jobs;
         let scene = cfg.scene;
         let k = *k;
         let seed = cfg.seed;
@@ -208,6 +217,7 @@ pub fn run(
                     _ => Err(SceneError::BadConfig),
                 };
                 let failed = outcome.is_err();
+                mapping_jobs.fetch_sub(1, Ordering::Relaxed);
                 let done = Done {
                     index: job.index,
                     outcome,
@@ -271,6 +281,7 @@ pub fn run(
                 };
                 if n == 0 {
                     // The mapper initialises the map on every thread; the tracker waits.
+                    mapping_jobs.fetch_add(1, Ordering::Relaxed);
                     job_tx
                         .send(Job {
                             frame: frame.clone(),
@@ -331,6 +342,7 @@ pub fn run(
                     ms,
                 })?;
                 if keyframe {
+                    mapping_jobs.fetch_add(1, Ordering::Relaxed);
                     job_tx
                         .send(Job {
                             frame,
@@ -371,6 +383,11 @@ pub fn run(
     })?;
     stats.tracking_eval_seconds = track_eval.tracking;
     stats.tracking_evaluations = track_eval.tracking_calls;
+    stats.tracking_single_thread_evaluations = if track_threaded.threads() > 1 {
+        track_threaded.single_thread_calls()
+    } else {
+        stats.tracking_evaluations
+    };
     stats.mapping_eval_seconds = mapping.0;
     stats.mapping_evaluations = mapping.1;
     let slots = outcomes.iter().map(|(&i, o)| (i, o.slot)).collect();

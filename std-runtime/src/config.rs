@@ -85,8 +85,8 @@ pub struct RuntimeConfig {
     /// SLAM schedule (`ray-parallel` or `concurrent`; reconstruction is always ray-parallel).
     pub schedule: Schedule,
     /// Threads the tracker splits its rays over in the `concurrent` schedule
-    /// (1..=64). More threads than the cores left by mapping lets tracking
-    /// use a core whenever the mapping thread idles between keyframes.
+    /// while the mapping thread is idle (1..=64); while it maps a keyframe the
+    /// tracker keeps to one. Tracking results do not depend on this.
     pub tracking_threads: usize,
 }
 
@@ -94,7 +94,7 @@ impl Default for RuntimeConfig {
     fn default() -> Self {
         Self {
             schedule: Schedule::default(),
-            tracking_threads: 1,
+            tracking_threads: 2,
         }
     }
 }

@@ -3,7 +3,11 @@
 //! A batch is split into contiguous runs of whole chunks, one per thread; each
 //! thread has its own chunk scratch, parameter gradients and pose gradients, and
 //! the calling thread sums them in a fixed order, so results are deterministic for
-//! a given thread count.
+//! a given thread count. A tracking batch (one pose, no map gradients) is summed
+//! chunk by chunk in batch order instead, exactly as one thread sums it, so its
+//! result does not depend on the thread count at all: a tracker may then use a
+//! core only while it is idle ([`ThreadedEvaluator::lend_while_idle`]) and stay
+//! deterministic.
 
 use qqslam_core::render::{LossNormalizers, LossTerms};
 use qqslam_core::scene::{
@@ -12,6 +16,7 @@ use qqslam_core::scene::{
 use qqslam_core::slam::{evaluate_chunks, GradientRequest, PoseGroups, RayEvaluator};
 use qqslam_core::Arena;
 use qqslam_core::ShapeError;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// Memory of one worker: owned bytes that its scratch and gradients are carved from.
 pub struct WorkerMemory {
@@ -32,11 +37,17 @@ struct Worker<'a> {
     chunk: ChunkScratch<'a>,
     grads: ModelGrads<'a>,
     pose_grads: Vec<[f32; 6]>,
+    /// Per chunk of a tracking batch: its loss terms and pose gradient.
+    chunk_results: Vec<(LossTerms, [f32; 6])>,
 }
 
 /// A [`RayEvaluator`] over `threads` threads (the calling thread is one of them).
 pub struct ThreadedEvaluator<'a> {
     workers: Vec<Worker<'a>>,
+    /// While nonzero, evaluate on the calling thread alone (another thread of
+    /// the process, e.g. the mapper with keyframes to map, uses the other cores).
+    busy: Option<&'a AtomicUsize>,
+    single_thread_calls: usize,
 }
 
 impl<'a> ThreadedEvaluator<'a> {
@@ -51,17 +62,115 @@ impl<'a> ThreadedEvaluator<'a> {
                 chunk,
                 grads,
                 pose_grads: Vec::new(),
+                chunk_results: Vec::new(),
             });
         }
         if workers.is_empty() {
             return Err(SceneError::BadConfig);
         }
-        Ok(Self { workers })
+        Ok(Self {
+            workers,
+            busy: None,
+            single_thread_calls: 0,
+        })
     }
 
     /// Threads used.
     pub fn threads(&self) -> usize {
         self.workers.len()
+    }
+
+    /// Evaluates on the calling thread alone whenever `busy` is nonzero: the
+    /// other threads only borrow cores that the counter's owner leaves idle. Tracking
+    /// batches give the same result either way (see the module docs); other
+    /// batches would depend on the timing, so only a tracker should lend.
+    #[must_use]
+    pub fn lend_while_idle(mut self, busy: &'a AtomicUsize) -> Self {
+        self.busy = Some(busy);
+        self
+    }
+
+    /// Evaluations that ran on one thread because the lender was busy.
+    pub fn single_thread_calls(&self) -> usize {
+        self.single_thread_calls
+    }
+
+    /// A tracking batch (pose gradients of one group, no map gradients) on
+    /// `threads` threads, summed chunk by chunk in batch order as
+    /// [`evaluate_chunks`] sums them on one thread: the same bits whatever
+    /// `threads` is.
+    #[allow(clippy::too_many_arguments)]
+    fn evaluate_tracking(
+        &mut self,
+        model: &SceneModel<'_>,
+        rays: &[Ray],
+        z: &[f32],
+        norm: &LossNormalizers,
+        centres: &[qqslam_core::glam::Vec3],
+        out: &mut [[f32; 6]],
+        threads: usize,
+    ) -> Result<LossTerms, SceneError> {
+        let cfg = model.config();
+        let (per_ray, cr) = (cfg.sampling.per_ray(), cfg.chunk_rays);
+        let chunks = rays.len().div_ceil(cr);
+        let per_thread = chunks.div_ceil(threads);
+        let batch_points = z.len();
+        let results: Vec<Result<(), SceneError>> = std::thread::scope(|s| {
+            let mut handles = Vec::new();
+            let mut local = None;
+            for (t, w) in self.workers.iter_mut().take(threads).enumerate() {
+                let (c0, c1) = (
+                    (t * per_thread).min(chunks),
+                    ((t + 1) * per_thread).min(chunks),
+                );
+                let job = move || -> Result<(), SceneError> {
+                    w.chunk_results.clear();
+                    for c in c0..c1 {
+                        let (lo, hi) = (c * cr, ((c + 1) * cr).min(rays.len()));
+                        let mut g = [[0.0f32; 6]; 1];
+                        let request = GradientRequest::Pose(PoseGroups {
+                            groups: None,
+                            centres,
+                            grads: &mut g,
+                        });
+                        let (rc, zc) = (&rays[lo..hi], &z[lo * per_ray..hi * per_ray]);
+                        let t = evaluate_chunks(
+                            model,
+                            rc,
+                            zc,
+                            norm,
+                            batch_points,
+                            &mut w.chunk,
+                            request,
+                        )?;
+                        w.chunk_results.push((t, g[0]));
+                    }
+                    Ok(())
+                };
+                if t == 0 {
+                    local = Some(job);
+                } else {
+                    handles.push(s.spawn(job));
+                }
+            }
+            let mut out = vec![local.map_or(Ok(()), |mut j| j())];
+            for h in handles {
+                out.push(h.join().unwrap_or(Err(SceneError::BadConfig)));
+            }
+            out
+        });
+        results.into_iter().collect::<Result<(), _>>()?;
+        let mut terms = LossTerms::default();
+        let o = out.first_mut().ok_or(SceneError::BadConfig)?;
+        for w in self.workers.iter().take(threads) {
+            for (t, g) in &w.chunk_results {
+                terms.add(t);
+                for j in 0..6 {
+                    o[j] += g[j];
+                }
+            }
+        }
+        Ok(terms)
     }
 }
 
@@ -77,12 +186,25 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
         let cfg = model.config();
         let per_ray = cfg.sampling.per_ray();
         let chunks = rays.len().div_ceil(cfg.chunk_rays);
-        let threads = self.workers.len().min(chunks.max(1));
+        let mut threads = self.workers.len().min(chunks.max(1));
+        if threads > 1 && self.busy.is_some_and(|b| b.load(Ordering::Relaxed) > 0) {
+            threads = 1;
+            self.single_thread_calls += 1;
+        }
         let batch_points = z.len();
-        let (mut grads, poses) = match request {
+        let (mut grads, mut poses) = match request {
             GradientRequest::Pose(p) => (None, Some(p)),
             GradientRequest::Map { grads, poses } => (Some(grads), poses),
         };
+        if grads.is_none() && threads > 1 {
+            let one_pose = poses
+                .as_mut()
+                .filter(|p| p.groups.is_none() && p.grads.len() == 1);
+            if let Some(p) = one_pose {
+                let centres = p.centres;
+                return self.evaluate_tracking(model, rays, z, norm, centres, p.grads, threads);
+            }
+        }
         if threads <= 1 {
             let request = match (grads, poses) {
                 (Some(g), p) => GradientRequest::Map { grads: g, poses: p },
@@ -121,6 +243,7 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
                         chunk,
                         grads: own,
                         pose_grads,
+                        ..
                     } = w;
                     pose_grads.clear();
                     pose_grads.resize(groups_len, [0.0; 6]);

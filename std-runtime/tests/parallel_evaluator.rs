@@ -184,3 +184,64 @@ fn threaded_optimizer_step_is_the_serial_step() {
         assert!(model_a.encoder().codebook().codes() == model_b.encoder().codebook().codes());
     }
 }
+
+/// A tracking batch (one pose, no map gradients) gives the same bits on any
+/// number of threads, and with the lender busy or idle: the concurrent
+/// schedule's tracker relies on this to borrow the mapper's idle core and stay
+/// deterministic.
+#[test]
+fn tracking_batch_is_bit_identical_on_any_thread_count() {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let cfg = config();
+    let plan = SceneModel::plan(&cfg)
+        .unwrap()
+        .then(SerialEvaluator::plan(&cfg).unwrap());
+    let mut buf = vec![0u8; plan.bytes()];
+    let mut arena = Arena::new(&mut buf);
+    let model = SceneModel::new(cfg, &mut arena).unwrap();
+    let mut serial = SerialEvaluator::new(&cfg, &mut arena).unwrap();
+    let mut rng = SplitMix64::new(9);
+    // 101 rays: 13 chunks of 8, the last one short.
+    let batch = rays(101, &mut rng);
+    let mut z = vec![0.0; batch.len() * cfg.sampling.per_ray()];
+    let norm = sample_batch(&cfg, &batch, &mut z, &mut rng).unwrap();
+    let centres = [Vec3::new(0.1, -0.1, 0.2)];
+    let track = |eval: &mut dyn RayEvaluator| {
+        let mut g = [[0.0f32; 6]; 1];
+        let t = eval
+            .evaluate(
+                &model,
+                &batch,
+                &z,
+                &norm,
+                GradientRequest::Pose(PoseGroups {
+                    groups: None,
+                    centres: &centres,
+                    grads: &mut g,
+                }),
+            )
+            .unwrap();
+        (t.total(&cfg.loss).to_bits(), g[0].map(f32::to_bits))
+    };
+    let reference = track(&mut serial);
+    assert_ne!(reference.1, [0u32; 6]);
+    let busy = AtomicUsize::new(0);
+    for threads in 1..=3 {
+        let mut memory: Vec<WorkerMemory> = (0..threads)
+            .map(|_| WorkerMemory::new(&cfg).unwrap())
+            .collect();
+        let mut threaded = ThreadedEvaluator::new(&cfg, &mut memory)
+            .unwrap()
+            .lend_while_idle(&busy);
+        for b in [0, 1, 0] {
+            busy.store(b, Ordering::Relaxed);
+            assert_eq!(
+                track(&mut threaded),
+                reference,
+                "{threads} threads, busy {b}"
+            );
+        }
+        let single = if threads > 1 { 1 } else { 0 };
+        assert_eq!(threaded.single_thread_calls(), single);
+    }
+}
