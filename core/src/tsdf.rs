@@ -657,6 +657,34 @@ impl<'a> TsdfVolume<'a> {
         v
     }
 
+    /// Requests from memory the cells that [`Self::lookup`] reads for the (up
+    /// to) 8 points from `i` on: their gathers miss the cache, and asking a
+    /// block ahead overlaps them with the current block's arithmetic.
+    #[inline(always)]
+    fn prefetch_cells(&self, u: &[f32], n: usize, i: usize) {
+        let r = self.config.resolution as usize;
+        for p in i..(i + 8).min(n) {
+            let (base, _, _) = self.cell([u[p], u[n + p], u[2 * n + p]]);
+            let i0 = self.index(base[0], base[1], base[2]);
+            // Corners x and x + 1 share a cache line nearly always.
+            for off in [0, r, r * r, r + r * r] {
+                match &self.storage {
+                    Storage::F32 { sum, count } => {
+                        if let (Some(a), Some(b)) = (sum.get(i0 + off), count.get(i0 + off)) {
+                            math::prefetch(a);
+                            math::prefetch(b);
+                        }
+                    }
+                    Storage::Fixed { value, .. } => {
+                        if let Some(a) = value.get(i0 + off) {
+                            math::prefetch(a);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
     /// Trilinear TSDF at normalised coordinate `u` (clamped to the bound) and its
     /// gradient w.r.t. `u` (zero on clamped axes).
     #[must_use]
@@ -684,8 +712,10 @@ impl<'a> TsdfVolume<'a> {
             check_len(g, 3 * n)?;
         }
         let mut i = 0;
+        self.prefetch_cells(u, n, 0);
         while i < n {
             let lanes = (n - i).min(8);
+            self.prefetch_cells(u, n, i + lanes);
             let mut v = [[0.0f32; 8]; 8];
             let mut fr = [[0.0f32; 8]; 3];
             let mut live = [[0.0f32; 8]; 3];

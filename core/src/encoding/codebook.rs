@@ -9,7 +9,7 @@
 // Index loops over lanes/corners read better than zipped iterators in these kernels.
 #![allow(clippy::needless_range_loop)]
 
-use super::oneblob::load;
+use super::oneblob::{load, store};
 use super::EncodingError;
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, copy_exact};
@@ -356,9 +356,31 @@ impl<'a> Codebook<'a> {
         // One pass per feature row (each code entry gathered once); eight f64
         // partial sums, so that the loss is not one long chain of dependent adds.
         let mut acc = [0.0f64; 8];
+        let whole = n - n % 8;
         for f in 0..dim {
             let row = &g[f * n..(f + 1) * n];
-            for (i, (&gv, &id)) in row.iter().zip(ids).enumerate() {
+            // Eight points at a time (lane j is point i % 8 = j, as in the tail),
+            // with the codes' entries gathered per lane.
+            for i in (0..whole).step_by(8) {
+                let ev: [f32; 8] =
+                    core::array::from_fn(|j| self.codes[ids[i + j] as usize * dim + f]);
+                let (ev, gv) = (f32x8::new(ev), load(&row[i..i + 8]));
+                let r = ev - gv;
+                for (a, &rr) in acc.iter_mut().zip((r * r).as_array()) {
+                    *a += f64::from(rr);
+                }
+                if let Some(d) = d_g.as_deref_mut() {
+                    let dst = &mut d[f * n + i..f * n + i + 8];
+                    store(dst, load(dst) + f32x8::splat(kg) * (gv - ev));
+                }
+                if let Some(d) = d_codes.as_deref_mut() {
+                    for (j, &rj) in r.as_array().iter().enumerate() {
+                        d[ids[i + j] as usize * dim + f] += kc * rj;
+                    }
+                }
+            }
+            for i in whole..n {
+                let (gv, id) = (row[i], ids[i]);
                 let at = id as usize * dim + f;
                 let ev = self.codes[at];
                 let r = ev - gv;

@@ -291,6 +291,36 @@ fn corners(level: &Level, u: [f32x8; 3]) -> Corners {
     Corners { idx, frac }
 }
 
+/// The corners of the (up to) 8 points from `i` on of `u` (`3 * n`, axis-major),
+/// with the entries of `lt` they will touch requested from memory now: the
+/// gathers of one block are cache misses at the fine levels, and asking a
+/// block ahead overlaps them with the previous block's arithmetic. Past the
+/// end: zero corners, nothing requested.
+#[inline(always)]
+fn block_corners(level: &Level, u: &[f32], n: usize, i: usize, lt: &[[f32; 2]]) -> Corners {
+    if i >= n {
+        return Corners {
+            idx: [[0; 8]; 8],
+            frac: [f32x8::ZERO; 3],
+        };
+    }
+    let lanes = (n - i).min(8);
+    let uu = [
+        load(&u[i..i + lanes]),
+        load(&u[n + i..n + i + lanes]),
+        load(&u[2 * n + i..2 * n + i + lanes]),
+    ];
+    let c = corners(level, uu);
+    for row in &c.idx {
+        for &e in &row[..lanes] {
+            if let Some(v) = lt.get(e as usize) {
+                crate::math::prefetch(v);
+            }
+        }
+    }
+    c
+}
+
 /// `d/dfrac_d` of the trilinear interpolation of corner values `c` (corner
 /// `k`: bit 0 = x, bit 1 = y, bit 2 = z), by nested differences and lerps.
 #[inline(always)]
@@ -459,14 +489,11 @@ impl<'a> HashGrid<'a> {
             let o1 = &mut r1[..n];
             let s = f32x8::splat(level.scale);
             let mut i = 0;
+            let mut next = block_corners(level, u, n, 0, lt);
             while i < n {
                 let lanes = (n - i).min(8);
-                let uu = [
-                    load(&u[i..i + lanes]),
-                    load(&u[n + i..n + i + lanes]),
-                    load(&u[2 * n + i..2 * n + i + lanes]),
-                ];
-                let c = corners(level, uu);
+                let c = next;
+                next = block_corners(level, u, n, i + lanes, lt);
                 let w = weights(&c.frac);
                 let (mut a0, mut a1) = (f32x8::ZERO, f32x8::ZERO);
                 let mut feats = [[f32x8::ZERO; 8]; 2];
@@ -571,14 +598,12 @@ impl<'a> HashGrid<'a> {
             let d1 = &d_out[(2 * l + 1) * n..(2 * l + 2) * n];
             let s = f32x8::splat(level.scale);
             let mut i = 0;
+            // The scatter's entries when there is one, else the gather's.
+            let mut next = block_corners(level, u, n, 0, lg.as_deref().unwrap_or(lt));
             while i < n {
                 let lanes = (n - i).min(8);
-                let uu = [
-                    load(&u[i..i + lanes]),
-                    load(&u[n + i..n + i + lanes]),
-                    load(&u[2 * n + i..2 * n + i + lanes]),
-                ];
-                let c = corners(level, uu);
+                let c = next;
+                next = block_corners(level, u, n, i + lanes, lg.as_deref().unwrap_or(lt));
                 let g0 = load(&d0[i..i + lanes]);
                 let g1 = load(&d1[i..i + lanes]);
                 // One pass over the corners: scatter-add into the gradient table and
