@@ -70,10 +70,11 @@ pub struct Config {
 pub enum Schedule {
     /// One step at a time, each step's rays split over all threads.
     RayParallel,
-    /// Tracking and mapping on one thread each, mapping one keyframe behind
-    /// (`--threads` then only sets the first frame's initialisation); the
-    /// default: within 3% of `ray-parallel`'s speed on the 2-core machine it
-    /// was measured on, and more accurate there (README, "Using the `qqslam` tool").
+    /// Tracking and mapping on a thread each, mapping one keyframe behind
+    /// (`--threads` then only sets the first frame's initialisation), the
+    /// tracker also using the mapper's core while it idles; the default: faster
+    /// than `ray-parallel` on the 2-core machine it was measured on, and more
+    /// accurate there (README, "Using the `qqslam` tool").
     #[default]
     Concurrent,
 }
