@@ -30,11 +30,25 @@ pub fn tanh(x: f32) -> f32 {
     libm::tanhf(x)
 }
 
-/// Largest integer value not greater than `x`.
+/// Largest integer value not greater than `x`: the same bits as `libm::floorf`
+/// for every input, by truncation (libm's is a function call per value, and the
+/// TSDF and one-blob lookups floor three coordinates per sample).
 #[inline]
 #[must_use]
 pub fn floor(x: f32) -> f32 {
-    libm::floorf(x)
+    // From 2^23 on (and for NaN and infinities) every f32 is already integral.
+    let small = libm::fabsf(x) < 8_388_608.0;
+    if !small {
+        return x;
+    }
+    let t = x as i32 as f32;
+    let r = if t > x { t - 1.0 } else { t };
+    // Truncation loses the sign of -0.0 (and of no other input whose floor is 0).
+    if r == 0.0 {
+        libm::copysignf(0.0, x)
+    } else {
+        r
+    }
 }
 
 /// Smallest integer value not less than `x`.
@@ -128,4 +142,50 @@ pub fn prefetch<T>(v: &T) {
     }
     #[cfg(not(all(target_arch = "x86_64", target_feature = "sse")))]
     let _ = v;
+}
+
+#[cfg(test)]
+mod tests {
+    fn same(v: f32) {
+        assert_eq!(super::floor(v).to_bits(), libm::floorf(v).to_bits(), "{v}");
+    }
+
+    #[test]
+    fn floor_matches_libm_bit_for_bit() {
+        for v in [
+            0.0f32,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            0.999_999_94,
+            -0.999_999_94,
+            8_388_607.5,
+            -8_388_607.5,
+            8_388_608.0,
+            -8_388_609.0,
+            3.0e9,
+            -3.0e9,
+            f32::MAX,
+            f32::MIN,
+            f32::MIN_POSITIVE,
+            -f32::MIN_POSITIVE,
+            1e-45,
+            -1e-45,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+        ] {
+            same(v);
+        }
+        // A sweep over many magnitudes and fractions, both signs.
+        let mut x = 1e-7f32;
+        while x < 1e10 {
+            for v in [x, -x, x + 0.25, -x - 0.25, x - 0.5, 0.5 - x] {
+                same(v);
+            }
+            x *= 1.013;
+        }
+        assert!(super::floor(f32::NAN).is_nan());
+    }
 }
