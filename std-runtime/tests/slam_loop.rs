@@ -86,27 +86,19 @@ fn slam_on_the_fixture_tracks_within_bound_and_is_deterministic() {
 #[test]
 fn existing_outputs_are_not_overwritten_without_force() {
     let cfg = small_config();
-    let dir = tempfile::tempdir().unwrap();
-    std::fs::write(dir.path().join("trajectory.txt"), "keep me").unwrap();
-    let mut o = options(dir.path());
-    o.force = false;
-    let e = run(&cfg, &fixture(), Mode::Slam, &o).unwrap_err();
-    assert!(format!("{e:#}").contains("trajectory.txt"), "{e:#}");
-    assert_eq!(
-        std::fs::read_to_string(dir.path().join("trajectory.txt")).unwrap(),
-        "keep me"
-    );
-    // map.qqm is an output (refused up front) only when the run writes it.
-    let dir = tempfile::tempdir().unwrap();
-    std::fs::write(dir.path().join("map.qqm"), "keep me").unwrap();
-    let mut o = options(dir.path());
-    o.force = false;
-    let e = run(&cfg, &fixture(), Mode::Slam, &o).unwrap_err();
-    assert!(format!("{e:#}").contains("map.qqm"), "{e:#}");
-    assert_eq!(
-        std::fs::read_to_string(dir.path().join("map.qqm")).unwrap(),
-        "keep me"
-    );
+    // Each is refused up front (map.qqm because this run writes it).
+    for name in ["trajectory.txt", "map.qqm"] {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join(name), "keep me").unwrap();
+        let mut o = options(dir.path());
+        o.force = false;
+        let e = run(&cfg, &fixture(), Mode::Slam, &o).unwrap_err();
+        assert!(format!("{e:#}").contains(name), "{e:#}");
+        assert_eq!(
+            std::fs::read_to_string(dir.path().join(name)).unwrap(),
+            "keep me"
+        );
+    }
 }
 
 #[test]
