@@ -115,15 +115,17 @@ impl<'a> ThreadedEvaluator<'a> {
         let chunks = rays.len().div_ceil(cr);
         let per_thread = chunks.div_ceil(threads);
         let batch_points = z.len();
-        let results: Vec<Result<(), SceneError>> = std::thread::scope(|s| {
-            let mut handles = Vec::new();
-            let mut local = None;
-            for (t, w) in self.workers.iter_mut().take(threads).enumerate() {
+        let jobs: Vec<_> = self
+            .workers
+            .iter_mut()
+            .take(threads)
+            .enumerate()
+            .map(|(t, w)| {
                 let (c0, c1) = (
                     (t * per_thread).min(chunks),
                     ((t + 1) * per_thread).min(chunks),
                 );
-                let job = move || -> Result<(), SceneError> {
+                move || -> Result<(), SceneError> {
                     w.chunk_results.clear();
                     for c in c0..c1 {
                         let (lo, hi) = (c * cr, ((c + 1) * cr).min(rays.len()));
@@ -146,19 +148,10 @@ impl<'a> ThreadedEvaluator<'a> {
                         w.chunk_results.push((t, g[0]));
                     }
                     Ok(())
-                };
-                if t == 0 {
-                    local = Some(job);
-                } else {
-                    handles.push(s.spawn(job));
                 }
-            }
-            let mut out = vec![local.map_or(Ok(()), |mut j| j())];
-            for h in handles {
-                out.push(h.join().unwrap_or(Err(SceneError::BadConfig)));
-            }
-            out
-        });
+            })
+            .collect();
+        let results = run_jobs(jobs, || Err(SceneError::BadConfig));
         results.into_iter().collect::<Result<(), _>>()?;
         let mut terms = LossTerms::default();
         let o = out.first_mut().ok_or(SceneError::BadConfig)?;
@@ -231,14 +224,16 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
         // The calling thread takes the first run and accumulates straight into the
         // caller's gradients; the others into their own, summed afterwards.
         let mut caller_grads = grads.as_deref_mut();
-        let results: Vec<Result<LossTerms, SceneError>> = std::thread::scope(|s| {
-            let mut handles = Vec::new();
-            let mut local = None;
-            for (t, w) in self.workers.iter_mut().take(threads).enumerate() {
+        let jobs: Vec<_> = self
+            .workers
+            .iter_mut()
+            .take(threads)
+            .enumerate()
+            .map(|(t, w)| {
                 let lo = (t * per_thread).min(rays.len());
                 let hi = ((t + 1) * per_thread).min(rays.len());
                 let target = if t == 0 { caller_grads.take() } else { None };
-                let job = move || -> Result<LossTerms, SceneError> {
+                move || -> Result<LossTerms, SceneError> {
                     let Worker {
                         chunk,
                         grads: own,
@@ -283,19 +278,10 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
                             None => Err(SceneError::BadConfig),
                         },
                     }
-                };
-                if t == 0 {
-                    local = Some(job);
-                } else {
-                    handles.push(s.spawn(job));
                 }
-            }
-            let mut out = vec![local.map_or(Ok(LossTerms::default()), |j| j())];
-            for h in handles {
-                out.push(h.join().unwrap_or(Err(SceneError::BadConfig)));
-            }
-            out
-        });
+            })
+            .collect();
+        let results = run_jobs(jobs, || Err(SceneError::BadConfig));
         let mut terms = LossTerms::default();
         for r in results {
             terms.add(&r?);
@@ -381,6 +367,24 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
             results.into_iter().collect()
         })
     }
+}
+
+/// Runs `jobs` on scoped threads, the first on the calling thread, and returns
+/// their results in job order (`on_panic()` for a job that panicked).
+fn run_jobs<R: Send, F: FnOnce() -> R + Send>(jobs: Vec<F>, on_panic: impl Fn() -> R) -> Vec<R> {
+    std::thread::scope(|s| {
+        let mut jobs = jobs.into_iter();
+        let first = jobs.next();
+        let handles: Vec<_> = jobs.map(|j| s.spawn(j)).collect();
+        let mut out = Vec::with_capacity(handles.len() + 1);
+        out.extend(first.map(|j| j()));
+        out.extend(
+            handles
+                .into_iter()
+                .map(|h| h.join().unwrap_or_else(|_| on_panic())),
+        );
+        out
+    })
 }
 
 /// Below this many floats a split is not worth a thread spawn.
