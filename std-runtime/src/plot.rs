@@ -1,5 +1,5 @@
 //! Small PNG charts drawn directly into an image (no font or plotting
-//! dependency): a top-down trajectory (ground truth green, estimate red, the
+//! dependency): a top-down trajectory (the two axes it spreads along most) (ground truth green, estimate red, the
 //! estimate rigidly aligned to the ground truth as for ATE) and per-frame curves.
 //! Axes are drawn as a 1 m grid (trajectory) or tick marks; legends live in the
 //! README, since no text is rendered.
@@ -29,14 +29,44 @@ fn line(img: &mut RgbImage, (x0, y0): (f32, f32), (x1, y1): (f32, f32), c: Rgb<u
     }
 }
 
-/// Top-down (x right, z up the image) plot of polylines in metres with a 1 m grid
-/// (0.1 m when the extent is under 2 m).
+/// The two world axes a trajectory plot shows: the axis along which the
+/// points spread least is dropped (the vertical one for a hand-held or orbiting
+/// camera, whichever way the dataset's world frame points up), the other two
+/// keep their order.
+#[must_use]
+pub fn plot_axes(points: &[[f64; 3]]) -> [usize; 2] {
+    let mut spread = [0.0f64; 3];
+    for (a, s) in spread.iter_mut().enumerate() {
+        let (lo, hi) = points
+            .iter()
+            .map(|p| p[a])
+            .filter(|v| v.is_finite())
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| {
+                (l.min(v), h.max(v))
+            });
+        *s = if hi >= lo { hi - lo } else { 0.0 };
+    }
+    // Ties keep the conventional x/z view of camera-frame datasets (y down).
+    let drop = [1, 2, 0]
+        .into_iter()
+        .fold(1, |d, a| if spread[a] < spread[d] { a } else { d });
+    match drop {
+        0 => [1, 2],
+        1 => [0, 2],
+        _ => [0, 1],
+    }
+}
+
+/// Top-down plot of polylines in metres with a 1 m grid (0.1 m when the extent
+/// is under 2 m): the first path's [`plot_axes`], the first right and the second
+/// up the image.
 pub fn trajectory_plot(paths: &[(&[[f64; 3]], Rgb<u8>)], size: u32) -> RgbImage {
     let mut img = RgbImage::from_pixel(size, size, BG);
+    let axes = plot_axes(paths.first().map_or(&[][..], |(p, _)| p));
     let pts = paths.iter().flat_map(|(p, _)| p.iter());
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
     for p in pts {
-        for (i, a) in [0, 2].into_iter().enumerate() {
+        for (i, a) in axes.into_iter().enumerate() {
             lo[i] = lo[i].min(p[a]);
             hi[i] = hi[i].max(p[a]);
         }
@@ -47,10 +77,10 @@ pub fn trajectory_plot(paths: &[(&[[f64; 3]], Rgb<u8>)], size: u32) -> RgbImage 
     let extent = (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1e-3) * 1.15;
     let c = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0];
     let s = f64::from(size) / extent;
-    let to_px = |x: f64, z: f64| {
+    let to_px = |x: f64, y: f64| {
         (
             ((x - c[0]) * s + f64::from(size) / 2.0) as f32,
-            (f64::from(size) / 2.0 - (z - c[1]) * s) as f32,
+            (f64::from(size) / 2.0 - (y - c[1]) * s) as f32,
         )
     };
     let step = if extent < 2.0 { 0.1 } else { 1.0 };
@@ -70,8 +100,8 @@ pub fn trajectory_plot(paths: &[(&[[f64; 3]], Rgb<u8>)], size: u32) -> RgbImage 
         for w in path.windows(2) {
             line(
                 &mut img,
-                to_px(w[0][0], w[0][2]),
-                to_px(w[1][0], w[1][2]),
+                to_px(w[0][axes[0]], w[0][axes[1]]),
+                to_px(w[1][axes[0]], w[1][axes[1]]),
                 *colour,
             );
         }
@@ -126,4 +156,32 @@ pub fn curves(series: &[(&[f64], Rgb<u8>)], width: u32, height: u32, log: bool) 
         }
     }
     img
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn orbit(vertical: usize) -> Vec<[f64; 3]> {
+        (0..50)
+            .map(|i| {
+                let a = f64::from(i) * 0.1;
+                let mut p = [0.0; 3];
+                let plane: Vec<usize> = (0..3).filter(|&d| d != vertical).collect();
+                p[plane[0]] = a.cos();
+                p[plane[1]] = a.sin();
+                p[vertical] = 1.3 + 0.1 * (3.0 * a).sin();
+                p
+            })
+            .collect()
+    }
+
+    #[test]
+    fn plot_axes_drop_the_vertical_axis_whichever_it_is() {
+        assert_eq!(plot_axes(&orbit(2)), [0, 1]);
+        assert_eq!(plot_axes(&orbit(1)), [0, 2]);
+        assert_eq!(plot_axes(&orbit(0)), [1, 2]);
+        assert_eq!(plot_axes(&[]), [0, 2]);
+        assert_eq!(plot_axes(&[[f64::NAN; 3]]), [0, 2]);
+    }
 }
