@@ -415,6 +415,26 @@ impl<'a> TsdfVolume<'a> {
         Some(self.value_count(idx))
     }
 
+    /// Whether some fused frame saw world point `p`: its nearest vertex has a
+    /// contribution (it lay in front of, or within the truncation behind, an
+    /// observed surface). Points outside the bound are unobserved.
+    #[must_use]
+    pub fn observed(&self, p: Vec3) -> bool {
+        let u = self.bound.normalize(p.to_array());
+        let r1 = (self.config.resolution - 1) as f32;
+        let mut ijk = [0u32; 3];
+        for d in 0..3 {
+            let x = math::floor(u[d] * r1 + 0.5);
+            // Also false for NaN.
+            if !(x >= 0.0 && x <= r1) {
+                return false;
+            }
+            ijk[d] = x as u32;
+        }
+        self.vertex(ijk[0], ijk[1], ijk[2])
+            .is_some_and(|(_, count)| count > 0)
+    }
+
     /// TSDF value of vertex `idx` (what lookups read).
     #[inline(always)]
     fn value_at(&self, idx: usize) -> f32 {

@@ -9,8 +9,11 @@ use qqslam_core::camera::{DepthView, FrameView, Intrinsics, Pose, RgbView};
 use qqslam_core::encoding::{QueryConfig, SceneBound};
 use qqslam_core::glam::Vec3;
 use qqslam_core::render::SamplingConfig;
+use qqslam_core::rng::SplitMix64;
+use qqslam_core::scene::Ray;
 use qqslam_core::slam::{
-    BundleConfig, KeyframeStoreConfig, SerialEvaluator, SlamConfig, SlamSystem, TrackingConfig,
+    sample_frame_rays, BundleConfig, FrameReport, KeyframeStoreConfig, SerialEvaluator, SlamConfig,
+    SlamSystem, TrackingConfig,
 };
 use qqslam_core::tsdf::TsdfConfig;
 use qqslam_core::Arena;
@@ -52,31 +55,60 @@ fn config() -> SlamConfig {
     c
 }
 
-#[test]
-fn tracking_recovers_a_perturbed_pose() {
+/// The intrinsics of every test view (80 x 60).
+fn intrinsics() -> Intrinsics {
+    Intrinsics::new(60.0, 60.0, 39.5, 29.5, 80, 60).unwrap()
+}
+
+/// The room rendered from `pose` (colour, depth).
+fn render(pose: &Pose) -> (Vec<u8>, Vec<f32>) {
+    room::render(&intrinsics(), pose)
+}
+
+/// A frame over rendered buffers.
+fn view<'a>(rgb: &'a [u8], depth: &'a [f32]) -> FrameView<'a> {
+    FrameView::new(
+        RgbView::new(80, 60, rgb).unwrap(),
+        DepthView::new(80, 60, depth).unwrap(),
+    )
+    .unwrap()
+}
+
+/// A system and its evaluator in `buf` (sized here) with frame 0 mapped at
+/// `pose0`: what both tests start from.
+fn initialised(
+    buf: &mut Vec<u8>,
+    pose0: Pose,
+) -> (SlamSystem<'_>, SerialEvaluator<'_>, FrameReport) {
     let cfg = config();
     let plan = SlamSystem::plan(&cfg)
         .unwrap()
         .then(SerialEvaluator::plan(&cfg.scene).unwrap());
-    let mut buf = vec![0u8; plan.bytes()];
-    let mut arena = Arena::new(&mut buf);
+    *buf = vec![0u8; plan.bytes()];
+    let mut arena = Arena::new(buf);
     let mut slam = SlamSystem::new(cfg, &mut arena).unwrap();
     let mut eval = SerialEvaluator::new(&cfg.scene, &mut arena).unwrap();
-    let k = Intrinsics::new(60.0, 60.0, 39.5, 29.5, 80, 60).unwrap();
+    let (rgb0, depth0) = render(&pose0);
+    let r0 = slam
+        .process_frame(&view(&rgb0, &depth0), &intrinsics(), Some(pose0), &mut eval)
+        .unwrap();
+    (slam, eval, r0)
+}
 
-    let pose0 = Pose::from_quat_translation(
+fn pose0() -> Pose {
+    Pose::from_quat_translation(
         qqslam_core::glam::Quat::from_rotation_y(0.3),
         Vec3::new(0.2, 0.1, -0.5),
-    );
-    let (rgb0, depth0) = room::render(&k, &pose0);
-    let frame0 = FrameView::new(
-        RgbView::new(80, 60, &rgb0).unwrap(),
-        DepthView::new(80, 60, &depth0).unwrap(),
     )
-    .unwrap();
-    let r0 = slam
-        .process_frame(&frame0, &k, Some(pose0), &mut eval)
-        .unwrap();
+}
+
+#[test]
+fn tracking_recovers_a_perturbed_pose() {
+    let cfg = config();
+    let mut buf = Vec::new();
+    let pose0 = pose0();
+    let (mut slam, mut eval, r0) = initialised(&mut buf, pose0);
+    let k = intrinsics();
     let b = r0.bundle.unwrap();
     eprintln!(
         "init: loss {:.4} -> {:.4}",
@@ -91,12 +123,8 @@ fn tracking_recovers_a_perturbed_pose() {
         translation: pose0.translation + Vec3::new(0.03, -0.01, 0.02),
         ..pose1
     };
-    let (rgb1, depth1) = room::render(&k, &pose1);
-    let frame1 = FrameView::new(
-        RgbView::new(80, 60, &rgb1).unwrap(),
-        DepthView::new(80, 60, &depth1).unwrap(),
-    )
-    .unwrap();
+    let (rgb1, depth1) = render(&pose1);
+    let frame1 = view(&rgb1, &depth1);
     let r1 = slam.process_frame(&frame1, &k, None, &mut eval).unwrap();
     let t = r1.tracking.unwrap();
     let before = (pose0.translation - pose1.translation).length();
@@ -122,14 +150,50 @@ fn tracking_recovers_a_perturbed_pose() {
     let bad_depth: Vec<f32> = (0..80 * 60)
         .map(|i| if i % 2 == 0 { 0.0 } else { f32::NAN })
         .collect();
-    let frame2 = FrameView::new(
-        RgbView::new(80, 60, &rgb1).unwrap(),
-        DepthView::new(80, 60, &bad_depth).unwrap(),
-    )
-    .unwrap();
+    let frame2 = view(&rgb1, &bad_depth);
     let r2 = slam.process_frame(&frame2, &k, None, &mut eval).unwrap();
     assert!(r2.fell_back, "a depth-less frame must be flagged");
     assert!(r2.pose.is_finite());
     let expected = qqslam_core::slam::constant_velocity(&r1.pose, &r0.pose);
     assert!((r2.pose.translation - expected.translation).length() < 1e-5);
+}
+
+#[test]
+fn tracking_rays_land_on_surfaces_the_map_observed() {
+    let mut buf = Vec::new();
+    let pose0 = pose0();
+    let (slam, _, _) = initialised(&mut buf, pose0);
+    let k = intrinsics();
+    // Turned 0.6 rad away: about half of this view was never seen.
+    let pose1 = Pose::from_quat_translation(
+        qqslam_core::glam::Quat::from_rotation_y(0.9),
+        pose0.translation,
+    );
+    let (rgb1, depth1) = render(&pose1);
+    let frame1 = view(&rgb1, &depth1);
+    let tsdf = slam.model().tsdf();
+    let share_observed = |observed| {
+        let mut rng = SplitMix64::new(7);
+        let mut rays = vec![Ray::default(); 400];
+        sample_frame_rays(&frame1, &k, &pose1, 4, observed, &mut rng, &mut rays);
+        let seen = rays
+            .iter()
+            .filter(|r| {
+                let p = Vec3::from(r.origin) + Vec3::from(r.dir) * r.depth;
+                r.depth > 0.0 && tsdf.observed(p)
+            })
+            .count();
+        seen as f32 / rays.len() as f32
+    };
+    let plain = share_observed(None);
+    let masked = share_observed(Some(tsdf));
+    eprintln!("rays on observed surfaces: {plain:.3} uniform, {masked:.3} masked");
+    assert!(
+        plain < 0.8,
+        "the test view must reach unobserved space ({plain})"
+    );
+    assert!(
+        masked > 0.97,
+        "masked sampling kept unobserved rays ({masked})"
+    );
 }

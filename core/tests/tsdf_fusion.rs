@@ -308,3 +308,32 @@ fn pathological_inputs_do_not_panic() {
     vol.lookup(&u, 2, true, &mut t, Some(&mut g)).unwrap();
     assert!(t.iter().all(|x| x.is_finite()));
 }
+
+#[test]
+fn observed_marks_what_the_camera_saw_and_nothing_behind_it() {
+    let mut buf = Vec::new();
+    let mut vol = volume(&mut buf, TsdfStorage::Fixed);
+    let k = intrinsics();
+    let pose = look_at(Vec3::new(1.0, 1.0, -0.2), Vec3::new(1.0, 1.0, 1.1));
+    let centre = Vec3::new(1.0, 1.0, 1.1);
+    let front = centre - Vec3::Z * 0.45;
+    let back = centre + Vec3::Z * 0.45;
+    assert!(!vol.observed(front), "nothing is observed before fusion");
+    let depth = render(&pose, &k, &sphere);
+    let dv = DepthView::new(W, W, &depth).unwrap();
+    vol.fuse(&dv, &k, &pose).unwrap();
+    // The visible cap and the free space in front of it were seen.
+    assert!(vol.observed(front));
+    assert!(vol.observed(front - Vec3::Z * 0.3));
+    // Occluded: the far side of the sphere, more than a truncation behind the cap.
+    assert!(!vol.observed(back));
+    // Outside the frustum (behind the camera) and outside the bound.
+    assert!(!vol.observed(Vec3::new(1.0, 1.0, -0.25)));
+    assert!(!vol.observed(Vec3::new(1.0, 1.0, 2.5)));
+    assert!(!vol.observed(Vec3::splat(f32::NAN)));
+    // The f32 storage agrees.
+    let mut buf32 = Vec::new();
+    let mut vol32 = volume(&mut buf32, TsdfStorage::F32);
+    vol32.fuse(&dv, &k, &pose).unwrap();
+    assert!(vol32.observed(front) && !vol32.observed(back));
+}

@@ -393,6 +393,10 @@ pub struct TrackingConfig {
     /// constant-velocity model with it (ray-parallel schedule; the concurrent
     /// one extrapolates tracked poses only).
     pub refined_motion_model: bool,
+    /// Track on pixels whose surface the map has observed only: a pixel whose
+    /// depth lands where no keyframe's TSDF reached is drawn again (up to 8
+    /// times), because the map predicts nothing there yet.
+    pub observed_only: bool,
 }
 
 impl Default for TrackingConfig {
@@ -408,6 +412,7 @@ impl Default for TrackingConfig {
             warmup_iterations: 30,
             resample_rays: false,
             refined_motion_model: true,
+            observed_only: true,
         }
     }
 }

@@ -102,6 +102,7 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
         lr_final_ratio: t.lr_final_ratio,
         warmup_iterations: t.warmup_iterations as usize,
         resample_rays: t.resample_rays,
+        observed_only: t.observed_only,
         ..TrackingConfig::default()
     };
     let bundle = BundleConfig {

@@ -127,7 +127,16 @@ fn gradient_check(
 ) -> Result<()> {
     let mut rng = SplitMix64::new(seed);
     let mut cast = vec![Ray::default(); tracking.rays];
-    sample_frame_rays(view, k, pose, tracking.border, &mut rng, &mut cast);
+    let observed = tracking.observed_only.then(|| model.tsdf());
+    sample_frame_rays(
+        view,
+        k,
+        pose,
+        tracking.border,
+        observed,
+        &mut rng,
+        &mut cast,
+    );
     let mut z = vec![0.0f32; cast.len() * model.config().sampling.per_ray()];
     let norm = sample_batch(model.config(), &cast, &mut z, &mut rng)?;
     let (l0, g) = loss_at(model, pose, &cast, &z, &norm, pose, eval)?;

@@ -161,7 +161,7 @@ impl<'a> BundleAdjuster<'a> {
                     let m = (cfg.rays / (kfs + 1))
                         .max(cfg.min_current_rays)
                         .min(cfg.rays);
-                    sample_frame_rays(frame, k, &pose, cfg.border, rng, &mut self.rays[..m]);
+                    sample_frame_rays(frame, k, &pose, cfg.border, None, rng, &mut self.rays[..m]);
                     self.groups[..m].fill(slot as u16);
                     n = m;
                 }

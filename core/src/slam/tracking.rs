@@ -9,6 +9,8 @@ use crate::camera::{FrameView, Intrinsics, Pose};
 use crate::render::{LossNormalizers, LossTerms};
 use crate::rng::SplitMix64;
 use crate::scene::{sample_batch, Ray, SceneConfig, SceneError, SceneModel};
+use crate::tsdf::TsdfVolume;
+use glam::Vec3;
 
 /// Most tracking iterations per frame (the loss record is fixed-size).
 pub const MAX_TRACKING_ITERATIONS: usize = 64;
@@ -47,6 +49,9 @@ pub struct TrackingConfig {
     /// best pose rather than the luckiest ray batch (with fresh rays the batch
     /// noise, ~10% of the loss, exceeds the change the pose makes).
     pub resample_rays: bool,
+    /// Sample only pixels whose surface the map's TSDF has observed (see
+    /// [`sample_frame_rays`]).
+    pub observed_only: bool,
 }
 
 impl Default for TrackingConfig {
@@ -61,6 +66,7 @@ impl Default for TrackingConfig {
             lr_final_ratio: 1.0,
             warmup_iterations: 30,
             resample_rays: false,
+            observed_only: true,
         }
     }
 }
@@ -115,14 +121,25 @@ pub fn constant_velocity(prev: &Pose, prev2: &Pose) -> Pose {
     }
 }
 
+/// Draws of a pixel before [`sample_frame_rays`] keeps one whose surface the
+/// map has not observed.
+pub const OBSERVED_DRAWS: usize = 8;
+
 /// Fills `out` with rays through uniformly random pixels of `frame` (excluding
 /// `border` pixels at each side) seen from `pose`; returns how many have valid
 /// depth. Rays without valid depth carry depth 0.
+///
+/// With `observed`, a pixel whose depth back-projects (from `pose`) to a point
+/// no fused frame saw is drawn again, up to [`OBSERVED_DRAWS`] times: the map
+/// predicts nothing there yet, and such rays pull the pose towards whatever it
+/// does predict (newly revealed surfaces at the image edges and behind
+/// occluders; the same role as SplaTAM's silhouette mask).
 pub fn sample_frame_rays(
     frame: &FrameView<'_>,
     k: &Intrinsics,
     pose: &Pose,
     border: u32,
+    observed: Option<&TsdfVolume<'_>>,
     rng: &mut SplitMix64,
     out: &mut [Ray],
 ) -> usize {
@@ -131,14 +148,27 @@ pub fn sample_frame_rays(
         .min(w.saturating_sub(1) / 2)
         .min(h.saturating_sub(1) / 2);
     let (uw, vh) = (w - 2 * b, h - 2 * b);
+    let draws = if observed.is_some() {
+        OBSERVED_DRAWS
+    } else {
+        1
+    };
     let mut valid = 0;
     for ray in out.iter_mut() {
-        let u = b + rng.below(uw);
-        let v = b + rng.below(vh);
-        let depth = frame.depth.valid_at(u, v).unwrap_or(0.0);
+        let (mut u, mut v, mut dir) = (0, 0, Vec3::ZERO);
+        let mut depth = 0.0;
+        for _ in 0..draws {
+            u = b + rng.below(uw);
+            v = b + rng.below(vh);
+            depth = frame.depth.valid_at(u, v).unwrap_or(0.0);
+            dir = pose.transform_vector(k.ray_direction(u as f32, v as f32));
+            let seen = |tsdf: &TsdfVolume<'_>| tsdf.observed(pose.translation + dir * depth);
+            if depth <= 0.0 || observed.is_none_or(seen) {
+                break;
+            }
+        }
         valid += usize::from(depth > 0.0);
         let rgb = frame.rgb.at(u, v).unwrap_or([0.0; 3]);
-        let dir = pose.transform_vector(k.ray_direction(u as f32, v as f32));
         *ray = Ray {
             origin: pose.translation.into(),
             dir: dir.into(),
@@ -254,7 +284,9 @@ impl<'a> Tracker<'a> {
         let mut norm = LossNormalizers::default();
         for it in 0..cfg.iterations {
             if it == 0 || cfg.resample_rays {
-                let valid = sample_frame_rays(frame, k, &pose, cfg.border, rng, self.rays);
+                let observed = cfg.observed_only.then(|| model.tsdf());
+                let valid =
+                    sample_frame_rays(frame, k, &pose, cfg.border, observed, rng, self.rays);
                 if it == 0 {
                     result.valid_depth = valid as f32 / self.rays.len() as f32;
                     if result.valid_depth < cfg.min_valid_depth {
