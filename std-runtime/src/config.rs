@@ -449,6 +449,9 @@ pub struct MappingConfig {
     pub adam_beta2: f32,
     /// Update keyframe poses every n mapping iterations.
     pub pose_step_every: u32,
+    /// Fewest rays of the newest keyframe in each mapping iteration (the rest
+    /// are drawn from the whole keyframe store; Co-SLAM's `min_pixels_cur`).
+    pub min_current_rays: u32,
     /// Colour loss below which an iteration counts as converged.
     pub convergence_threshold: f32,
 }
@@ -470,6 +473,7 @@ impl Default for MappingConfig {
             adam_beta1: 0.9,
             adam_beta2: 0.99,
             pose_step_every: 5,
+            min_current_rays: 128,
             convergence_threshold: 2e-4,
         }
     }

@@ -109,13 +109,13 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
         iterations: m.iterations as usize,
         rays: m.rays.max(m.first_rays) as usize,
         pose_every: m.pose_step_every as usize,
+        min_current_rays: m.min_current_rays as usize,
         pose_adam: PoseAdamConfig {
             lr_rotation: m.lr_pose,
             lr_translation: m.lr_pose,
             ..PoseAdamConfig::default()
         },
         border: t.border,
-        ..BundleConfig::default()
     };
     let adam = AdamConfig {
         lr: m.lr,
