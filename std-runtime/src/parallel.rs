@@ -115,19 +115,12 @@ impl<'a> ThreadedEvaluator<'a> {
         let chunks = rays.len().div_ceil(cr);
         let per_thread = chunks.div_ceil(threads);
         let batch_points = z.len();
-        let jobs: Vec<_> = self
-            .workers
-            .iter_mut()
-            .take(threads)
-            .enumerate()
+        let jobs: Vec<_> = numbered(&mut self.workers, threads)
             .map(|(t, w)| {
-                let (c0, c1) = (
-                    (t * per_thread).min(chunks),
-                    ((t + 1) * per_thread).min(chunks),
-                );
+                let own_chunks = thread_span(t, per_thread, chunks);
                 move || -> Result<(), SceneError> {
                     w.chunk_results.clear();
-                    for c in c0..c1 {
+                    for c in own_chunks {
                         let (lo, hi) = (c * cr, ((c + 1) * cr).min(rays.len()));
                         let mut g = [[0.0f32; 6]; 1];
                         let request = GradientRequest::Pose(PoseGroups {
@@ -224,14 +217,10 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
         // The calling thread takes the first run and accumulates straight into the
         // caller's gradients; the others into their own, summed afterwards.
         let mut caller_grads = grads.as_deref_mut();
-        let jobs: Vec<_> = self
-            .workers
-            .iter_mut()
-            .take(threads)
-            .enumerate()
+        let jobs: Vec<_> = numbered(&mut self.workers, threads)
             .map(|(t, w)| {
-                let lo = (t * per_thread).min(rays.len());
-                let hi = ((t + 1) * per_thread).min(rays.len());
+                let core::ops::Range { start: lo, end: hi } =
+                    thread_span(t, per_thread, rays.len());
                 let target = if t == 0 { caller_grads.take() } else { None };
                 move || -> Result<LossTerms, SceneError> {
                     let Worker {
@@ -367,6 +356,20 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
             results.into_iter().collect()
         })
     }
+}
+
+/// The first `threads` workers with their numbers (the calling thread is 0).
+fn numbered<'w, 'a>(
+    workers: &'w mut [Worker<'a>],
+    threads: usize,
+) -> impl Iterator<Item = (usize, &'w mut Worker<'a>)> {
+    workers.iter_mut().take(threads).enumerate()
+}
+
+/// Worker `t`'s contiguous share of `0..len` when each takes `per_thread`
+/// items (empty once the items run out).
+fn thread_span(t: usize, per_thread: usize, len: usize) -> core::ops::Range<usize> {
+    (t * per_thread).min(len)..((t + 1) * per_thread).min(len)
 }
 
 /// Runs `jobs` on scoped threads, the first on the calling thread, and returns

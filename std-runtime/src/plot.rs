@@ -1,6 +1,7 @@
 //! Small PNG charts drawn directly into an image (no font or plotting
-//! dependency): a top-down trajectory (the two axes it spreads along most) (ground truth green, estimate red, the
-//! estimate rigidly aligned to the ground truth as for ATE) and per-frame curves.
+//! dependency): a top-down trajectory over the two axes it spreads along most
+//! (ground truth green, estimate red, the estimate rigidly aligned to the
+//! ground truth as for ATE) and per-frame curves.
 //! Axes are drawn as a 1 m grid (trajectory) or tick marks; legends live in the
 //! README, since no text is rendered.
 
