@@ -211,6 +211,11 @@ pub fn report_table(r: &EvalReport) -> String {
         s.push_str(&format!("{:<28} {:>14.6}\n", "ATE mean [m]", a.mean));
         s.push_str(&format!("{:<28} {:>14.6}\n", "ATE median [m]", a.median));
         s.push_str(&format!("{:<28} {:>14.6}\n", "ATE max [m]", a.max));
+        s.push_str(&format!("{:<28} {:>14.5}\n", "Sim(3) scale", a.sim3_scale));
+        s.push_str(&format!(
+            "{:<28} {:>14.6}\n",
+            "ATE RMSE, Sim(3) [m]", a.sim3_rmse
+        ));
     }
     if let Some(m) = &r.mesh {
         s.push_str(&format!("{:<28} {:>14.6}\n", "accuracy [m]", m.accuracy));
@@ -468,9 +473,12 @@ pub fn run(
     }
     if let Some(ate) = &s.ate {
         println!(
-            "  ATE RMSE {:.2} cm over {} poses (rigid alignment)",
+            "  ATE RMSE {:.2} cm over {} poses (rigid alignment); with a similarity alignment {:.2} cm at scale {:.4} (scale drift {:+.1}%)",
             ate.rmse * 100.0,
-            ate.pairs
+            ate.pairs,
+            ate.sim3_rmse * 100.0,
+            ate.sim3_scale,
+            (1.0 / ate.sim3_scale - 1.0) * 100.0
         );
     }
     if let (Some(m), Some(c)) = (s.mean_convergence_iteration, s.converged_share) {

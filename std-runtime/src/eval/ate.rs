@@ -60,15 +60,37 @@ pub fn associate(reference: &[f64], estimate: &[f64], max_dt: f64) -> Vec<(usize
 /// (Umeyama 1991 without scale, equivalent to Horn's closed form).
 #[must_use]
 pub fn umeyama(src: &[Vector3<f64>], dst: &[Vector3<f64>]) -> (Matrix3<f64>, Vector3<f64>) {
+    let (_, r, t) = umeyama_impl(src, dst, false);
+    (r, t)
+}
+
+/// Similarity `(s, R, t)` minimising `sum |dst_i - (s R src_i + t)|^2`
+/// (Umeyama 1991 with scale; evo's `--correct_scale`).
+#[must_use]
+pub fn umeyama_sim3(
+    src: &[Vector3<f64>],
+    dst: &[Vector3<f64>],
+) -> (f64, Matrix3<f64>, Vector3<f64>) {
+    umeyama_impl(src, dst, true)
+}
+
+fn umeyama_impl(
+    src: &[Vector3<f64>],
+    dst: &[Vector3<f64>],
+    with_scale: bool,
+) -> (f64, Matrix3<f64>, Vector3<f64>) {
     assert_eq!(src.len(), dst.len());
     let n = src.len().max(1) as f64;
     let mu_s = src.iter().sum::<Vector3<f64>>() / n;
     let mu_d = dst.iter().sum::<Vector3<f64>>() / n;
     let mut cov = Matrix3::zeros();
+    let mut var_s = 0.0;
     for (s, d) in src.iter().zip(dst) {
         cov += (d - mu_d) * (s - mu_s).transpose();
+        var_s += (s - mu_s).norm_squared();
     }
     cov /= n;
+    var_s /= n;
     let svd = cov.svd(true, true);
     let (u, vt) = (svd.u.unwrap(), svd.v_t.unwrap());
     let mut sign = Matrix3::identity();
@@ -76,8 +98,13 @@ pub fn umeyama(src: &[Vector3<f64>], dst: &[Vector3<f64>]) -> (Matrix3<f64>, Vec
         sign[(2, 2)] = -1.0;
     }
     let r = u * sign * vt;
-    let t = mu_d - r * mu_s;
-    (r, t)
+    let scale = if with_scale && var_s > 0.0 {
+        (Matrix3::from_diagonal(&svd.singular_values) * sign).trace() / var_s
+    } else {
+        1.0
+    };
+    let t = mu_d - scale * (r * mu_s);
+    (scale, r, t)
 }
 
 /// ATE statistics of one trajectory pair.
@@ -97,6 +124,13 @@ pub struct AteResult {
     pub rotation: [[f64; 3]; 3],
     /// Alignment translation, metres.
     pub translation: [f64; 3],
+    /// Scale of the best similarity alignment (estimate to reference): below 1
+    /// when the estimate overstates the motion. A scale-drift diagnostic; the
+    /// ATE above stays rigid, as the evaluation protocol asks.
+    pub sim3_scale: f64,
+    /// RMSE after that similarity alignment, metres (evo's `-as`): what is
+    /// left once a uniform scale error is taken out.
+    pub sim3_rmse: f64,
 }
 
 /// ATE of `estimate` against `reference`, associated with `max_dt` and aligned
@@ -136,6 +170,14 @@ pub fn ate(
         .collect();
     let n = errs.len() as f64;
     let rmse = (errs.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+    let (sim3_scale, sr, st) = umeyama_sim3(&src, &dst);
+    let sim3_rmse = (src
+        .iter()
+        .zip(&dst)
+        .map(|(s, d)| (d - (sim3_scale * (sr * s) + st)).norm_squared())
+        .sum::<f64>()
+        / n)
+        .sqrt();
     let mean = errs.iter().sum::<f64>() / n;
     errs.sort_by(|a, b| a.total_cmp(b));
     let median = if errs.len() % 2 == 1 {
@@ -155,6 +197,8 @@ pub fn ate(
             [r[(2, 0)], r[(2, 1)], r[(2, 2)]],
         ],
         translation: [t.x, t.y, t.z],
+        sim3_scale,
+        sim3_rmse,
     })
 }
 
@@ -176,6 +220,42 @@ mod tests {
         let dst: Vec<_> = src.iter().map(|s| r0 * s + t0).collect();
         let (r, t) = umeyama(&src, &dst);
         assert!((r - r0).norm() < 1e-9 && (t - t0).norm() < 1e-9);
+    }
+
+    #[test]
+    fn umeyama_sim3_recovers_a_similarity_and_rigid_alignment_cannot() {
+        let r0 = Rotation3::from_euler_angles(-0.4, 0.9, 0.2).into_inner();
+        let t0 = Vector3::new(-0.3, 0.8, 1.5);
+        let src: Vec<_> = (0..40)
+            .map(|i| {
+                let f = 0.15 * i as f64;
+                Vector3::new(f.cos(), f.sin(), 0.05 * f)
+            })
+            .collect();
+        // The estimate overstates the motion by 2%: dst = R src / 1.02 + t.
+        let dst: Vec<_> = src.iter().map(|s| r0 * s / 1.02 + t0).collect();
+        let (s, r, t) = umeyama_sim3(&src, &dst);
+        assert!((s - 1.0 / 1.02).abs() < 1e-9, "scale {s}");
+        assert!((r - r0).norm() < 1e-9 && (t - t0).norm() < 1e-9);
+        let to_traj = |v: &[Vector3<f64>]| Trajectory {
+            poses: v
+                .iter()
+                .enumerate()
+                .map(|(i, p)| crate::trajectory::StampedPose {
+                    timestamp: i as f64 / 30.0,
+                    translation: *p,
+                    rotation: UnitQuaternion::identity(),
+                })
+                .collect(),
+        };
+        let a = ate(&to_traj(&dst), &to_traj(&src), 0.01, true).unwrap();
+        assert!((a.sim3_scale - 1.0 / 1.02).abs() < 1e-9);
+        assert!(a.sim3_rmse < 1e-9, "similarity residual {}", a.sim3_rmse);
+        assert!(
+            a.rmse > 1e-3,
+            "rigid alignment leaves the scale error: {}",
+            a.rmse
+        );
     }
 
     #[test]
