@@ -580,6 +580,11 @@ impl Config {
             "synthetic" => {
                 c.rendering.far = 6.0;
                 c.mapping.first_iterations = 200;
+                // Noise-free (or Kinect-like) synthetic depth supports a band half
+                // as wide as METHOD's 0.1 m, and the narrow band removes a 1.8%
+                // scale drift of the whole trajectory: ATE 1.95 -> 0.90 cm on the
+                // 300-frame room (README, "Scale drift").
+                c.rendering.truncation = 0.05;
             }
             // A microcontroller-class target: the whole SLAM arena (map, optimiser
             // state, keyframes, scratch) within 512 KiB; see `qqslam budget`.
