@@ -10,10 +10,15 @@ fn fixture(name: &str) -> PathBuf {
         .join(name)
 }
 
-fn check(gt: &str, est: &str, evo: f64) {
+/// The aligned ATE of a fixture pair, with evo's association window.
+fn aligned(gt: &str, est: &str) -> qqslam::eval::ate::AteResult {
     let g = Trajectory::read_tum(&fixture(gt)).unwrap();
     let e = Trajectory::read_tum(&fixture(est)).unwrap();
-    let r = ate(&g, &e, EVO_MAX_DT, true).unwrap();
+    ate(&g, &e, EVO_MAX_DT, true).unwrap()
+}
+
+fn check(gt: &str, est: &str, evo: f64) {
+    let r = aligned(gt, est);
     println!(
         "{est}: rmse {:.8} m over {} pairs (evo {evo})",
         r.rmse, r.pairs
@@ -42,9 +47,7 @@ fn fr2_desk_orb_matches_evo() {
 /// evo 1.38.1, `evo_ape tum GT EST -as -v` (Umeyama with scale): the scale
 /// correction and the RMSE after it.
 fn check_sim3(gt: &str, est: &str, evo_scale: f64, evo_rmse: f64) {
-    let g = Trajectory::read_tum(&fixture(gt)).unwrap();
-    let e = Trajectory::read_tum(&fixture(est)).unwrap();
-    let r = ate(&g, &e, EVO_MAX_DT, true).unwrap();
+    let r = aligned(gt, est);
     println!(
         "{est}: Sim(3) scale {:.8}, rmse {:.8} m (evo {evo_scale}, {evo_rmse})",
         r.sim3_scale, r.sim3_rmse
