@@ -8,7 +8,9 @@
 
 use crate::cli::ConfigSource;
 use crate::dataset;
+use crate::io::Overwrite;
 use crate::parallel::{ThreadedEvaluator, WorkerMemory};
+use crate::trajectory::{StampedPose, Trajectory};
 use anyhow::{bail, Context, Result};
 use qqslam_core::camera::Pose;
 use qqslam_core::glam::Vec3;
@@ -54,6 +56,11 @@ pub struct TrackCheckArgs {
     /// differences of the loss (same rays) at the offset pose of each frame.
     #[arg(long)]
     pub gradient_check: bool,
+    /// Write the tracked poses (from the offset start) here, TUM format, one per
+    /// checked frame; `qqslam eval --dataset D --est FILE --no-align` then gives
+    /// their errors. An existing file is left alone (error).
+    #[arg(long)]
+    pub poses_out: Option<PathBuf>,
     /// Preset, file and overrides for the tracking settings and dataset options
     /// (the preset defaults to the dataset's layout).
     #[command(flatten)]
@@ -238,6 +245,12 @@ pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
         );
         println!("frame   from GT: cm    deg | offset start -> final: cm    deg | loss at GT, best from GT, best from offset");
     }
+    if let Some(p) = &a.poses_out {
+        if p.exists() {
+            bail!("{}: exists; not overwritten", p.display());
+        }
+    }
+    let mut tracked = Trajectory { poses: vec![] };
     let (mut gt_t, mut gt_r, mut off_t, mut off_r) = (vec![], vec![], vec![], vec![]);
     let mut losses = vec![];
     let step = frames.len().div_ceil(a.frames).max(1);
@@ -272,6 +285,9 @@ pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
             from_off.best_loss as f32,
         ));
         let (t1, r1) = pose_error(&gt, &from_off.pose);
+        tracked
+            .poses
+            .push(StampedPose::from_pose(ds.timestamp(i), &from_off.pose));
         let l = losses.last().copied().unwrap_or_default();
         if verbose {
             println!(
@@ -291,6 +307,9 @@ pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
         gt_r.push(r0);
         off_t.push(t1 * 100.0);
         off_r.push(r1);
+    }
+    if let Some(p) = &a.poses_out {
+        tracked.write_tum(p, Overwrite(false))?;
     }
     let report = TrackCheckReport {
         frames: gt_t.len(),

@@ -4,6 +4,7 @@
 
 use qqslam::config::{Config, Schedule};
 use qqslam::pipeline::{run, Mode, RunOptions};
+use qqslam::trajectory::Trajectory;
 use std::path::{Path, PathBuf};
 
 fn fixture() -> PathBuf {
@@ -158,6 +159,7 @@ fn track_check_pulls_an_offset_pose_back_on_a_ground_truth_map() {
         threads: 2,
         seed: 0,
         gradient_check: false,
+        poses_out: Some(dir.path().join("tracked.txt")),
         source: qqslam::cli::ConfigSource {
             preset: Some("synthetic".into()),
             config: None,
@@ -170,4 +172,20 @@ fn track_check_pulls_an_offset_pose_back_on_a_ground_truth_map() {
     assert!(r.from_offset_cm < 1.5, "{r:?}");
     assert!(r.from_offset_deg < 1.0, "{r:?}");
     assert!(r.from_gt_cm < 1.5 && r.from_gt_deg < 1.0, "{r:?}");
+    // The written poses are the tracked ones: their unaligned error against the
+    // ground truth is the report's mean.
+    let tracked = Trajectory::read_tum(&dir.path().join("tracked.txt")).unwrap();
+    assert_eq!(tracked.poses.len(), 4);
+    let gt = qqslam::dataset::open(&fixture(), Default::default())
+        .unwrap()
+        .gt_trajectory();
+    let a = qqslam::eval::ate::ate(&gt, &tracked, 1e-3, false).unwrap();
+    assert_eq!(a.pairs, 4);
+    assert!(
+        (a.mean * 100.0 - f64::from(r.from_offset_cm)).abs() < 1e-3,
+        "{} vs {r:?}",
+        a.mean * 100.0
+    );
+    // A second run does not overwrite them.
+    assert!(qqslam::track_check::check(&args, false).is_err());
 }
