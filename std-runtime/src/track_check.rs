@@ -245,10 +245,9 @@ pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
         );
         println!("frame   from GT: cm    deg | offset start -> final: cm    deg | loss at GT, best from GT, best from offset");
     }
+    // Refused before the tracking, not after it.
     if let Some(p) = &a.poses_out {
-        if p.exists() {
-            bail!("{}: exists; not overwritten", p.display());
-        }
+        crate::io::check_writable(p, Overwrite(false))?;
     }
     let mut tracked = Trajectory { poses: vec![] };
     let (mut gt_t, mut gt_r, mut off_t, mut off_r) = (vec![], vec![], vec![], vec![]);

@@ -107,6 +107,24 @@ fn umeyama_impl(
     (scale, r, t)
 }
 
+/// `|dst_i - (scale R src_i + t)|` for each pair.
+fn residuals(
+    src: &[Vector3<f64>],
+    dst: &[Vector3<f64>],
+    scale: f64,
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+) -> Vec<f64> {
+    src.iter()
+        .zip(dst)
+        .map(|(s, d)| (d - (scale * (r * s) + t)).norm())
+        .collect()
+}
+
+fn root_mean_square(v: &[f64]) -> f64 {
+    (v.iter().map(|e| e * e).sum::<f64>() / v.len().max(1) as f64).sqrt()
+}
+
 /// ATE statistics of one trajectory pair.
 #[derive(Clone, Debug, Serialize)]
 pub struct AteResult {
@@ -163,21 +181,11 @@ pub fn ate(
     } else {
         (Matrix3::identity(), Vector3::zeros())
     };
-    let mut errs: Vec<f64> = src
-        .iter()
-        .zip(&dst)
-        .map(|(s, d)| (d - (r * s + t)).norm())
-        .collect();
-    let n = errs.len() as f64;
-    let rmse = (errs.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+    let mut errs = residuals(&src, &dst, 1.0, &r, &t);
+    let rmse = root_mean_square(&errs);
     let (sim3_scale, sr, st) = umeyama_sim3(&src, &dst);
-    let sim3_rmse = (src
-        .iter()
-        .zip(&dst)
-        .map(|(s, d)| (d - (sim3_scale * (sr * s) + st)).norm_squared())
-        .sum::<f64>()
-        / n)
-        .sqrt();
+    let sim3_rmse = root_mean_square(&residuals(&src, &dst, sim3_scale, &sr, &st));
+    let n = errs.len() as f64;
     let mean = errs.iter().sum::<f64>() / n;
     errs.sort_by(|a, b| a.total_cmp(b));
     let median = if errs.len() % 2 == 1 {
