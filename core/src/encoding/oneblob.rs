@@ -82,19 +82,23 @@ impl OneBlob {
         3 * self.bins as usize
     }
 
-    /// Width of the per-axis windows of [`Self::windows`] (`min(5, bins)`).
+    /// Width of the per-axis windows of [`Self::windows`] (`min(4, bins)`).
     #[inline]
     #[must_use]
     pub fn window(&self) -> usize {
-        (self.bins as usize).min(5)
+        (self.bins as usize).min(4)
     }
 
     /// First bin of each point's window per axis into `starts` (`3 * n`): bins
     /// `(start + j) % bins`, `j < window()`, hold every non-zero value and
     /// every non-zero derivative of that axis. A bin's kernel terms are
-    /// non-zero only within one bin width of `x n` (mod `bins`, with the
-    /// wrap-around), i.e. in bins `m - 1 ..= m + 1` for `m = floor(x n)`; the
-    /// window `m - 2 ..= m + 2` adds a bin of margin on each side.
+    /// non-zero only within one bin width of `t = x n` (mod `bins`, with the
+    /// wrap-around), i.e. in bins `m - 1 ..= m + 1` for `m = floor(t)`. Rounding
+    /// can leave a value of about 1e-8 in the next bin on the side `t` is
+    /// close to (where a kernel boundary lies within rounding of `t`), so the
+    /// window adds that bin: `m - 2 ..= m + 1` below the bin's middle,
+    /// `m - 1 ..= m + 2` from it on. The bin on the far side is at least 1.5
+    /// bin widths away, where the clamps give exact zeros.
     pub fn windows(&self, u: &[f32], n: usize, starts: &mut [u8]) -> Result<(), EncodingError> {
         check_len(u, 3 * n)?;
         check_len(starts, 3 * n)?;
@@ -104,9 +108,12 @@ impl OneBlob {
             return Ok(());
         }
         for (s, &x) in starts.iter_mut().zip(u) {
-            // Saturating cast; far outside [0, 1] every bin is 0 anyway.
-            let m = crate::math::floor(x * nb as f32) as i64;
-            *s = (m - 2).rem_euclid(nb) as u8;
+            let t = x * nb as f32;
+            let f = crate::math::floor(t);
+            // Saturating cast; far outside [0, 1] every bin is 0 anyway (and a
+            // NaN compares false).
+            let upper_half = i64::from(t - f >= 0.5);
+            *s = (f as i64 - 2 + upper_half).rem_euclid(nb) as u8;
         }
         Ok(())
     }
@@ -250,6 +257,90 @@ mod tests {
             quartic_cdf(d, n) + quartic_cdf(d - 1.0, n) + quartic_cdf(d + 1.0, n)
         };
         c((k + 1) as f32 / n) - c(k as f32 / n)
+    }
+
+    const ADVERSARIAL: usize = 21 * 8 + 33 + 3000;
+
+    /// Coordinates where a kernel boundary lies within rounding of `x n`:
+    /// bin edges and their f32 neighbours, bin middles, quantized coordinates
+    /// `q / 12800` on bin edges, faces, a little outside [0, 1], and a spread.
+    fn adversarial_coordinates() -> [f32; ADVERSARIAL] {
+        let mut xs = [0.0f32; ADVERSARIAL];
+        let mut at = 0;
+        let mut push = |v: f32| {
+            xs[at] = v;
+            at += 1;
+        };
+        for k in -2..=18 {
+            let e = k as f32 / 16.0;
+            push(e);
+            push(f32::from_bits(e.to_bits().wrapping_add(1)));
+            push(f32::from_bits(e.to_bits().wrapping_sub(1)));
+            push(e + 1e-7);
+            push(e - 1e-7);
+            push(e + 0.5 / 16.0);
+            push(e + 0.4999 / 16.0);
+            push(e + 0.5001 / 16.0);
+        }
+        for q in (0..=12_800u32).step_by(400) {
+            push(q as f32 / 12_800.0);
+        }
+        let mut state = 0x1234_5678u32;
+        for _ in 0..3000 {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            push((state >> 8) as f32 / (1u32 << 24) as f32 * 1.4 - 0.2);
+        }
+        xs
+    }
+
+    #[test]
+    fn every_value_and_derivative_outside_the_window_is_exactly_zero() {
+        const N: usize = ADVERSARIAL;
+        let ob = OneBlob::new(16).unwrap();
+        let xs = adversarial_coordinates();
+        // The same coordinates on all three axes.
+        let mut u = [0.0f32; 3 * N];
+        for d in 0..3 {
+            u[d * N..(d + 1) * N].copy_from_slice(&xs);
+        }
+        let mut out = [0.0f32; 48 * N];
+        ob.forward(&u, N, &mut out).unwrap();
+        let mut starts = [0u8; 3 * N];
+        ob.windows(&u, N, &mut starts).unwrap();
+        let w = ob.window();
+        let inside = |d: usize, i: usize, k: usize| {
+            let s = starts[d * N + i] as usize;
+            (0..w).any(|j| (s + j) % 16 == k)
+        };
+        let mut d_out = [0.0f32; 48 * N];
+        for d in 0..3 {
+            for i in 0..N {
+                for k in 0..16 {
+                    if !inside(d, i, k) {
+                        let v = out[(d * 16 + k) * N + i];
+                        assert_eq!(
+                            v,
+                            0.0,
+                            "x = {:e}, bin {k}, window from {}",
+                            xs[i],
+                            starts[d * N + i]
+                        );
+                        // Positive weights of different sizes: no cancellation to 0.
+                        d_out[(d * 16 + k) * N + i] = 1.0 + k as f32 * 0.37;
+                    }
+                }
+            }
+        }
+        let mut d_u = [0.0f32; 3 * N];
+        ob.backward(&u, N, &d_out, &mut d_u).unwrap();
+        for (j, &g) in d_u.iter().enumerate() {
+            assert_eq!(
+                g,
+                0.0,
+                "derivative outside the window at x = {:e}",
+                xs[j % N]
+            );
+        }
     }
 
     #[test]
