@@ -238,7 +238,7 @@ struct Corners {
 }
 
 #[inline(always)]
-fn corners(level: &Level, u: [f32x8; 3]) -> Corners {
+fn corners(level: &Level, u: [f32x8; 3], out: &mut Corners) {
     let s = f32x8::splat(level.scale);
     let half = f32x8::splat(0.5);
     let mut frac = [f32x8::ZERO; 3];
@@ -271,8 +271,8 @@ fn corners(level: &Level, u: [f32x8; 3]) -> Corners {
     let size = level.size.max(1);
     let pow2 = size.is_power_of_two();
     let mask = u32x8::splat(size - 1);
-    let mut idx = [[0u32; 8]; 8];
-    for (c, row) in idx.iter_mut().enumerate() {
+    out.frac = frac;
+    for (c, row) in out.idx.iter_mut().enumerate() {
         let (x, y, z) = (xs[c & 1], ys[(c >> 1) & 1], zs[(c >> 2) & 1]);
         let v = if level.dense { x + y + z } else { x ^ y ^ z };
         if pow2 {
@@ -288,21 +288,17 @@ fn corners(level: &Level, u: [f32x8; 3]) -> Corners {
             }
         }
     }
-    Corners { idx, frac }
 }
 
-/// The corners of the (up to) 8 points from `i` on of `u` (`3 * n`, axis-major),
-/// with the entries of `lt` they will touch requested from memory now: the
-/// gathers of one block are cache misses at the fine levels, and asking a
-/// block ahead overlaps them with the previous block's arithmetic. Past the
-/// end: zero corners, nothing requested.
+/// The corners of the (up to) 8 points from `i` on of `u` (`3 * n`, axis-major)
+/// into `out`, with the entries of `lt` they will touch requested from memory
+/// now: the gathers of one block are cache misses at the fine levels, and
+/// asking a block ahead overlaps them with the previous block's arithmetic.
+/// Past the end: nothing (`out` is left as it was and not read).
 #[inline(always)]
-fn block_corners(level: &Level, u: &[f32], n: usize, i: usize, lt: &[[f32; 2]]) -> Corners {
+fn block_corners(out: &mut Corners, level: &Level, u: &[f32], n: usize, i: usize, lt: &[[f32; 2]]) {
     if i >= n {
-        return Corners {
-            idx: [[0; 8]; 8],
-            frac: [f32x8::ZERO; 3],
-        };
+        return;
     }
     let lanes = (n - i).min(8);
     let uu = [
@@ -310,15 +306,59 @@ fn block_corners(level: &Level, u: &[f32], n: usize, i: usize, lt: &[[f32; 2]]) 
         load(&u[n + i..n + i + lanes]),
         load(&u[2 * n + i..2 * n + i + lanes]),
     ];
-    let c = corners(level, uu);
-    for row in &c.idx {
+    corners(level, uu, out);
+    for row in &out.idx {
         for &e in &row[..lanes] {
-            if let Some(v) = lt.get(e as usize) {
-                crate::math::prefetch(v);
-            }
+            crate::math::prefetch_at(lt, e as usize);
         }
     }
-    c
+}
+
+impl Corners {
+    const EMPTY: Self = Self {
+        idx: [[0; 8]; 8],
+        frac: [f32x8::ZERO; 3],
+    };
+}
+
+/// Two [`Corners`] buffers used in turn (the current block's and the next
+/// one's), so that blocks are written in place instead of moved.
+struct CornerPair {
+    bufs: [Corners; 2],
+    current: usize,
+}
+
+impl CornerPair {
+    #[inline(always)]
+    fn new() -> Self {
+        Self {
+            bufs: [Corners::EMPTY, Corners::EMPTY],
+            current: 0,
+        }
+    }
+
+    /// The next block's buffer (to fill).
+    #[inline(always)]
+    fn next_mut(&mut self) -> &mut Corners {
+        &mut self.bufs[self.current ^ 1]
+    }
+
+    /// The current block's corners and the next block's buffer.
+    #[inline(always)]
+    fn split(&mut self) -> (&Corners, &mut Corners) {
+        let [a, b] = &mut self.bufs;
+        if self.current == 0 {
+            (a, b)
+        } else {
+            (b, a)
+        }
+    }
+
+    /// Makes the next block the current one.
+    #[inline(always)]
+    fn advance(&mut self) {
+        self.current ^= 1;
+    }
 }
 
 /// `d/dfrac_d` of the trilinear interpolation of corner values `c` (corner
@@ -489,11 +529,13 @@ impl<'a> HashGrid<'a> {
             let o1 = &mut r1[..n];
             let s = f32x8::splat(level.scale);
             let mut i = 0;
-            let mut next = block_corners(level, u, n, 0, lt);
+            let mut pair = CornerPair::new();
+            block_corners(pair.next_mut(), level, u, n, 0, lt);
+            pair.advance();
             while i < n {
                 let lanes = (n - i).min(8);
-                let c = next;
-                next = block_corners(level, u, n, i + lanes, lt);
+                let (c, next) = pair.split();
+                block_corners(next, level, u, n, i + lanes, lt);
                 let w = weights(&c.frac);
                 let (mut a0, mut a1) = (f32x8::ZERO, f32x8::ZERO);
                 let mut feats = [[f32x8::ZERO; 8]; 2];
@@ -528,6 +570,7 @@ impl<'a> HashGrid<'a> {
                         }
                     }
                 }
+                pair.advance();
                 i += lanes;
             }
         }
@@ -599,11 +642,13 @@ impl<'a> HashGrid<'a> {
             let s = f32x8::splat(level.scale);
             let mut i = 0;
             // The scatter's entries when there is one, else the gather's.
-            let mut next = block_corners(level, u, n, 0, lg.as_deref().unwrap_or(lt));
+            let mut pair = CornerPair::new();
+            block_corners(pair.next_mut(), level, u, n, 0, lg.as_deref().unwrap_or(lt));
+            pair.advance();
             while i < n {
                 let lanes = (n - i).min(8);
-                let c = next;
-                next = block_corners(level, u, n, i + lanes, lg.as_deref().unwrap_or(lt));
+                let (c, next) = pair.split();
+                block_corners(next, level, u, n, i + lanes, lg.as_deref().unwrap_or(lt));
                 let g0 = load(&d0[i..i + lanes]);
                 let g1 = load(&d1[i..i + lanes]);
                 // One pass over the corners: scatter-add into the gradient table and
@@ -652,6 +697,7 @@ impl<'a> HashGrid<'a> {
                         store(dst, a.mul_add(s, prev));
                     }
                 }
+                pair.advance();
                 i += lanes;
             }
         }
