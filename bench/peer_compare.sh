@@ -42,7 +42,9 @@ fi
 # Open3D's wheel links libusb-1.0 (for its RealSense/Kinect support), which
 # slim Debian images lack.
 if ! "$VENV/bin/python" -c 'import open3d' >/dev/null 2>&1; then
-  if "$VENV/bin/python" -c 'import open3d' 2>&1 | grep -q libusb; then
+  # Captured first: under pipefail, `python ... | grep -q` fails with python's status.
+  import_error=$("$VENV/bin/python" -c 'import open3d' 2>&1 || true)
+  if grep -q libusb <<<"$import_error"; then
     if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
       say "installing libusb-1.0-0 (needed by the open3d wheel)"
       (apt-get install -y -qq libusb-1.0-0 || { apt-get update -qq && apt-get install -y -qq libusb-1.0-0; }) >/dev/null
