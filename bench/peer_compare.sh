@@ -86,13 +86,12 @@ else
 fi
 
 # qqslam's own ATE (`qqslam eval --gt GT --est EST`); the output is kept whole
-# in the log and the first number on a line mentioning rmse/ATE is shown in the
-# table (with its unit if any).
+# in the log and its rigid "ATE RMSE [m]" row is shown in the table, in cm.
 qq_eval() {  # gt est log
   if [ "$HAVE_QQ_EVAL" != 1 ]; then echo "n/a"; return; fi
   if "$QQSLAM" eval --gt "$1" --est "$2" > "$3" 2>&1; then
     local v
-    v=$(grep -iE 'rmse|ate' "$3" | head -1 | grep -oE '[0-9]+(\.[0-9]+)?([eE][-+]?[0-9]+)? *(cm|mm|m)?\b' | head -1 | tr -d ' ')
+    v=$(awk '$1=="ATE" && $2=="RMSE" && $3=="[m]" {printf "%.2f cm", $4 * 100; exit}' "$3")
     echo "${v:-see-log}"
   else
     say "qqslam eval failed, see $3"
