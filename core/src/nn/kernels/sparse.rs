@@ -97,15 +97,37 @@ impl SparseRows<'_> {
     /// (starts are checked to be below `bins`).
     #[inline(always)]
     fn rows(&self, i: usize, n: usize, mut f: impl FnMut(usize)) {
-        let w = self.window.min(self.bins);
         for d in 0..3 {
-            let s = usize::from(self.starts[d * n + i]);
-            for j in 0..w {
-                let mut k = s + j;
-                if k >= self.bins {
-                    k -= self.bins;
+            self.axis_rows(d, i, n, &mut f);
+        }
+    }
+
+    /// [`Self::rows`] of axis `d` alone. A window that does not wrap (most
+    /// of them) is a run of consecutive rows; the default 4-bin window is
+    /// unrolled.
+    #[inline(always)]
+    fn axis_rows(&self, d: usize, i: usize, n: usize, mut f: impl FnMut(usize)) {
+        let w = self.window.min(self.bins);
+        let s = usize::from(self.starts[d * n + i]);
+        let base = d * self.bins;
+        if s + w <= self.bins {
+            let first = base + s;
+            if w == 4 {
+                f(first);
+                f(first + 1);
+                f(first + 2);
+                f(first + 3);
+            } else {
+                for r in first..first + w {
+                    f(r);
                 }
-                f(d * self.bins + k);
+            }
+        } else {
+            for r in base + s..base + self.bins {
+                f(r);
+            }
+            for r in base..base + s + w - self.bins {
+                f(r);
             }
         }
     }
@@ -330,20 +352,13 @@ fn forward_block<const C: usize>(
             // costs more than the FMAs).
             // One accumulator set per axis: three independent FMA chains.
             let mut loc = [[f32x8::ZERO; C]; 3];
-            let win = blk.window.min(blk.bins);
             for (d, ld) in loc.iter_mut().enumerate() {
-                let s = usize::from(blk.starts[d * n + i]);
-                for j in 0..win {
-                    let mut k = s + j;
-                    if k >= blk.bins {
-                        k -= blk.bins;
-                    }
-                    let r = d * blk.bins + k;
+                blk.axis_rows(d, i, n, |r| {
                     let vv = f32x8::splat(xb[r * n + i]);
                     for (c, l) in ld.iter_mut().enumerate() {
                         *l = vv.mul_add(load8(wt, r * ps + 8 * c), *l);
                     }
-                }
+                });
             }
             *a = core::array::from_fn(|c| loc[0][c] + loc[1][c] + loc[2][c]);
             if let Some(&id) = ids.get(i) {
@@ -445,15 +460,62 @@ fn backward_block<const C: usize>(
         let g = columns::<C>(dz, out_dim, n, i0, lanes);
         for (p, gp) in g.iter().enumerate().take(lanes) {
             let i = i0 + p;
-            blk.rows(i, n, |r| {
+            // Row r's entry is the lane sum of sum_c dz_c * W^T[r]_c. Rows go in
+            // fours whose lane sums are taken together: one reduction chain
+            // per row is a long serial dependency.
+            let partial = |r: usize| {
                 let mut s = f32x8::ZERO;
                 for (c, gv) in gp.iter().enumerate() {
                     s = gv.mul_add(load8(wt, r * ps + 8 * c), s);
                 }
-                dxb[r * n + i] = s.reduce_add();
+                s
+            };
+            let mut pending = [0usize; 4];
+            let mut k = 0;
+            blk.rows(i, n, |r| {
+                pending[k] = r;
+                k += 1;
+                if k == 4 {
+                    let sums = reduce4(pending.map(partial));
+                    for (&r, s) in pending.iter().zip(sums) {
+                        dxb[r * n + i] = s;
+                    }
+                    k = 0;
+                }
             });
+            for &r in &pending[..k] {
+                dxb[r * n + i] = partial(r).reduce_add();
+            }
         }
         i0 += lanes;
+    }
+}
+
+/// The lane sums of four vectors.
+#[inline(always)]
+#[allow(unsafe_code)]
+fn reduce4(v: [f32x8; 4]) -> [f32; 4] {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
+    {
+        use core::arch::x86_64::{
+            __m256, _mm256_castps256_ps128, _mm256_extractf128_ps, _mm256_hadd_ps, _mm_add_ps,
+        };
+        let [a, b, c, d] = v.map(__m256::from);
+        // Pairwise sums within each 128-bit half, then the two halves added.
+        // SAFETY: AVX is enabled at compile time (the cfg above), so these
+        // instructions exist; they only read and write registers.
+        let s = unsafe {
+            let abcd = _mm256_hadd_ps(_mm256_hadd_ps(a, b), _mm256_hadd_ps(c, d));
+            _mm_add_ps(
+                _mm256_castps256_ps128(abcd),
+                _mm256_extractf128_ps::<1>(abcd),
+            )
+        };
+        wide::f32x4::from(s).to_array()
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx")))]
+    {
+        v.map(|x| x.reduce_add())
     }
 }
 
