@@ -128,17 +128,79 @@ struct GemmArgs<'a, 'b> {
     accumulate: bool,
 }
 
+/// Widest reduction dimension whose weights [`gemm_rows`] packs on the stack.
+const PANEL_K: usize = 128;
+
 #[inline(always)]
 fn gemm_rows<const MO: usize>(args: &GemmArgs<'_, '_>, m0: usize, y: &mut [f32], n8: usize) {
     const V: usize = 3;
+    // The MO rows' weights, k-major and contiguous: the tiles then broadcast
+    // them without index arithmetic or bounds checks (a wider layer reads
+    // them through the view).
+    let mut packed = [[0.0f32; MO]; PANEL_K];
+    let panel = if args.k_dim <= PANEL_K {
+        for (k, wk) in packed[..args.k_dim].iter_mut().enumerate() {
+            for (r, w) in wk.iter_mut().enumerate() {
+                *w = args.a.get(m0 + r, k);
+            }
+        }
+        Some(&packed[..args.k_dim])
+    } else {
+        None
+    };
     let mut i = 0;
     while i + V * LANES <= n8 {
-        gemm_tile::<MO, V>(args, m0, y, i);
+        match panel {
+            Some(p) => gemm_tile_packed::<MO, V>(args, p, m0, y, i),
+            None => gemm_tile::<MO, V>(args, m0, y, i),
+        }
         i += V * LANES;
     }
     while i < n8 {
-        gemm_tile::<MO, 1>(args, m0, y, i);
+        match panel {
+            Some(p) => gemm_tile_packed::<MO, 1>(args, p, m0, y, i),
+            None => gemm_tile::<MO, 1>(args, m0, y, i),
+        }
         i += LANES;
+    }
+}
+
+/// [`gemm_tile`] with the rows' weights packed k-major (`panel[k][r]`).
+#[inline(always)]
+fn gemm_tile_packed<const MO: usize, const V: usize>(
+    args: &GemmArgs<'_, '_>,
+    panel: &[[f32; MO]],
+    m0: usize,
+    y: &mut [f32],
+    i0: usize,
+) {
+    let n = args.n;
+    let mut acc = [[f32x8::ZERO; V]; MO];
+    for (r, row) in acc.iter_mut().enumerate() {
+        let b = f32x8::splat(args.bias.map_or(0.0, |b| b[m0 + r]));
+        for (v, a) in row.iter_mut().enumerate() {
+            *a = if args.accumulate {
+                b + load(y, (m0 + r) * n + i0 + v * LANES)
+            } else {
+                b
+            };
+        }
+    }
+    for (k, wk) in panel.iter().enumerate() {
+        // One bounds check per k for the V vectors of this row of x.
+        let xr = &args.x[k * n + i0..k * n + i0 + V * LANES];
+        let xv: [f32x8; V] = core::array::from_fn(|v| load(xr, v * LANES));
+        for (row, &w) in acc.iter_mut().zip(wk.iter()) {
+            let w = f32x8::splat(w);
+            for (a, xv) in row.iter_mut().zip(xv.iter()) {
+                *a = w.mul_add(*xv, *a);
+            }
+        }
+    }
+    for (r, row) in acc.iter().enumerate() {
+        for (v, a) in row.iter().enumerate() {
+            store(y, (m0 + r) * n + i0 + v * LANES, *a);
+        }
     }
 }
 
