@@ -460,62 +460,15 @@ fn backward_block<const C: usize>(
         let g = columns::<C>(dz, out_dim, n, i0, lanes);
         for (p, gp) in g.iter().enumerate().take(lanes) {
             let i = i0 + p;
-            // Row r's entry is the lane sum of sum_c dz_c * W^T[r]_c. Rows go in
-            // fours whose lane sums are taken together: one reduction chain
-            // per row is a long serial dependency.
-            let partial = |r: usize| {
+            blk.rows(i, n, |r| {
                 let mut s = f32x8::ZERO;
                 for (c, gv) in gp.iter().enumerate() {
                     s = gv.mul_add(load8(wt, r * ps + 8 * c), s);
                 }
-                s
-            };
-            let mut pending = [0usize; 4];
-            let mut k = 0;
-            blk.rows(i, n, |r| {
-                pending[k] = r;
-                k += 1;
-                if k == 4 {
-                    let sums = reduce4(pending.map(partial));
-                    for (&r, s) in pending.iter().zip(sums) {
-                        dxb[r * n + i] = s;
-                    }
-                    k = 0;
-                }
+                dxb[r * n + i] = s.reduce_add();
             });
-            for &r in &pending[..k] {
-                dxb[r * n + i] = partial(r).reduce_add();
-            }
         }
         i0 += lanes;
-    }
-}
-
-/// The lane sums of four vectors.
-#[inline(always)]
-#[allow(unsafe_code)]
-fn reduce4(v: [f32x8; 4]) -> [f32; 4] {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
-    {
-        use core::arch::x86_64::{
-            __m256, _mm256_castps256_ps128, _mm256_extractf128_ps, _mm256_hadd_ps, _mm_add_ps,
-        };
-        let [a, b, c, d] = v.map(__m256::from);
-        // Pairwise sums within each 128-bit half, then the two halves added.
-        // SAFETY: AVX is enabled at compile time (the cfg above), so these
-        // instructions exist; they only read and write registers.
-        let s = unsafe {
-            let abcd = _mm256_hadd_ps(_mm256_hadd_ps(a, b), _mm256_hadd_ps(c, d));
-            _mm_add_ps(
-                _mm256_castps256_ps128(abcd),
-                _mm256_extractf128_ps::<1>(abcd),
-            )
-        };
-        wide::f32x4::from(s).to_array()
-    }
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx")))]
-    {
-        v.map(|x| x.reduce_add())
     }
 }
 
