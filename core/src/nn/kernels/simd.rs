@@ -165,6 +165,43 @@ fn gemm_rows<const MO: usize>(args: &GemmArgs<'_, '_>, m0: usize, y: &mut [f32],
     }
 }
 
+/// A tile's accumulators at the start: the bias, plus `y` when accumulating.
+#[inline(always)]
+fn tile_start<const MO: usize, const V: usize>(
+    args: &GemmArgs<'_, '_>,
+    m0: usize,
+    y: &[f32],
+    i0: usize,
+) -> [[f32x8; V]; MO] {
+    let n = args.n;
+    core::array::from_fn(|r| {
+        let b = f32x8::splat(args.bias.map_or(0.0, |b| b[m0 + r]));
+        core::array::from_fn(|v| {
+            if args.accumulate {
+                b + load(y, (m0 + r) * n + i0 + v * LANES)
+            } else {
+                b
+            }
+        })
+    })
+}
+
+/// Stores a tile's accumulators to rows `m0..` of `y` from point `i0` on.
+#[inline(always)]
+fn tile_finish<const MO: usize, const V: usize>(
+    acc: &[[f32x8; V]; MO],
+    m0: usize,
+    y: &mut [f32],
+    n: usize,
+    i0: usize,
+) {
+    for (r, row) in acc.iter().enumerate() {
+        for (v, a) in row.iter().enumerate() {
+            store(y, (m0 + r) * n + i0 + v * LANES, *a);
+        }
+    }
+}
+
 /// [`gemm_tile`] with the rows' weights packed k-major (`panel[k][r]`).
 #[inline(always)]
 fn gemm_tile_packed<const MO: usize, const V: usize>(
@@ -175,17 +212,7 @@ fn gemm_tile_packed<const MO: usize, const V: usize>(
     i0: usize,
 ) {
     let n = args.n;
-    let mut acc = [[f32x8::ZERO; V]; MO];
-    for (r, row) in acc.iter_mut().enumerate() {
-        let b = f32x8::splat(args.bias.map_or(0.0, |b| b[m0 + r]));
-        for (v, a) in row.iter_mut().enumerate() {
-            *a = if args.accumulate {
-                b + load(y, (m0 + r) * n + i0 + v * LANES)
-            } else {
-                b
-            };
-        }
-    }
+    let mut acc = tile_start::<MO, V>(args, m0, y, i0);
     for (k, wk) in panel.iter().enumerate() {
         // One bounds check per k for the V vectors of this row of x.
         let xr = &args.x[k * n + i0..k * n + i0 + V * LANES];
@@ -197,11 +224,7 @@ fn gemm_tile_packed<const MO: usize, const V: usize>(
             }
         }
     }
-    for (r, row) in acc.iter().enumerate() {
-        for (v, a) in row.iter().enumerate() {
-            store(y, (m0 + r) * n + i0 + v * LANES, *a);
-        }
-    }
+    tile_finish(&acc, m0, y, n, i0);
 }
 
 #[inline(always)]
@@ -212,17 +235,7 @@ fn gemm_tile<const MO: usize, const V: usize>(
     i0: usize,
 ) {
     let n = args.n;
-    let mut acc = [[f32x8::ZERO; V]; MO];
-    for (r, row) in acc.iter_mut().enumerate() {
-        let b = f32x8::splat(args.bias.map_or(0.0, |b| b[m0 + r]));
-        for (v, a) in row.iter_mut().enumerate() {
-            *a = if args.accumulate {
-                b + load(y, (m0 + r) * n + i0 + v * LANES)
-            } else {
-                b
-            };
-        }
-    }
+    let mut acc = tile_start::<MO, V>(args, m0, y, i0);
     for k in 0..args.k_dim {
         let base = k * n + i0;
         let xv: [f32x8; V] = core::array::from_fn(|v| load(args.x, base + v * LANES));
@@ -233,11 +246,7 @@ fn gemm_tile<const MO: usize, const V: usize>(
             }
         }
     }
-    for (r, row) in acc.iter().enumerate() {
-        for (v, a) in row.iter().enumerate() {
-            store(y, (m0 + r) * n + i0 + v * LANES, *a);
-        }
-    }
+    tile_finish(&acc, m0, y, n, i0);
 }
 
 /// Same contract as [`scalar::weight_grad`].
