@@ -161,15 +161,16 @@ fn print_table(rows: &[Row], mode: Mode) {
     match mode {
         Mode::Slam => {
             println!(
-                "{:<30} {:>9} {:>11} {:>10} {:>8}",
-                "variant", "ATE [cm]", "conv. iter", "conv. [%]", "fps"
+                "{:<30} {:>9} {:>8} {:>11} {:>10} {:>8}",
+                "variant", "ATE [cm]", "it. 90%", "conv. iter", "conv. [%]", "fps"
             );
             for r in rows {
                 let s = &r.summary;
                 println!(
-                    "{:<30} {:>9} {:>11} {:>10} {:>8.2}",
+                    "{:<30} {:>9} {:>8} {:>11} {:>10} {:>8.2}",
                     r.name,
                     f(s.ate.as_ref().map(|a| a.rmse), 100.0),
+                    f(s.mean_iteration_to_90_percent, 1.0),
                     f(s.mean_convergence_iteration, 1.0),
                     f(s.converged_share, 100.0),
                     s.fps

@@ -481,6 +481,11 @@ pub fn run(
             (1.0 / ate.sim3_scale - 1.0) * 100.0
         );
     }
+    if let (Some(n), Some(b)) = (s.mean_iteration_to_90_percent, s.mean_best_iteration) {
+        println!(
+            "  tracking loss: 90% of each frame's drop by iteration {n:.2} on average (0-based; lowest loss at {b:.2})"
+        );
+    }
     if let (Some(m), Some(c)) = (s.mean_convergence_iteration, s.converged_share) {
         println!("  convergence (colour loss below threshold): {:.0}% of frames, at iteration {m:.2} on average", c * 100.0);
     }

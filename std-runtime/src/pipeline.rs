@@ -158,6 +158,11 @@ pub struct RunSummary {
     pub converged_share: Option<f64>,
     /// Mean iteration (0-based) of each frame's lowest tracking loss.
     pub mean_best_iteration: Option<f64>,
+    /// Mean iteration (0-based) at which a frame's tracking loss first covers
+    /// 90% of its drop from the first loss to the lowest, over the tracked
+    /// frames whose loss dropped at all (a convergence speed that needs no
+    /// absolute threshold).
+    pub mean_iteration_to_90_percent: Option<f64>,
     /// Mean over frames of (lowest / first) tracking loss.
     pub mean_loss_reduction: Option<f64>,
     /// Frames whose tracking diverged.
@@ -524,6 +529,12 @@ fn finish_run(
     let mean_best_iteration = (!tracked.is_empty()).then(|| {
         tracked.iter().map(|r| r.best_iteration as f64).sum::<f64>() / tracked.len() as f64
     });
+    let to_90: Vec<usize> = tracked
+        .iter()
+        .filter_map(|r| iteration_to_share_of_drop(&r.losses, 0.9))
+        .collect();
+    let mean_iteration_to_90_percent =
+        (!to_90.is_empty()).then(|| to_90.iter().sum::<usize>() as f64 / to_90.len() as f64);
     let mean_loss_reduction = (!tracked.is_empty()).then(|| {
         tracked
             .iter()
@@ -611,6 +622,7 @@ fn finish_run(
         mean_convergence_iteration,
         converged_share,
         mean_best_iteration,
+        mean_iteration_to_90_percent,
         mean_loss_reduction,
         fallbacks: records.iter().filter(|r| r.fell_back).count(),
         bound: [bound.min, bound.max],
@@ -1005,6 +1017,19 @@ const DEPTH_VIEWS: usize = 12;
 /// spread evenly over the sequence that are *not* keyframes (keyframes are frames
 /// `r` with `r % keyframe_every == 0`, whose rays the map was trained on), so the
 /// views are held out. Falls back to any frame for sequences too short for that.
+/// The first iteration (0-based) whose loss is at most
+/// `first - share * (first - lowest)`; `None` without a drop (or with a
+/// non-finite loss).
+fn iteration_to_share_of_drop(losses: &[f32], share: f32) -> Option<usize> {
+    let first = *losses.first()?;
+    let lowest = losses.iter().copied().fold(f32::INFINITY, f32::min);
+    if !(first.is_finite() && lowest.is_finite() && lowest < first) {
+        return None;
+    }
+    let target = first - share * (first - lowest);
+    losses.iter().position(|&l| l <= target)
+}
+
 fn depth_view_picks(frames: usize, keyframe_every: usize) -> Vec<usize> {
     let ke = keyframe_every.max(1);
     let held_out: Vec<usize> = (0..frames).filter(|r| ke == 1 || r % ke != 0).collect();
@@ -1271,4 +1296,22 @@ fn render_rays(
         Ok(())
     })?;
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::iteration_to_share_of_drop;
+
+    #[test]
+    fn share_of_drop_is_the_first_iteration_within_the_target() {
+        // Drop 1.0 -> 0.5: 90% of it is reached at 0.55, first at index 3.
+        let l = [1.0, 0.8, 0.6, 0.55, 0.5, 0.52];
+        assert_eq!(iteration_to_share_of_drop(&l, 0.9), Some(3));
+        assert_eq!(iteration_to_share_of_drop(&l, 1.0), Some(4));
+        assert_eq!(iteration_to_share_of_drop(&l, 0.0), Some(0));
+        // No drop, or a NaN: no answer.
+        assert_eq!(iteration_to_share_of_drop(&[1.0, 1.0, 1.2], 0.9), None);
+        assert_eq!(iteration_to_share_of_drop(&[1.0, f32::NAN], 0.9), None);
+        assert_eq!(iteration_to_share_of_drop(&[], 0.9), None);
+    }
 }
