@@ -1013,10 +1013,6 @@ type PreviewDepth = (Option<DepthErrors>, Option<(DepthErrors, f64)>);
 /// Number of held-out views the depth L1 is measured at.
 const DEPTH_VIEWS: usize = 12;
 
-/// Processed frames the depth L1 is measured at: up to [`DEPTH_VIEWS`] frames
-/// spread evenly over the sequence that are *not* keyframes (keyframes are frames
-/// `r` with `r % keyframe_every == 0`, whose rays the map was trained on), so the
-/// views are held out. Falls back to any frame for sequences too short for that.
 /// The first iteration (0-based) whose loss is at most
 /// `first - share * (first - lowest)`; `None` without a drop (or with a
 /// non-finite loss).
@@ -1030,6 +1026,10 @@ fn iteration_to_share_of_drop(losses: &[f32], share: f32) -> Option<usize> {
     losses.iter().position(|&l| l <= target)
 }
 
+/// Processed frames the depth L1 is measured at: up to [`DEPTH_VIEWS`] frames
+/// spread evenly over the sequence that are *not* keyframes (keyframes are frames
+/// `r` with `r % keyframe_every == 0`, whose rays the map was trained on), so the
+/// views are held out. Falls back to any frame for sequences too short for that.
 fn depth_view_picks(frames: usize, keyframe_every: usize) -> Vec<usize> {
     let ke = keyframe_every.max(1);
     let held_out: Vec<usize> = (0..frames).filter(|r| ke == 1 || r % ke != 0).collect();
