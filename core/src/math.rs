@@ -131,17 +131,8 @@ pub fn ln_f64(x: f64) -> f64 {
 /// Asks the CPU to bring the cache line holding `v` closer (a hint: no effect on
 /// any result, and a no-op where the target has no prefetch instruction).
 #[inline(always)]
-#[allow(unsafe_code)]
 pub fn prefetch<T>(v: &T) {
-    #[cfg(all(target_arch = "x86_64", target_feature = "sse"))]
-    // SAFETY: `_mm_prefetch` only hints the cache; it never faults and reads
-    // nothing into the program, and `v` is a valid reference anyway.
-    unsafe {
-        use core::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-        _mm_prefetch::<_MM_HINT_T0>((v as *const T).cast::<i8>());
-    }
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "sse")))]
-    let _ = v;
+    prefetch_at(core::slice::from_ref(v), 0);
 }
 
 /// [`prefetch`] of element `i` of `s` without a bounds check: an index past
