@@ -133,48 +133,63 @@ const PANEL_K: usize = 128;
 
 #[inline(always)]
 fn gemm_rows<const MO: usize>(args: &GemmArgs<'_, '_>, m0: usize, y: &mut [f32], n8: usize) {
-    const V: usize = 3;
     // The MO rows' weights, k-major and contiguous: the tiles then broadcast
-    // them without index arithmetic or bounds checks (a wider layer reads
-    // them through the view).
+    // them without index arithmetic (a wider layer reads them through the view).
     let mut packed = [[0.0f32; MO]; PANEL_K];
-    let panel = if args.k_dim <= PANEL_K {
+    let panel = (args.k_dim <= PANEL_K).then(|| {
         for (k, wk) in packed[..args.k_dim].iter_mut().enumerate() {
             for (r, w) in wk.iter_mut().enumerate() {
                 *w = args.a.get(m0 + r, k);
             }
         }
-        Some(&packed[..args.k_dim])
-    } else {
-        None
-    };
+        &packed[..args.k_dim]
+    });
+    match panel {
+        Some(p) => gemm_tiles::<MO>(args, m0, y, n8, |k| p[k]),
+        None => gemm_tiles::<MO>(args, m0, y, n8, |k| from_view(args, m0, k)),
+    }
+}
+
+/// The tiles of rows `m0..m0 + MO` over the first `n8` points: three vectors
+/// wide, then one.
+#[inline(always)]
+fn gemm_tiles<const MO: usize>(
+    args: &GemmArgs<'_, '_>,
+    m0: usize,
+    y: &mut [f32],
+    n8: usize,
+    weights: impl Fn(usize) -> [f32; MO] + Copy,
+) {
+    const V: usize = 3;
     let mut i = 0;
     while i + V * LANES <= n8 {
-        match panel {
-            Some(p) => gemm_tile_packed::<MO, V>(args, p, m0, y, i),
-            None => gemm_tile::<MO, V>(args, m0, y, i),
-        }
+        gemm_tile::<MO, V>(args, m0, y, i, weights);
         i += V * LANES;
     }
     while i < n8 {
-        match panel {
-            Some(p) => gemm_tile_packed::<MO, 1>(args, p, m0, y, i),
-            None => gemm_tile::<MO, 1>(args, m0, y, i),
-        }
+        gemm_tile::<MO, 1>(args, m0, y, i, weights);
         i += LANES;
     }
 }
 
-/// A tile's accumulators at the start: the bias, plus `y` when accumulating.
+/// The weights of reduction index `k` for rows `m0..m0 + MO`, read through the view.
 #[inline(always)]
-fn tile_start<const MO: usize, const V: usize>(
+fn from_view<const MO: usize>(args: &GemmArgs<'_, '_>, m0: usize, k: usize) -> [f32; MO] {
+    core::array::from_fn(|r| args.a.get(m0 + r, k))
+}
+
+/// One register tile: rows `m0..m0 + MO` of `y` for the `8 V` points from `i0`,
+/// with `weights(k)` the rows' weights of reduction index `k`.
+#[inline(always)]
+fn gemm_tile<const MO: usize, const V: usize>(
     args: &GemmArgs<'_, '_>,
     m0: usize,
-    y: &[f32],
+    y: &mut [f32],
     i0: usize,
-) -> [[f32x8; V]; MO] {
+    weights: impl Fn(usize) -> [f32; MO],
+) {
     let n = args.n;
-    core::array::from_fn(|r| {
+    let mut acc: [[f32x8; V]; MO] = core::array::from_fn(|r| {
         let b = f32x8::splat(args.bias.map_or(0.0, |b| b[m0 + r]));
         core::array::from_fn(|v| {
             if args.accumulate {
@@ -183,70 +198,23 @@ fn tile_start<const MO: usize, const V: usize>(
                 b
             }
         })
-    })
-}
-
-/// Stores a tile's accumulators to rows `m0..` of `y` from point `i0` on.
-#[inline(always)]
-fn tile_finish<const MO: usize, const V: usize>(
-    acc: &[[f32x8; V]; MO],
-    m0: usize,
-    y: &mut [f32],
-    n: usize,
-    i0: usize,
-) {
-    for (r, row) in acc.iter().enumerate() {
-        for (v, a) in row.iter().enumerate() {
-            store(y, (m0 + r) * n + i0 + v * LANES, *a);
-        }
-    }
-}
-
-/// [`gemm_tile`] with the rows' weights packed k-major (`panel[k][r]`).
-#[inline(always)]
-fn gemm_tile_packed<const MO: usize, const V: usize>(
-    args: &GemmArgs<'_, '_>,
-    panel: &[[f32; MO]],
-    m0: usize,
-    y: &mut [f32],
-    i0: usize,
-) {
-    let n = args.n;
-    let mut acc = tile_start::<MO, V>(args, m0, y, i0);
-    for (k, wk) in panel.iter().enumerate() {
+    });
+    for k in 0..args.k_dim {
         // One bounds check per k for the V vectors of this row of x.
         let xr = &args.x[k * n + i0..k * n + i0 + V * LANES];
         let xv: [f32x8; V] = core::array::from_fn(|v| load(xr, v * LANES));
-        for (row, &w) in acc.iter_mut().zip(wk.iter()) {
+        for (row, w) in acc.iter_mut().zip(weights(k)) {
             let w = f32x8::splat(w);
             for (a, xv) in row.iter_mut().zip(xv.iter()) {
                 *a = w.mul_add(*xv, *a);
             }
         }
     }
-    tile_finish(&acc, m0, y, n, i0);
-}
-
-#[inline(always)]
-fn gemm_tile<const MO: usize, const V: usize>(
-    args: &GemmArgs<'_, '_>,
-    m0: usize,
-    y: &mut [f32],
-    i0: usize,
-) {
-    let n = args.n;
-    let mut acc = tile_start::<MO, V>(args, m0, y, i0);
-    for k in 0..args.k_dim {
-        let base = k * n + i0;
-        let xv: [f32x8; V] = core::array::from_fn(|v| load(args.x, base + v * LANES));
-        for (r, row) in acc.iter_mut().enumerate() {
-            let w = f32x8::splat(args.a.get(m0 + r, k));
-            for (a, xv) in row.iter_mut().zip(xv.iter()) {
-                *a = w.mul_add(*xv, *a);
-            }
+    for (r, row) in acc.iter().enumerate() {
+        for (v, a) in row.iter().enumerate() {
+            store(y, (m0 + r) * n + i0 + v * LANES, *a);
         }
     }
-    tile_finish(&acc, m0, y, n, i0);
 }
 
 /// Same contract as [`scalar::weight_grad`].
