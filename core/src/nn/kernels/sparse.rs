@@ -103,24 +103,15 @@ impl SparseRows<'_> {
     }
 
     /// [`Self::rows`] of axis `d` alone. A window that does not wrap (most
-    /// of them) is a run of consecutive rows; the default 4-bin window is
-    /// unrolled.
+    /// of them) is a run of consecutive rows.
     #[inline(always)]
     fn axis_rows(&self, d: usize, i: usize, n: usize, mut f: impl FnMut(usize)) {
         let w = self.window.min(self.bins);
         let s = usize::from(self.starts[d * n + i]);
         let base = d * self.bins;
         if s + w <= self.bins {
-            let first = base + s;
-            if w == 4 {
-                f(first);
-                f(first + 1);
-                f(first + 2);
-                f(first + 3);
-            } else {
-                for r in first..first + w {
-                    f(r);
-                }
+            for r in base + s..base + s + w {
+                f(r);
             }
         } else {
             for r in base + s..base + self.bins {
