@@ -361,6 +361,38 @@ impl CornerPair {
     }
 }
 
+/// Both features of the 8 table entries at `idx`, as one vector per feature.
+///
+/// With AVX each entry is one 64-bit load and two shuffles split the features
+/// (half the loads and shuffles of assembling 16 floats one by one); the
+/// values and lane order are the same either way.
+#[inline(always)]
+fn gather_entries(lt: &[[f32; 2]], idx: &[u32; 8]) -> [f32x8; 2] {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
+    {
+        use safe_arch::{cast_to_m256_from_m256d, set_m256d, shuffle_m256};
+        let entry = |j: usize| f64::from_bits(bytemuck::cast(lt[idx[j] as usize]));
+        // 128-bit halves hold entries (0, 1 | 4, 5) and (2, 3 | 6, 7), so the
+        // in-half shuffles below leave every feature in lane order.
+        let a = cast_to_m256_from_m256d(set_m256d(entry(5), entry(4), entry(1), entry(0)));
+        let b = cast_to_m256_from_m256d(set_m256d(entry(7), entry(6), entry(3), entry(2)));
+        [
+            bytemuck::cast(shuffle_m256::<0b10_00_10_00>(a, b).0),
+            bytemuck::cast(shuffle_m256::<0b11_01_11_01>(a, b).0),
+        ]
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx")))]
+    {
+        let (mut f0, mut f1) = ([0.0f32; 8], [0.0f32; 8]);
+        for j in 0..8 {
+            let [x0, x1] = lt[idx[j] as usize];
+            f0[j] = x0;
+            f1[j] = x1;
+        }
+        [f32x8::new(f0), f32x8::new(f1)]
+    }
+}
+
 /// `d/dfrac_d` of the trilinear interpolation of corner values `c` (corner
 /// `k`: bit 0 = x, bit 1 = y, bit 2 = z), by nested differences and lerps.
 #[inline(always)]
@@ -540,13 +572,7 @@ impl<'a> HashGrid<'a> {
                 let (mut a0, mut a1) = (f32x8::ZERO, f32x8::ZERO);
                 let mut feats = [[f32x8::ZERO; 8]; 2];
                 for k in 0..8 {
-                    let (mut f0, mut f1) = ([0.0f32; 8], [0.0f32; 8]);
-                    for jj in 0..8 {
-                        let [x0, x1] = lt[c.idx[k][jj] as usize];
-                        f0[jj] = x0;
-                        f1[jj] = x1;
-                    }
-                    let (f0, f1) = (f32x8::new(f0), f32x8::new(f1));
+                    let [f0, f1] = gather_entries(lt, &c.idx[k]);
                     a0 = w[k].mul_add(f0, a0);
                     a1 = w[k].mul_add(f1, a1);
                     feats[0][k] = f0;
@@ -674,13 +700,8 @@ impl<'a> HashGrid<'a> {
                     }
                     if want_du {
                         // dL/dfrac_d = sum_c (d w_c / d frac_d) (g . feat_c).
-                        let (mut f0, mut f1) = ([0.0f32; 8], [0.0f32; 8]);
-                        for j in 0..8 {
-                            let [x0, x1] = lt[row[j] as usize];
-                            f0[j] = x0;
-                            f1[j] = x1;
-                        }
-                        let dot = g0.mul_add(f32x8::new(f0), g1 * f32x8::new(f1));
+                        let [f0, f1] = gather_entries(lt, row);
+                        let dot = g0.mul_add(f0, g1 * f1);
                         let (bx, by, bz) = (k & 1, (k >> 1) & 1, (k >> 2) & 1);
                         let sx = if bx == 1 { dot } else { -dot };
                         let sy = if by == 1 { dot } else { -dot };
@@ -805,5 +826,19 @@ mod tests {
         c = HashGridConfig::with_finest(24, 40, 16, 100.0);
         assert_eq!(c.validate(), Err(EncodingError::BadGrid));
         let _ = HashGridConfig::with_finest(30, 16, u32::MAX, f32::MAX).param_count();
+    }
+
+    #[test]
+    fn entry_gather_returns_each_lanes_features_in_lane_order() {
+        let mut rng = SplitMix64::new(7);
+        let lt: [[f32; 2]; 97] = core::array::from_fn(|_| [rng.next_f32(), -rng.next_f32()]);
+        for _ in 0..200 {
+            let idx: [u32; 8] = core::array::from_fn(|_| rng.below(97));
+            let [f0, f1] = gather_entries(&lt, &idx);
+            let want0: [f32; 8] = core::array::from_fn(|j| lt[idx[j] as usize][0]);
+            let want1: [f32; 8] = core::array::from_fn(|j| lt[idx[j] as usize][1]);
+            assert_eq!(f0.to_array(), want0);
+            assert_eq!(f1.to_array(), want1);
+        }
     }
 }
