@@ -135,19 +135,21 @@ const PANEL_K: usize = 128;
 fn gemm_rows<const MO: usize>(args: &GemmArgs<'_, '_>, m0: usize, y: &mut [f32], n8: usize) {
     // The MO rows' weights, k-major and contiguous: the tiles then broadcast
     // them without index arithmetic (a wider layer reads them through the view).
-    let mut packed = [[0.0f32; MO]; PANEL_K];
-    let panel = (args.k_dim <= PANEL_K).then(|| {
-        for (k, wk) in packed[..args.k_dim].iter_mut().enumerate() {
-            for (r, w) in wk.iter_mut().enumerate() {
-                *w = args.a.get(m0 + r, k);
-            }
-        }
-        &packed[..args.k_dim]
-    });
-    match panel {
-        Some(p) => gemm_tiles::<MO>(args, m0, y, n8, |k| p[k]),
-        None => gemm_tiles::<MO>(args, m0, y, n8, |k| from_view(args, m0, k)),
+    if args.k_dim > PANEL_K {
+        return gemm_tiles::<MO>(args, m0, y, n8, |k| from_view(args, m0, k));
     }
+    let mut packed = [[0.0f32; MO]; PANEL_K];
+    for (k, wk) in packed[..args.k_dim].iter_mut().enumerate() {
+        for (r, w) in wk.iter_mut().enumerate() {
+            *w = args.a.get(m0 + r, k);
+        }
+    }
+    // Indexed as the fixed-size array, not as a `k_dim` slice of it: with the
+    // slice, LLVM rotated the 4 x 3 tile's accumulators through registers and
+    // spilled one on every `k` (20 moves per 12 FMAs); this loop has none and
+    // runs these layers about 1.5x faster.
+    let panel = &packed;
+    gemm_tiles::<MO>(args, m0, y, n8, |k| panel[k])
 }
 
 /// The tiles of rows `m0..m0 + MO` over the first `n8` points: three vectors
