@@ -341,17 +341,22 @@ fn forward_block<const C: usize>(
             let i = i0 + p;
             // Accumulate in registers; no test for zero (a mispredicted branch
             // costs more than the FMAs).
-            // One accumulator set per axis: three independent FMA chains.
-            let mut loc = [[f32x8::ZERO; C]; 3];
-            for (d, ld) in loc.iter_mut().enumerate() {
+            // One accumulator set per axis: three independent FMA chains. Each
+            // set is its own local, not a row of an array indexed by the axis:
+            // that kept the accumulators on the stack, every FMA a load-modify-
+            // store chained through memory.
+            let axis = |d: usize| {
+                let mut acc = [f32x8::ZERO; C];
                 blk.axis_rows(d, i, n, |r| {
                     let vv = f32x8::splat(xb[r * n + i]);
-                    for (c, l) in ld.iter_mut().enumerate() {
+                    for (c, l) in acc.iter_mut().enumerate() {
                         *l = vv.mul_add(load8(wt, r * ps + 8 * c), *l);
                     }
                 });
-            }
-            *a = core::array::from_fn(|c| loc[0][c] + loc[1][c] + loc[2][c]);
+                acc
+            };
+            let (l0, l1, l2) = (axis(0), axis(1), axis(2));
+            *a = core::array::from_fn(|c| l0[c] + l1[c] + l2[c]);
             if let Some(&id) = ids.get(i) {
                 for (c, a) in a.iter_mut().enumerate() {
                     *a += load8(table, id as usize * ps + 8 * c);
