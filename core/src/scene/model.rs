@@ -735,13 +735,13 @@ impl<'a> SceneModel<'a> {
         if !point_grads {
             d_input[rows * n..].fill(0.0);
         }
-        for f in 0..ob.len() {
-            if !point_grads {
-                break;
-            }
-            let dst = &mut d_input[(ob.start + f) * n..(ob.start + f + 1) * n];
-            for (&g, &i) in d_rgb_in[(geo + f) * m..(geo + f + 1) * m].iter().zip(kept) {
-                dst[i as usize] += g;
+        if point_grads {
+            // f_c's one-blob rows add in through the windows only: both networks
+            // see the same windows, and outside them both gradients are 0.
+            for (j, &i) in kept.iter().enumerate() {
+                rgb_blk.rows(j, m, |r| {
+                    d_input[(ob.start + r) * n + i as usize] += d_rgb_in[(geo + r) * m + j];
+                });
             }
         }
         on_stage(Stage::NetworksBackward);

@@ -96,7 +96,7 @@ impl SparseRows<'_> {
     /// The block rows of point `i` that may be non-zero, relative to `start`
     /// (starts are checked to be below `bins`).
     #[inline(always)]
-    fn rows(&self, i: usize, n: usize, mut f: impl FnMut(usize)) {
+    pub(crate) fn rows(&self, i: usize, n: usize, mut f: impl FnMut(usize)) {
         for d in 0..3 {
             self.axis_rows(d, i, n, &mut f);
         }
