@@ -291,16 +291,29 @@ struct WgTile<'a> {
 #[inline(always)]
 fn wg_tile<const MO: usize, const KO: usize>(t: &WgTile<'_>, dw: &mut [f32]) {
     let mut acc = [[f32x8::ZERO; KO]; MO];
-    let mut i = 0;
-    while i < t.n8 {
-        let d: [f32x8; MO] = core::array::from_fn(|r| load(t.dz, (t.o0 + r) * t.n + i));
-        let xv: [f32x8; KO] = core::array::from_fn(|c| load(t.x, (t.k0 + c) * t.n + i));
-        for (row, d) in acc.iter_mut().zip(d.iter()) {
-            for (a, xv) in row.iter_mut().zip(xv.iter()) {
-                *a = d.mul_add(*xv, *a);
+    // Each row as exactly `blocks` 8-float blocks: indexed by `b < blocks`, the
+    // loop needs no bounds checks (with one per load it ran about 60
+    // instructions per 8 FMAs).
+    let blocks = t.n8 / LANES;
+    fn rows(m: &[f32], start: usize, blocks: usize) -> &[[f32; LANES]] {
+        let row = m.get(start..start + blocks * LANES).unwrap_or(&[]);
+        let row: &[[f32; LANES]] = bytemuck::try_cast_slice(row).unwrap_or(&[]);
+        row.get(..blocks).unwrap_or(&[])
+    }
+    let d_rows: [&[[f32; LANES]]; MO] =
+        core::array::from_fn(|r| rows(t.dz, (t.o0 + r) * t.n, blocks));
+    let x_rows: [&[[f32; LANES]]; KO] =
+        core::array::from_fn(|c| rows(t.x, (t.k0 + c) * t.n, blocks));
+    if d_rows.iter().chain(&x_rows).all(|r| r.len() == blocks) {
+        for b in 0..blocks {
+            let d: [f32x8; MO] = core::array::from_fn(|r| f32x8::new(d_rows[r][b]));
+            let xv: [f32x8; KO] = core::array::from_fn(|c| f32x8::new(x_rows[c][b]));
+            for (row, d) in acc.iter_mut().zip(d.iter()) {
+                for (a, xv) in row.iter_mut().zip(xv.iter()) {
+                    *a = d.mul_add(*xv, *a);
+                }
             }
         }
-        i += LANES;
     }
     if t.n8 < t.n {
         // The ragged end, zero-padded: padded lanes add 0 * 0.
