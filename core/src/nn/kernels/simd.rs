@@ -343,7 +343,10 @@ pub(crate) fn activate(act: Activation, y: &mut [f32]) {
         Activation::Relu => {
             let mut i = 0;
             while i < n8 {
-                store(y, i, load(y, i).max(f32x8::ZERO));
+                // `fast_max`, not `max`: against a never-NaN zero both are one
+                // vmaxps, but `max`'s NaN select made LLVM store through a masked
+                // vmaskmovps (microcoded on AMD: 80% of this loop's time).
+                store(y, i, load(y, i).fast_max(f32x8::ZERO));
                 i += LANES;
             }
         }
