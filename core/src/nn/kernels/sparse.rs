@@ -181,6 +181,15 @@ fn scratch_block<'s>(
     })
 }
 
+/// The transposed block `wt` (row `r`'s `C` vectors at `8 C r`) as 8-float
+/// vectors: a row is then one checked slice `[C r, C (r + 1))` instead of `C`
+/// checked loads.
+#[inline(always)]
+fn weight_blocks(wt: &[f32]) -> &[[f32; 8]] {
+    let whole = wt.len() - wt.len() % 8;
+    bytemuck::try_cast_slice(&wt[..whole]).unwrap_or(&[])
+}
+
 #[inline(always)]
 fn load8(s: &[f32], at: usize) -> f32x8 {
     let a: [f32; 8] = s[at..at + 8].try_into().unwrap_or([0.0; 8]);
@@ -326,6 +335,7 @@ fn forward_block<const C: usize>(
     transpose_block::<C>(w, in_dim, out_dim, blk, wt);
     let ps = 8 * C;
     let (wt, rest) = wt.split_at_mut(3 * blk.bins * ps);
+    let wt = weight_blocks(wt);
     let table = match &blk.codes {
         Some(c) => code_table::<C>(w, in_dim, out_dim, c, rest),
         None => &[][..],
@@ -349,8 +359,8 @@ fn forward_block<const C: usize>(
                 let mut acc = [f32x8::ZERO; C];
                 blk.axis_rows(d, i, n, |r| {
                     let vv = f32x8::splat(xb[r * n + i]);
-                    for (c, l) in acc.iter_mut().enumerate() {
-                        *l = vv.mul_add(load8(wt, r * ps + 8 * c), *l);
+                    for (l, wv) in acc.iter_mut().zip(&wt[r * C..(r + 1) * C]) {
+                        *l = vv.mul_add(f32x8::new(*wv), *l);
                     }
                 });
                 acc
@@ -449,7 +459,7 @@ fn backward_block<const C: usize>(
     wt: &mut [f32],
 ) {
     transpose_block::<C>(w, in_dim, out_dim, blk, wt);
-    let ps = 8 * C;
+    let wt = weight_blocks(wt);
     let mut i0 = 0;
     while i0 < n {
         let lanes = (n - i0).min(8);
@@ -458,8 +468,8 @@ fn backward_block<const C: usize>(
             let i = i0 + p;
             blk.rows(i, n, |r| {
                 let mut s = f32x8::ZERO;
-                for (c, gv) in gp.iter().enumerate() {
-                    s = gv.mul_add(load8(wt, r * ps + 8 * c), s);
+                for (gv, wv) in gp.iter().zip(&wt[r * C..(r + 1) * C]) {
+                    s = gv.mul_add(f32x8::new(*wv), s);
                 }
                 dxb[r * n + i] = s.reduce_add();
             });
@@ -522,6 +532,9 @@ fn weight_grad_block<const C: usize>(
     sums.fill(0.0);
     let ids = blk.codes.map_or(&[][..], |c| c.ids);
     let xb = &x[blk.start * n..blk.end() * n];
+    // As 8-float vectors: a row's update is one checked slice, not C checked
+    // loads and stores (`cols * ps` is a multiple of 8).
+    let dwt8: &mut [[f32; 8]] = bytemuck::try_cast_slice_mut(&mut *dwt).unwrap_or(&mut []);
     let mut i0 = 0;
     while i0 < n {
         let lanes = (n - i0).min(8);
@@ -530,10 +543,8 @@ fn weight_grad_block<const C: usize>(
             let i = i0 + p;
             blk.rows(i, n, |r| {
                 let vv = f32x8::splat(xb[r * n + i]);
-                for (c, gv) in gp.iter().enumerate() {
-                    let at = r * ps + 8 * c;
-                    let upd = vv.mul_add(*gv, load8(dwt, at));
-                    dwt[at..at + 8].copy_from_slice(upd.as_array());
+                for (gv, d) in gp.iter().zip(&mut dwt8[r * C..(r + 1) * C]) {
+                    *d = vv.mul_add(*gv, f32x8::new(*d)).to_array();
                 }
             });
             if let Some(&id) = ids.get(i) {
