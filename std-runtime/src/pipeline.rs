@@ -522,26 +522,21 @@ fn finish_run(
 
     let tracked: Vec<&FrameRecord> = records.iter().filter(|r| r.iterations > 0).collect();
     let converged: Vec<usize> = tracked.iter().filter_map(|r| r.converged_at).collect();
-    let mean_convergence_iteration = (!converged.is_empty())
-        .then(|| converged.iter().sum::<usize>() as f64 / converged.len() as f64);
+    let mean_convergence_iteration = mean(converged.iter().map(|&c| c as f64));
     let converged_share =
         (!tracked.is_empty()).then(|| converged.len() as f64 / tracked.len() as f64);
-    let mean_best_iteration = (!tracked.is_empty()).then(|| {
-        tracked.iter().map(|r| r.best_iteration as f64).sum::<f64>() / tracked.len() as f64
-    });
-    let to_90: Vec<usize> = tracked
-        .iter()
-        .filter_map(|r| iteration_to_share_of_drop(&r.losses, 0.9))
-        .collect();
-    let mean_iteration_to_90_percent =
-        (!to_90.is_empty()).then(|| to_90.iter().sum::<usize>() as f64 / to_90.len() as f64);
-    let mean_loss_reduction = (!tracked.is_empty()).then(|| {
+    let mean_best_iteration = mean(tracked.iter().map(|r| r.best_iteration as f64));
+    let mean_iteration_to_90_percent = mean(
         tracked
             .iter()
-            .map(|r| f64::from(r.losses[r.best_iteration]) / f64::from(r.losses[0]).max(1e-30))
-            .sum::<f64>()
-            / tracked.len() as f64
-    });
+            .filter_map(|r| iteration_to_share_of_drop(&r.losses, 0.9))
+            .map(|i| i as f64),
+    );
+    let mean_loss_reduction = mean(
+        tracked
+            .iter()
+            .map(|r| f64::from(r.losses[r.best_iteration]) / f64::from(r.losses[0]).max(1e-30)),
+    );
 
     // Depth L1 at held-out views, previews at three of them.
     let depth_views = depth_view_picks(records.len(), cfg.mapping.keyframe_every as usize);
@@ -1012,6 +1007,12 @@ type PreviewDepth = (Option<DepthErrors>, Option<(DepthErrors, f64)>);
 
 /// Number of held-out views the depth L1 is measured at.
 const DEPTH_VIEWS: usize = 12;
+
+/// Mean of `values`, or `None` when there are none.
+fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let (sum, count) = values.fold((0.0, 0usize), |(s, c), v| (s + v, c + 1));
+    (count > 0).then(|| sum / count as f64)
+}
 
 /// The first iteration (0-based) whose loss is at most
 /// `first - share * (first - lowest)`; `None` without a drop (or with a
