@@ -307,9 +307,14 @@ fn block_corners(out: &mut Corners, level: &Level, u: &[f32], n: usize, i: usize
         load(&u[2 * n + i..2 * n + i + lanes]),
     ];
     corners(level, uu, out);
-    for row in &out.idx {
-        for &e in &row[..lanes] {
-            crate::math::prefetch_at(lt, e as usize);
+    // Dense levels are coarse and index cells in raster order, so a block's
+    // corners share cache lines with the previous block's; prefetching them
+    // measurably costs more than it hides (7% of a mapping iteration).
+    if !level.dense {
+        for row in &out.idx {
+            for &e in &row[..lanes] {
+                crate::math::prefetch_at(lt, e as usize);
+            }
         }
     }
 }
