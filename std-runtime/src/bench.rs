@@ -71,7 +71,7 @@ pub fn step_times(threads: usize, iters: usize) -> Result<StepTimes> {
     let plan = SceneModel::plan(&cfg)?
         .then(MapOptimizer::plan(&cfg)?)
         .then(ModelGrads::plan(&cfg)?);
-    let mut buf = vec![0u8; plan.bytes()];
+    let mut buf = crate::memory::arena_buffer(plan.bytes());
     let mut arena = Arena::new(&mut buf);
     let mut model = SceneModel::new(cfg, &mut arena)?;
     let mut opt = MapOptimizer::new(&cfg, MapLearningRates::default(), &mut arena)?;

@@ -166,7 +166,7 @@ pub fn run(
 ) -> Result<(HashMap<u32, usize>, ConcurrentStats)> {
     let ke = cfg.keyframe_every.max(1);
     let plan: ArenaPlan = SceneModel::plan(&cfg.scene)?.then(TrackingFrontEnd::plan(cfg));
-    let mut memory = vec![0u8; plan.bytes()];
+    let mut memory = crate::memory::arena_buffer(plan.bytes());
     let mut arena = Arena::new(&mut memory);
     let mut snapshot = SceneModel::new(cfg.scene, &mut arena)?;
     let mut front = TrackingFrontEnd::new(*cfg, &mut arena)?;

@@ -19,6 +19,7 @@ pub mod eval;
 pub mod fixed_eval;
 pub mod image_io;
 pub mod io;
+pub mod memory;
 pub mod mesh;
 pub mod parallel;
 pub mod pipeline;

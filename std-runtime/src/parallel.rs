@@ -28,7 +28,7 @@ impl WorkerMemory {
     pub fn new(config: &SceneConfig) -> Result<Self, SceneError> {
         let plan = ChunkScratch::plan(config)?.then(ModelGrads::plan(config)?);
         Ok(Self {
-            bytes: vec![0u8; plan.bytes()],
+            bytes: crate::memory::arena_buffer(plan.bytes()),
         })
     }
 }

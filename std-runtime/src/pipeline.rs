@@ -340,7 +340,7 @@ fn run_frames(
     };
     if schedule == Schedule::Concurrent {
         let plan = Mapper::plan(slam_cfg)?;
-        let mut memory = vec![0u8; plan.bytes()];
+        let mut memory = crate::memory::arena_buffer(plan.bytes());
         let mut arena = Arena::new(&mut memory);
         let mut mapper = Mapper::new(*slam_cfg, &mut arena)?;
         let (slots, stats) = std::thread::scope(|s| {
@@ -405,7 +405,7 @@ fn run_frames(
     }
 
     let plan = SlamSystem::plan(slam_cfg)?;
-    let mut memory = vec![0u8; plan.bytes()];
+    let mut memory = crate::memory::arena_buffer(plan.bytes());
     let mut arena = Arena::new(&mut memory);
     let mut system = SlamSystem::new(*slam_cfg, &mut arena)?;
     let mut worker_memory: Vec<WorkerMemory> = (0..threads)
@@ -791,7 +791,9 @@ impl QueryWorkers {
     fn new(config: &SceneConfig, threads: usize) -> Result<Self> {
         let bytes = ChunkScratch::plan(config)?.bytes();
         Ok(Self {
-            memory: (0..threads.max(1)).map(|_| vec![0u8; bytes]).collect(),
+            memory: (0..threads.max(1))
+                .map(|_| crate::memory::arena_buffer(bytes))
+                .collect(),
         })
     }
 

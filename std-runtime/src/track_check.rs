@@ -204,7 +204,7 @@ pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
     let bytes = std::fs::read(&a.map).with_context(|| format!("reading {}", a.map.display()))?;
     let scene =
         persist::read_config(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", a.map.display()))?;
-    let mut mmem = vec![0u8; SceneModel::plan(&scene)?.bytes()];
+    let mut mmem = crate::memory::arena_buffer(SceneModel::plan(&scene)?.bytes());
     let mut model = SceneModel::new(scene, &mut Arena::new(&mut mmem))?;
     persist::restore(&bytes, &mut model)
         .map_err(|e| anyhow::anyhow!("{}: {e}", a.map.display()))?;
@@ -230,7 +230,7 @@ pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
         bail!("{}: no frames with ground-truth poses", a.dataset.display());
     }
     let k = ds.intrinsics();
-    let mut tmem = vec![0u8; Tracker::plan(&tracking, &scene).bytes()];
+    let mut tmem = crate::memory::arena_buffer(Tracker::plan(&tracking, &scene).bytes());
     let mut tracker = Tracker::new(tracking, &scene, &mut Arena::new(&mut tmem))?;
     let mut workers = (0..a.threads.max(1))
         .map(|_| WorkerMemory::new(&scene))
