@@ -14,15 +14,25 @@ use wide::f32x8;
 
 const LANES: usize = 8;
 
+/// The 8 floats of `s` from `at`.
 #[inline(always)]
-fn load(s: &[f32], at: usize) -> f32x8 {
+pub(crate) fn load(s: &[f32], at: usize) -> f32x8 {
     // The slice bound is checked once; the array conversion then cannot fail.
     let a: [f32; LANES] = s[at..at + LANES].try_into().unwrap_or([0.0; LANES]);
     f32x8::new(a)
 }
 
+/// `s` as whole 8-float vectors (a ragged end is left out): a run of them is
+/// then one checked slice instead of one checked load per vector.
 #[inline(always)]
-fn store(s: &mut [f32], at: usize, v: f32x8) {
+pub(crate) fn vectors(s: &[f32]) -> &[[f32; LANES]] {
+    let whole = s.len() - s.len() % LANES;
+    bytemuck::try_cast_slice(&s[..whole]).unwrap_or(&[])
+}
+
+/// `v` to the 8 floats of `s` from `at`.
+#[inline(always)]
+pub(crate) fn store(s: &mut [f32], at: usize, v: f32x8) {
     s[at..at + LANES].copy_from_slice(v.as_array());
 }
 
@@ -296,9 +306,7 @@ fn wg_tile<const MO: usize, const KO: usize>(t: &WgTile<'_>, dw: &mut [f32]) {
     // instructions per 8 FMAs).
     let blocks = t.n8 / LANES;
     fn rows(m: &[f32], start: usize, blocks: usize) -> &[[f32; LANES]] {
-        let row = m.get(start..start + blocks * LANES).unwrap_or(&[]);
-        let row: &[[f32; LANES]] = bytemuck::try_cast_slice(row).unwrap_or(&[]);
-        row.get(..blocks).unwrap_or(&[])
+        vectors(m.get(start..start + blocks * LANES).unwrap_or(&[]))
     }
     let d_rows: [&[[f32; LANES]]; MO] =
         core::array::from_fn(|r| rows(t.dz, (t.o0 + r) * t.n, blocks));

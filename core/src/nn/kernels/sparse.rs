@@ -181,21 +181,6 @@ fn scratch_block<'s>(
     })
 }
 
-/// The transposed block `wt` (row `r`'s `C` vectors at `8 C r`) as 8-float
-/// vectors: a row is then one checked slice `[C r, C (r + 1))` instead of `C`
-/// checked loads.
-#[inline(always)]
-fn weight_blocks(wt: &[f32]) -> &[[f32; 8]] {
-    let whole = wt.len() - wt.len() % 8;
-    bytemuck::try_cast_slice(&wt[..whole]).unwrap_or(&[])
-}
-
-#[inline(always)]
-fn load8(s: &[f32], at: usize) -> f32x8 {
-    let a: [f32; 8] = s[at..at + 8].try_into().unwrap_or([0.0; 8]);
-    f32x8::new(a)
-}
-
 fn check_out(out_dim: usize) -> Result<(), ShapeError> {
     if out_dim > MAX_SPARSE_OUT {
         return Err(ShapeError::TooLarge {
@@ -229,7 +214,7 @@ fn code_table<'s, const C: usize>(
         for (f, &v) in code.iter().enumerate() {
             let vv = f32x8::splat(v);
             for (k, a) in acc.iter_mut().enumerate() {
-                *a = vv.mul_add(load8(we, f * ps + 8 * k), *a);
+                *a = vv.mul_add(simd::load(we, f * ps + 8 * k), *a);
             }
         }
         for (k, a) in acc.iter().enumerate() {
@@ -273,7 +258,7 @@ fn columns<const C: usize>(
                 return f32x8::ZERO;
             }
             if lanes == 8 {
-                load8(dz, o * n + i0)
+                simd::load(dz, o * n + i0)
             } else {
                 let mut a = [0.0f32; 8];
                 a[..lanes].copy_from_slice(&dz[o * n + i0..o * n + i0 + lanes]);
@@ -335,7 +320,9 @@ fn forward_block<const C: usize>(
     transpose_block::<C>(w, in_dim, out_dim, blk, wt);
     let ps = 8 * C;
     let (wt, rest) = wt.split_at_mut(3 * blk.bins * ps);
-    let wt = weight_blocks(wt);
+    // Row `r` of the transposed block is its `C` vectors from float `8 C r`; as
+    // vectors it is one checked slice `[C r, C (r + 1))` instead of `C` loads.
+    let wt = simd::vectors(wt);
     let table = match &blk.codes {
         Some(c) => code_table::<C>(w, in_dim, out_dim, c, rest),
         None => &[][..],
@@ -369,7 +356,7 @@ fn forward_block<const C: usize>(
             *a = core::array::from_fn(|c| l0[c] + l1[c] + l2[c]);
             if let Some(&id) = ids.get(i) {
                 for (c, a) in a.iter_mut().enumerate() {
-                    *a += load8(table, id as usize * ps + 8 * c);
+                    *a += simd::load(table, id as usize * ps + 8 * c);
                 }
             }
         }
@@ -382,8 +369,8 @@ fn forward_block<const C: usize>(
                 }
                 let at = o * n + i0;
                 if lanes == 8 {
-                    let sum = load8(y, at) + *tv;
-                    y[at..at + 8].copy_from_slice(sum.as_array());
+                    let sum = simd::load(y, at) + *tv;
+                    simd::store(y, at, sum);
                 } else {
                     for (dst, &v) in y[at..at + lanes].iter_mut().zip(tv.as_array()) {
                         *dst += v;
@@ -459,7 +446,9 @@ fn backward_block<const C: usize>(
     wt: &mut [f32],
 ) {
     transpose_block::<C>(w, in_dim, out_dim, blk, wt);
-    let wt = weight_blocks(wt);
+    // Row `r` of the transposed block is its `C` vectors from float `8 C r`; as
+    // vectors it is one checked slice `[C r, C (r + 1))` instead of `C` loads.
+    let wt = simd::vectors(wt);
     let mut i0 = 0;
     while i0 < n {
         let lanes = (n - i0).min(8);
@@ -550,8 +539,8 @@ fn weight_grad_block<const C: usize>(
             if let Some(&id) = ids.get(i) {
                 for (c, gv) in gp.iter().enumerate() {
                     let at = id as usize * ps + 8 * c;
-                    let upd = load8(sums, at) + *gv;
-                    sums[at..at + 8].copy_from_slice(upd.as_array());
+                    let upd = simd::load(sums, at) + *gv;
+                    simd::store(sums, at, upd);
                 }
             }
         }
@@ -566,13 +555,13 @@ fn weight_grad_block<const C: usize>(
         // dW_e^T = sum_b code_b (sum of dz over b's points)^T.
         dwe.fill(0.0);
         for (b, code) in c.codes.chunks_exact(c.dim).enumerate() {
-            let s: [f32x8; C] = core::array::from_fn(|k| load8(sums, b * ps + 8 * k));
+            let s: [f32x8; C] = core::array::from_fn(|k| simd::load(sums, b * ps + 8 * k));
             for (f, &v) in code.iter().enumerate() {
                 let vv = f32x8::splat(v);
                 for (k, sv) in s.iter().enumerate() {
                     let at = f * ps + 8 * k;
-                    let upd = vv.mul_add(*sv, load8(dwe, at));
-                    dwe[at..at + 8].copy_from_slice(upd.as_array());
+                    let upd = vv.mul_add(*sv, simd::load(dwe, at));
+                    simd::store(dwe, at, upd);
                 }
             }
         }
