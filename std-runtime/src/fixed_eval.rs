@@ -23,7 +23,8 @@ use std::path::{Path, PathBuf};
 /// writes both into `path`.
 pub fn save_map(model: &SceneModel<'_>, path: &Path, overwrite: Overwrite) -> Result<()> {
     let cfg = *model.config();
-    let mut mem = vec![0u8; FixedSceneMap::plan(&cfg).map(|p| p.bytes()).unwrap_or(0)];
+    let mut mem =
+        crate::memory::arena_buffer(FixedSceneMap::plan(&cfg).map(|p| p.bytes()).unwrap_or(0));
     let fixed = FixedSceneMap::new(cfg, &mut Arena::new(&mut mem)).and_then(|mut f| {
         f.export(model)?;
         Ok(f)
@@ -154,11 +155,11 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
     for name in ["mesh_fixed.ply", "fixed_metrics.json"] {
         crate::io::check_writable(&out_dir.join(name), overwrite)?;
     }
-    let mut mmem = vec![0u8; SceneModel::plan(&cfg)?.bytes()];
+    let mut mmem = crate::memory::arena_buffer(SceneModel::plan(&cfg)?.bytes());
     let mut model = SceneModel::new(cfg, &mut Arena::new(&mut mmem))?;
     persist::restore(&bytes, &mut model)
         .map_err(|e| anyhow::anyhow!("{}: {e}", a.map.display()))?;
-    let mut fmem = vec![0u8; FixedSceneMap::plan(&cfg)?.bytes()];
+    let mut fmem = crate::memory::arena_buffer(FixedSceneMap::plan(&cfg)?.bytes());
     let mut fixed = FixedSceneMap::new(cfg, &mut Arena::new(&mut fmem))?;
     if persist::inspect(&bytes).is_ok_and(|i| i.has_fixed) {
         persist::restore_fixed(&bytes, &mut fixed)
@@ -217,7 +218,12 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
     par_chunks(
         &mut results,
         threads,
-        || Ok((vec![0u8; cb], vec![0u8; xb])),
+        || {
+            Ok((
+                crate::memory::arena_buffer(cb),
+                crate::memory::arena_buffer(xb),
+            ))
+        },
         |(cm, xm), _, part| {
             let mut ca = Arena::new(cm);
             let mut chunk = ChunkScratch::new(&cfg, &mut ca)?;
@@ -291,7 +297,12 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
         par_chunks(
             &mut rendered,
             threads,
-            || Ok((vec![0u8; cb], vec![0u8; xb])),
+            || {
+                Ok((
+                    crate::memory::arena_buffer(cb),
+                    crate::memory::arena_buffer(xb),
+                ))
+            },
             |(cm, xm), start, part| {
                 let mut ca = Arena::new(cm);
                 let mut chunk = ChunkScratch::new(&cfg, &mut ca)?;
@@ -359,7 +370,7 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
         par_chunks(
             &mut items,
             threads,
-            || Ok(vec![0u8; xb]),
+            || Ok(crate::memory::arena_buffer(xb)),
             |xm, _, part| {
                 let mut xa = Arena::new(xm);
                 let mut xs = FixedScratch::new(&cfg, cap, &mut xa)?;

@@ -941,7 +941,7 @@ pub fn extract_mesh(
 /// A colour per point from a hash of the code its query chose.
 fn code_colors(model: &SceneModel<'_>, points: &[Vec3]) -> Result<Vec<[f32; 3]>> {
     let cfg = *model.config();
-    let mut mem = vec![0u8; ChunkScratch::plan(&cfg)?.bytes()];
+    let mut mem = crate::memory::arena_buffer(ChunkScratch::plan(&cfg)?.bytes());
     let mut arena = Arena::new(&mut mem);
     let mut scratch = ChunkScratch::new(&cfg, &mut arena)?;
     let cap = cfg.chunk_points();
@@ -1083,7 +1083,9 @@ fn previews(
     let mut volume_errors = Vec::new();
     let cfg = *model.config();
     let mut mem: Vec<Vec<u8>> = (0..threads.max(1))
-        .map(|_| vec![0u8; ChunkScratch::plan(&cfg).map(|p| p.bytes()).unwrap_or(0)])
+        .map(|_| {
+            crate::memory::arena_buffer(ChunkScratch::plan(&cfg).map(|p| p.bytes()).unwrap_or(0))
+        })
         .collect();
     for (&r, frame) in views.iter().zip(frames) {
         let rec = &records[r];
