@@ -30,9 +30,8 @@ pub(crate) fn vectors(s: &[f32]) -> &[[f32; LANES]] {
     bytemuck::try_cast_slice(&s[..whole]).unwrap_or(&[])
 }
 
-/// `v` to the 8 floats of `s` from `at`.
 #[inline(always)]
-pub(crate) fn store(s: &mut [f32], at: usize, v: f32x8) {
+fn store(s: &mut [f32], at: usize, v: f32x8) {
     s[at..at + LANES].copy_from_slice(v.as_array());
 }
 

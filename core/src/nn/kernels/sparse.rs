@@ -370,7 +370,7 @@ fn forward_block<const C: usize>(
                 let at = o * n + i0;
                 if lanes == 8 {
                     let sum = simd::load(y, at) + *tv;
-                    simd::store(y, at, sum);
+                    y[at..at + 8].copy_from_slice(sum.as_array());
                 } else {
                     for (dst, &v) in y[at..at + lanes].iter_mut().zip(tv.as_array()) {
                         *dst += v;
@@ -540,7 +540,7 @@ fn weight_grad_block<const C: usize>(
                 for (c, gv) in gp.iter().enumerate() {
                     let at = id as usize * ps + 8 * c;
                     let upd = simd::load(sums, at) + *gv;
-                    simd::store(sums, at, upd);
+                    sums[at..at + 8].copy_from_slice(upd.as_array());
                 }
             }
         }
@@ -561,7 +561,7 @@ fn weight_grad_block<const C: usize>(
                 for (k, sv) in s.iter().enumerate() {
                     let at = f * ps + 8 * k;
                     let upd = vv.mul_add(*sv, simd::load(dwe, at));
-                    simd::store(dwe, at, upd);
+                    dwe[at..at + 8].copy_from_slice(upd.as_array());
                 }
             }
         }
