@@ -9,12 +9,16 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     /// A file or folder could not be read or written.
-    #[error("{path}: {source}")]
+    ///
+    /// The message already carries the operating-system error, so it is not
+    /// also reported as [`std::error::Error::source`]: chain printers (`{:#}`
+    /// of `anyhow`) would print it twice.
+    #[error("{path}: {error}")]
     Io {
         /// The file or folder.
         path: PathBuf,
         /// The operating-system error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// An image is missing, corrupt or has an unexpected pixel format.
     #[error("{path}: image: {msg}")]
@@ -91,10 +95,10 @@ pub enum Error {
 
 impl Error {
     /// An [`Error::Io`] for `path`.
-    pub fn io(path: impl AsRef<Path>, source: std::io::Error) -> Self {
+    pub fn io(path: impl AsRef<Path>, error: std::io::Error) -> Self {
         Self::Io {
             path: path.as_ref().to_path_buf(),
-            source,
+            error,
         }
     }
 
@@ -121,5 +125,80 @@ impl Error {
             path: path.as_ref().to_path_buf(),
             msg: msg.into(),
         }
+    }
+}
+
+/// The message of `e` followed by its causes, `: `-separated (what `{:#}` of
+/// `anyhow` prints), leaving out a cause whose text the message so far already
+/// ends with: many errors quote their source in their own message, and the
+/// user should read each reason once.
+#[must_use]
+pub fn report(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut s = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        let t = c.to_string();
+        if !t.is_empty() && !s.ends_with(&t) {
+            s.push_str(": ");
+            s.push_str(&t);
+        }
+        cause = c.source();
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A real "not found" error of the operating system, and its message.
+    fn missing() -> (Error, String) {
+        let e = std::fs::read("/nonexistent-qqslam/frame-000000.pose.txt").unwrap_err();
+        let os = e.to_string();
+        (Error::io("frame-000000.pose.txt", e), os)
+    }
+
+    fn count(haystack: &str, needle: &str) -> usize {
+        haystack.matches(needle).count()
+    }
+
+    #[test]
+    fn io_errors_state_the_os_reason_once() {
+        let (e, os) = missing();
+        let e = anyhow::Error::from(e).context("opening the dataset");
+        let alt = format!("{e:#}");
+        assert!(alt.contains("frame-000000.pose.txt"), "{alt}");
+        assert_eq!(count(&alt, &os), 1, "{alt}");
+        let r = report(e.as_ref());
+        assert_eq!(count(&r, &os), 1, "{r}");
+        assert!(
+            r.starts_with("opening the dataset: frame-000000.pose.txt: "),
+            "{r}"
+        );
+    }
+
+    /// An error that quotes its source in its own message, as many libraries' do.
+    #[derive(Debug)]
+    struct Quoting(std::io::Error);
+    impl std::fmt::Display for Quoting {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            write!(f, "decoding x.png: {}", self.0)
+        }
+    }
+    impl std::error::Error for Quoting {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            Some(&self.0)
+        }
+    }
+
+    #[test]
+    fn report_drops_a_cause_the_message_already_ends_with() {
+        let e =
+            anyhow::Error::new(Quoting(std::io::Error::other("bad signature"))).context("frame 3");
+        assert_eq!(count(&format!("{e:#}"), "bad signature"), 2);
+        assert_eq!(report(e.as_ref()), "frame 3: decoding x.png: bad signature");
+        // A cause the message does not quote is kept.
+        let e = anyhow::Error::new(std::io::Error::other("disk full")).context("writing y");
+        assert_eq!(report(e.as_ref()), "writing y: disk full");
     }
 }
