@@ -1,5 +1,5 @@
 //! ICL-NUIM in the slambook2 layout: `color/N.png`, `depth/N.png` (u16 / 5000),
-//! `pose.txt` (`tx ty tz qx qy qz qw` per line, camera-to-world), frames
+//! `pose.txt` (optional; `tx ty tz qx qy qz qw` per line, camera-to-world), frames
 //! numbered from 1. Intrinsics fx 481.2, fy -480.0, cx 319.5, cy 239.5.
 //!
 //! **Conversion.** ICL-NUIM's negative `fy` means its camera y axis points up
@@ -33,45 +33,61 @@ pub fn icl_to_opencv(r: Mat3, t: Vec3) -> Pose {
     }
 }
 
-/// Opens an ICL-NUIM sequence in the slambook2 layout.
-pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
-    let colors = numbered_files(&root.join("color"), "", ".png")?;
-    let pose_path = root.join("pose.txt");
-    let text = crate::io::read_text(&pose_path)?;
+/// The poses of `pose.txt`, converted; errors name the file and line.
+fn read_poses(pose_path: &Path) -> Result<Vec<Pose>> {
+    let text = crate::io::read_text(pose_path)?;
     let mut poses = Vec::new();
     for (line_no, line) in content_lines(&text) {
         let v: Vec<f32> = line
             .split_whitespace()
             .map(|s| {
-                s.parse().map_err(|_| {
-                    Error::parse(&pose_path, line_no, format!("`{s}` is not a number"))
-                })
+                s.parse()
+                    .map_err(|_| Error::parse(pose_path, line_no, format!("`{s}` is not a number")))
             })
             .collect::<Result<_>>()?;
         if v.len() != 7 {
             return Err(Error::parse(
-                &pose_path,
+                pose_path,
                 line_no,
                 format!("expected `tx ty tz qx qy qz qw`, found {} numbers", v.len()),
             ));
         }
-        let q = Quat::from_xyzw(v[3], v[4], v[5], v[6]).normalize();
+        if v.iter().any(|x| !x.is_finite()) {
+            return Err(Error::parse(pose_path, line_no, "non-finite value"));
+        }
+        let q = Quat::from_xyzw(v[3], v[4], v[5], v[6]);
+        if q.length() < 1e-6 {
+            return Err(Error::parse(pose_path, line_no, "zero quaternion"));
+        }
         poses.push(icl_to_opencv(
-            Mat3::from_quat(q),
+            Mat3::from_quat(q.normalize()),
             Vec3::new(v[0], v[1], v[2]),
         ));
     }
-    if poses.len() < colors.len() {
-        return Err(Error::parse(
-            &pose_path,
-            poses.len().max(1),
-            format!(
-                "truncated: {} poses for {} frames",
-                poses.len(),
-                colors.len()
-            ),
-        ));
-    }
+    Ok(poses)
+}
+
+/// Opens an ICL-NUIM sequence in the slambook2 layout.
+pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
+    let colors = numbered_files(&root.join("color"), "", ".png")?;
+    let pose_path = root.join("pose.txt");
+    let poses = if pose_path.exists() {
+        let poses = read_poses(&pose_path)?;
+        if poses.len() < colors.len() {
+            return Err(Error::parse(
+                &pose_path,
+                poses.len().max(1),
+                format!(
+                    "truncated: {} poses for {} frames",
+                    poses.len(),
+                    colors.len()
+                ),
+            ));
+        }
+        Some(poses)
+    } else {
+        None
+    };
     let sources = colors
         .iter()
         .enumerate()
@@ -79,7 +95,7 @@ pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
             rgb: rgb.clone(),
             depth: root.join(format!("depth/{n}.png")),
             timestamp: *n as f64 / NOMINAL_FPS,
-            gt_pose: Some(poses[i]),
+            gt_pose: poses.as_ref().map(|p| p[i]),
         })
         .collect::<Vec<_>>();
     let (w, h) = match sources.first() {

@@ -13,6 +13,13 @@
 //! camera-to-world and pass through unchanged (rotations re-orthonormalised);
 //! ICL-NUIM's negative `fy` is converted explicitly in [`icl`].
 //!
+//! **Ground truth is optional** in every layout (`groundtruth.txt`, `traj.txt`,
+//! `pose/`, `frame-*.pose.txt`, `pose.txt`): without it every frame's
+//! `gt_pose` is `None`. A ground-truth file that exists but cannot be parsed
+//! (or holds too few poses) is an error naming the file and line; with one
+//! pose file per frame (ScanNet, 7-Scenes), either every frame has its file or
+//! none does (see `read_pose_files`).
+//!
 //! Optional preprocessing ([`LoadOptions`]): integer downscale (colour: box
 //! average; depth: mean of the valid depths of the block when they agree within
 //! 10 %, otherwise the nearest one, so that no depth is invented across an
@@ -57,42 +64,61 @@ pub enum Format {
 
 impl Format {
     /// Guesses the layout of `root` from the files it contains:
-    /// `rgb.txt` + `depth.txt` → TUM; `traj.txt` + `results/` → Replica;
-    /// `color/` + `depth/` + `pose/` → ScanNet; `color/` + `depth/` + `pose.txt`
-    /// → ICL-NUIM; `frame-*.color.*` → 7-Scenes.
+    /// `rgb.txt` + `depth.txt` → TUM; `results/` with `frame*` images (or
+    /// `traj.txt` + `results/`) → Replica; `color/` + `depth/` with `pose/` or
+    /// `intrinsic/` → ScanNet; `color/` + `depth/` otherwise (with or without
+    /// `pose.txt`) → ICL-NUIM; `frame-*.color.*` → 7-Scenes. Ground-truth files
+    /// are never required: a recording without them is recognised too.
     pub fn detect(root: &Path) -> Result<Self> {
         let has = |p: &str| root.join(p).exists();
+        let is_dir = |p: &str| root.join(p).is_dir();
         if !root.is_dir() {
             return Err(Error::dataset(root, "not a folder"));
         }
         if has("rgb.txt") && has("depth.txt") {
             return Ok(Self::Tum);
         }
-        if has("traj.txt") && has("results") {
+        if is_dir("results")
+            && (has("traj.txt") || any_entry(&root.join("results"), |n| n.starts_with("frame"))?)
+        {
             return Ok(Self::Replica);
         }
-        if has("color") && has("depth") && has("pose") {
-            return Ok(Self::Scannet);
-        }
-        if has("color") && has("depth") && has("pose.txt") {
-            return Ok(Self::Icl);
-        }
-        let seven = std::fs::read_dir(root)
-            .map_err(|e| Error::io(root, e))?
-            .filter_map(|e| e.ok())
-            .any(|e| {
-                let n = e.file_name().to_string_lossy().into_owned();
-                n.starts_with("frame-") && n.contains(".color.")
+        if is_dir("color") && is_dir("depth") {
+            return Ok(if has("pose") || has("intrinsic") {
+                Self::Scannet
+            } else {
+                Self::Icl
             });
-        if seven {
+        }
+        if any_entry(root, |n| n.starts_with("frame-") && n.contains(".color."))? {
             return Ok(Self::SevenScenes);
         }
         Err(Error::dataset(
             root,
-            "unrecognised dataset layout (expected TUM rgb.txt/depth.txt, Replica traj.txt + results/, \
-             ScanNet color/ depth/ pose/, ICL color/ depth/ pose.txt, or 7-Scenes frame-*.color.*)",
+            "unrecognised dataset layout (expected TUM rgb.txt + depth.txt, Replica results/frame*, \
+             ScanNet color/ depth/ intrinsic/, ICL color/ depth/, or 7-Scenes frame-*.color.*)",
         ))
     }
+}
+
+impl std::fmt::Display for Format {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Tum => "TUM RGB-D",
+            Self::Replica => "Replica",
+            Self::Scannet => "ScanNet",
+            Self::SevenScenes => "7-Scenes",
+            Self::Icl => "ICL-NUIM",
+        })
+    }
+}
+
+/// Whether some entry of `dir` has a name satisfying `pred`.
+fn any_entry(dir: &Path, pred: impl Fn(&str) -> bool) -> Result<bool> {
+    Ok(std::fs::read_dir(dir)
+        .map_err(|e| Error::io(dir, e))?
+        .filter_map(|e| e.ok())
+        .any(|e| pred(&e.file_name().to_string_lossy())))
 }
 
 /// Preprocessing and association options of the loaders.
@@ -408,6 +434,14 @@ pub fn open(root: &Path, options: LoadOptions) -> Result<Box<dyn Dataset>> {
 /// Parses a whitespace-separated matrix of `rows x cols` numbers from a text
 /// file (blank lines and `#` comments ignored); errors name the file and line.
 pub(crate) fn read_matrix(path: &Path, rows: usize, cols: usize) -> Result<Vec<f64>> {
+    Ok(read_matrix_lines(path, rows, cols)?
+        .into_iter()
+        .map(|(_, v)| v)
+        .collect())
+}
+
+/// [`read_matrix`], every number with its 1-based line.
+fn read_matrix_lines(path: &Path, rows: usize, cols: usize) -> Result<Vec<(usize, f64)>> {
     let text = crate::io::read_text(path)?;
     let mut vals = Vec::with_capacity(rows * cols);
     let mut last_line = 1;
@@ -417,7 +451,7 @@ pub(crate) fn read_matrix(path: &Path, rows: usize, cols: usize) -> Result<Vec<f
             let v: f64 = tok
                 .parse()
                 .map_err(|_| Error::parse(path, line_no, format!("`{tok}` is not a number")))?;
-            vals.push(v);
+            vals.push((line_no, v));
         }
     }
     if vals.len() != rows * cols {
@@ -434,17 +468,61 @@ pub(crate) fn read_matrix(path: &Path, rows: usize, cols: usize) -> Result<Vec<f
     Ok(vals)
 }
 
-/// A camera-to-world pose from a 4x4 row-major matrix file; `Ok(None)` when the
-/// matrix holds non-finite values (ScanNet marks lost frames with `-inf`).
-pub(crate) fn read_pose_file(path: &Path) -> Result<Option<Pose>> {
-    let v = read_matrix(path, 4, 4)?;
-    if v.iter().any(|x| !x.is_finite()) {
-        return Ok(None);
+/// A camera-to-world pose from a 4x4 row-major matrix file. With
+/// `infinite_marks_lost` (ScanNet, which writes `-inf` for frames it lost), a
+/// matrix with infinite entries is `Ok(None)`; any other non-finite value
+/// (NaN, or infinity elsewhere) is an error naming its line.
+pub(crate) fn read_pose_file(path: &Path, infinite_marks_lost: bool) -> Result<Option<Pose>> {
+    let v = read_matrix_lines(path, 4, 4)?;
+    let nan = v.iter().find(|(_, x)| x.is_nan());
+    let inf = v.iter().find(|(_, x)| x.is_infinite());
+    match (nan, inf) {
+        (None, Some(_)) if infinite_marks_lost => return Ok(None),
+        (Some(&(line, x)), _) | (None, Some(&(line, x))) => {
+            return Err(Error::parse(path, line, format!("non-finite value `{x}`")));
+        }
+        (None, None) => {}
     }
-    let m = nalgebra::Matrix4::from_row_slice(&v);
+    let flat: Vec<f64> = v.iter().map(|&(_, x)| x).collect();
+    let m = nalgebra::Matrix4::from_row_slice(&flat);
     let p = crate::trajectory::pose_from_matrix(&m)
         .ok_or_else(|| Error::parse(path, 1, "not a rigid transform"))?;
     Ok(Some(p.to_pose()))
+}
+
+/// Ground-truth poses of a layout with one pose file per frame (7-Scenes,
+/// ScanNet), in the order of `paths`. When no frame has its file the dataset has
+/// no ground truth (a user's own recording) and every pose is `None`. Otherwise
+/// every frame must have one: a partial set is almost always an incomplete copy,
+/// and ATE over the frames that happen to have poses (or a start at a pose file
+/// that happens to exist) would be silently wrong, so the first missing file is
+/// an error. `infinite_marks_lost` as in [`read_pose_file`].
+pub(crate) fn read_pose_files(
+    paths: &[PathBuf],
+    infinite_marks_lost: bool,
+) -> Result<Vec<Option<Pose>>> {
+    let present = paths.iter().filter(|p| p.exists()).count();
+    if present == 0 {
+        return Ok(vec![None; paths.len()]);
+    }
+    paths
+        .iter()
+        .map(|p| {
+            if p.exists() {
+                read_pose_file(p, infinite_marks_lost)
+            } else {
+                Err(Error::dataset(
+                    p,
+                    format!(
+                        "missing, but {present} of the {} frames have a pose file: ground truth \
+                         must be given for every frame or for none (remove the pose files to run \
+                         without ground truth)",
+                        paths.len()
+                    ),
+                ))
+            }
+        })
+        .collect()
 }
 
 /// Intrinsics from numbers, naming `path` on failure.

@@ -1,6 +1,6 @@
 //! Replica in the NICE-SLAM layout: `results/frameNNNNNN.jpg` (or `.png`),
-//! `results/depthNNNNNN.png` (u16 / 6553.5), `traj.txt` (one row-major 4x4
-//! camera-to-world matrix per line, OpenCV axes as NICE-SLAM stores them).
+//! `results/depthNNNNNN.png` (u16 / 6553.5), `traj.txt` (optional: one row-major
+//! 4x4 camera-to-world matrix per line, OpenCV axes as NICE-SLAM stores them).
 //! Intrinsics and depth scale from `cam_params.json` (`{"camera": {w, h, fx,
 //! fy, cx, cy, scale}}`, in the folder or its parent) if present, else the
 //! standard 1200x680, fx = fy = 600, cx 599.5, cy 339.5, scale 6553.5.
@@ -21,18 +21,23 @@ pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
         colors = numbered_files(&results, "frame", ".png")?;
     }
     let traj_path = root.join("traj.txt");
-    let traj = Trajectory::read_replica(&traj_path, NOMINAL_FPS)?;
-    if traj.len() < colors.len() {
-        return Err(Error::parse(
-            &traj_path,
-            traj.len(),
-            format!(
-                "truncated: {} poses for {} frames in results/",
+    let traj = if traj_path.exists() {
+        let traj = Trajectory::read_replica(&traj_path, NOMINAL_FPS)?;
+        if traj.len() < colors.len() {
+            return Err(Error::parse(
+                &traj_path,
                 traj.len(),
-                colors.len()
-            ),
-        ));
-    }
+                format!(
+                    "truncated: {} poses for {} frames in results/",
+                    traj.len(),
+                    colors.len()
+                ),
+            ));
+        }
+        Some(traj)
+    } else {
+        None
+    };
     let sources = colors
         .iter()
         .enumerate()
@@ -40,7 +45,7 @@ pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
             rgb: rgb.clone(),
             depth: results.join(format!("depth{n:06}.png")),
             timestamp: i as f64 / NOMINAL_FPS,
-            gt_pose: Some(traj.poses[i].to_pose()),
+            gt_pose: traj.as_ref().map(|t| t.poses[i].to_pose()),
         })
         .collect::<Vec<_>>();
     let mut params = (1200u32, 680u32, 600.0, 600.0, 599.5, 339.5, 6553.5f64);

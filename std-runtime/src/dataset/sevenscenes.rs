@@ -1,20 +1,21 @@
 //! Microsoft 7-Scenes: `frame-NNNNNN.color.(jpg|png)`, `frame-NNNNNN.depth.png`
 //! (u16 millimetres; 0 and 65535 invalid), `frame-NNNNNN.pose.txt` (4x4
-//! camera-to-world, slightly non-orthonormal: re-orthonormalised by SVD).
+//! camera-to-world, slightly non-orthonormal: re-orthonormalised by SVD; optional,
+//! but then for every frame or for none).
 //! Intrinsics from `camera-intrinsics.txt` (3x3) if present, else fx = fy = 585,
 //! cx 320, cy 240. Colour is not exactly registered to depth in the real data.
 //! Timestamps: frame `N` at `N / 30` s.
 
 use super::{
-    make_intrinsics, read_matrix, read_pose_file, Format, FrameSource, LoadOptions, Sequence,
+    make_intrinsics, read_matrix, read_pose_files, Format, FrameSource, LoadOptions, Sequence,
     NOMINAL_FPS,
 };
 use crate::error::{Error, Result};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Opens a 7-Scenes sequence folder.
 pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
-    let mut frames: Vec<(u64, std::path::PathBuf)> = Vec::new();
+    let mut frames: Vec<(u64, PathBuf)> = Vec::new();
     for e in std::fs::read_dir(root).map_err(|e| Error::io(root, e))? {
         let e = e.map_err(|e| Error::io(root, e))?;
         let name = e.file_name().to_string_lossy().into_owned();
@@ -30,15 +31,21 @@ pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
         }
     }
     frames.sort();
-    let mut sources = Vec::with_capacity(frames.len());
-    for (n, rgb) in frames {
-        sources.push(FrameSource {
+    let pose_paths: Vec<PathBuf> = frames
+        .iter()
+        .map(|(n, _)| root.join(format!("frame-{n:06}.pose.txt")))
+        .collect();
+    let poses = read_pose_files(&pose_paths, false)?;
+    let sources: Vec<FrameSource> = frames
+        .into_iter()
+        .zip(poses)
+        .map(|((n, rgb), gt_pose)| FrameSource {
             rgb,
             depth: root.join(format!("frame-{n:06}.depth.png")),
             timestamp: n as f64 / NOMINAL_FPS,
-            gt_pose: read_pose_file(&root.join(format!("frame-{n:06}.pose.txt")))?,
-        });
-    }
+            gt_pose,
+        })
+        .collect();
     let kf = root.join("camera-intrinsics.txt");
     let (w, h) = match sources.first() {
         Some(s) => super::image_size(&s.depth)?,
