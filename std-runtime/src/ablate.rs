@@ -60,6 +60,7 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("out").join("ablate"));
+    let first_pose = crate::commands::first_pose_arg(a, mode)?;
     let mut rows = Vec::new();
     let mut variants: Vec<(&str, &[&str])> = VARIANTS.to_vec();
     if with_losses {
@@ -89,6 +90,7 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
             // One map per variant would be ~180 MB each; the table needs none.
             no_map: true,
             identity_start: a.identity_start,
+            first_pose,
             gt_keyframes: false,
         };
         eprintln!("ablation: {name}");
@@ -106,6 +108,11 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
         });
     }
     print_table(&rows, mode);
+    let no_ate = rows.iter().find(|r| r.summary.ate.is_none());
+    if let (Mode::Slam, Some(r)) = (mode, no_ate) {
+        let note = crate::commands::no_ate_note(&a.dataset, r.summary.ground_truth_poses);
+        println!("{note}");
+    }
     let json = serde_json::to_string_pretty(&rows)?;
     crate::io::write_bytes(
         &out_root.join("ablation.json"),

@@ -106,9 +106,15 @@ pub struct RunArgs {
     /// Do not write the trained map `map.qqm` (about 180 MB at the default sizes).
     #[arg(long)]
     pub no_map: bool,
-    /// Start from the identity pose instead of the first ground-truth pose.
+    /// Start from the identity pose instead of the first ground-truth pose
+    /// (without ground truth the start is the identity anyway).
     #[arg(long)]
     pub identity_start: bool,
+    /// Start from this camera-to-world pose instead: `"tx ty tz qx qy qz qw"`
+    /// (TUM order), or a file whose first line holds it (a TUM trajectory works;
+    /// its timestamp is ignored).
+    #[arg(long, value_name = "POSE|FILE", conflicts_with_all = ["identity_start", "gt_keyframes"])]
+    pub first_pose: Option<String>,
     /// Diagnostic: map keyframes at their ground-truth poses and track every
     /// frame on that map (tracking error without map drift; ray-parallel).
     #[arg(long)]

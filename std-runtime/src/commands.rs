@@ -111,7 +111,11 @@ pub fn evaluate(a: &EvalArgs, quiet: bool) -> anyhow::Result<EvalReport> {
             (None, Some(d)) => {
                 let t = d.gt_trajectory();
                 if t.is_empty() {
-                    bail!("{}: dataset has no ground-truth poses", d.root().display());
+                    bail!(
+                        "{}: this {} dataset has no ground-truth poses, which ATE needs (give a reference trajectory with --gt)",
+                        d.root().display(),
+                        d.format()
+                    );
                 }
                 t
             }
@@ -133,6 +137,13 @@ pub fn evaluate(a: &EvalArgs, quiet: bool) -> anyhow::Result<EvalReport> {
             let Some(d) = &ds else {
                 bail!("--cull needs --dataset (cameras to cull with)");
             };
+            if (0..d.len()).all(|i| d.gt_pose(i).is_none()) {
+                bail!(
+                    "{}: this {} dataset has no ground-truth poses, which culling needs (the cameras to cull with)",
+                    d.root().display(),
+                    d.format()
+                );
+            }
             let idx: Vec<usize> = (0..d.len()).step_by(a.cull_stride.max(1)).collect();
             let pb = progress_bar(idx.len() as u64, "culling", quiet || !a.cull_depth);
             let mut depths = Vec::new();
@@ -400,6 +411,34 @@ pub fn default_preset(
     })
 }
 
+/// `--first-pose` of `a`, parsed and validated (SLAM only).
+pub fn first_pose_arg(
+    a: &crate::cli::RunArgs,
+    mode: crate::pipeline::Mode,
+) -> anyhow::Result<Option<qqslam_core::camera::Pose>> {
+    let Some(text) = &a.first_pose else {
+        return Ok(None);
+    };
+    if mode != crate::pipeline::Mode::Slam {
+        bail!("--first-pose is an option of `qqslam run` (reconstruction uses the ground-truth poses)");
+    }
+    let p = crate::trajectory::parse_pose_arg(text).context("--first-pose")?;
+    Ok(Some(p.to_pose()))
+}
+
+/// The summary line of a run without ATE: why there is none.
+#[must_use]
+pub fn no_ate_note(dataset: &std::path::Path, ground_truth_poses: usize) -> String {
+    if ground_truth_poses == 0 {
+        format!("no ground truth in {}: ATE not computed", dataset.display())
+    } else {
+        format!(
+            "only {ground_truth_poses} processed frames of {} have ground truth: ATE not computed (needs 3)",
+            dataset.display()
+        )
+    }
+}
+
 /// `qqslam run` / `qqslam reconstruct`.
 pub fn run(
     a: &crate::cli::RunArgs,
@@ -409,6 +448,7 @@ pub fn run(
     if a.gt_keyframes && mode != crate::pipeline::Mode::Slam {
         anyhow::bail!("--gt-keyframes is a diagnostic of `qqslam run`");
     }
+    let first_pose = first_pose_arg(a, mode)?;
     let mut source = a.source.clone();
     if source.preset.is_none() && source.config.is_none() {
         source.preset = Some(default_preset(&a.dataset, a.format)?.to_string());
@@ -444,6 +484,7 @@ pub fn run(
         no_mesh: a.no_mesh,
         no_map: a.no_map,
         identity_start: a.identity_start,
+        first_pose,
         gt_keyframes: a.gt_keyframes,
     };
     let s = crate::pipeline::run(&cfg, &a.dataset, mode, &opts)?;
@@ -470,6 +511,9 @@ pub fn run(
             c.copy_seconds,
             c.mapping_busy_seconds
         );
+    }
+    if s.ate.is_none() {
+        println!("  {}", no_ate_note(&a.dataset, s.ground_truth_poses));
     }
     if let Some(ate) = &s.ate {
         println!(

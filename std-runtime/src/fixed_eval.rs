@@ -181,7 +181,11 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
     let k = ds.intrinsics();
     let frames: Vec<usize> = (0..ds.len()).filter(|&i| ds.gt_pose(i).is_some()).collect();
     if frames.is_empty() {
-        bail!("{}: no ground-truth poses", a.dataset.display());
+        bail!(
+            "{}: this {} dataset has no ground-truth poses, which fixed-eval renders the map at",
+            a.dataset.display(),
+            ds.format()
+        );
     }
     let cap = cfg.chunk_points();
     let threads = a.threads.max(1);

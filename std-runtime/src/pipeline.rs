@@ -52,6 +52,9 @@ pub struct RunOptions {
     pub no_map: bool,
     /// Start from the identity instead of the first ground-truth pose.
     pub identity_start: bool,
+    /// SLAM only: the first frame's pose, instead of its ground truth (or the
+    /// identity when the dataset has none); excludes `identity_start`.
+    pub first_pose: Option<Pose>,
     /// Diagnostic (SLAM only): keyframes enter the map at their ground-truth
     /// poses, frames are still tracked (ray-parallel schedule); see
     /// [`SlamSystem::process_frame_known_keyframes`].
@@ -149,7 +152,10 @@ pub struct RunSummary {
     pub tracking_evaluations: usize,
     /// Mapping evaluations (iterations) run.
     pub mapping_evaluations: usize,
-    /// ATE against the ground truth, if any.
+    /// Processed frames with a ground-truth pose.
+    pub ground_truth_poses: usize,
+    /// ATE against the ground truth; `None` without ground truth (fewer than 3
+    /// processed frames with a pose).
     pub ate: Option<AteResult>,
     /// Mean iteration at which the colour loss first fell below the threshold,
     /// over the frames that got there.
@@ -241,6 +247,43 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
     if indices.is_empty() {
         bail!("{}: the dataset has no frames", dataset_path.display());
     }
+    if opts.first_pose.is_some() && (opts.identity_start || mode != Mode::Slam || opts.gt_keyframes)
+    {
+        bail!("a given first pose is for SLAM only, without --identity-start or --gt-keyframes");
+    }
+    // Refused before anything is written or computed.
+    let needs_gt = match mode {
+        Mode::Reconstruct => Some(
+            "`qqslam reconstruct` maps at known poses (`qqslam run` tracks the camera instead)",
+        ),
+        Mode::Slam if opts.gt_keyframes => {
+            Some("--gt-keyframes maps the keyframes at their ground-truth poses")
+        }
+        Mode::Slam => None,
+    };
+    if let Some(why) = needs_gt {
+        let missing: Vec<usize> = indices
+            .iter()
+            .copied()
+            .filter(|&i| dataset.gt_pose(i).is_none())
+            .collect();
+        if missing.len() == indices.len() {
+            bail!(
+                "{}: this {} dataset has no ground-truth poses, and {why}",
+                dataset_path.display(),
+                dataset.format()
+            );
+        }
+        if let Some(&i) = missing.first() {
+            bail!(
+                "{}: {} of the {} frames have no ground-truth pose (the first: frame {i}, t = {:.6} s), and {why}",
+                dataset_path.display(),
+                missing.len(),
+                indices.len(),
+                dataset.timestamp(i)
+            );
+        }
+    }
     let overwrite = Overwrite(opts.force);
     // Refuse up front (not after a long run) if any output exists already.
     let mut outputs: Vec<String> = [
@@ -271,17 +314,12 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
         .with_context(|| format!("creating {}", opts.out.display()))?;
     let k = dataset.intrinsics();
     let first = dataset.frame(indices[0])?;
-    let needs_gt = mode == Mode::Reconstruct || opts.gt_keyframes;
-    if needs_gt && indices.iter().any(|&i| dataset.gt_pose(i).is_none()) {
-        bail!(
-            "{}: reconstruction and --gt-keyframes need a ground-truth pose for every frame",
-            dataset_path.display()
-        );
-    }
-    let first_pose = if opts.identity_start {
-        Pose::IDENTITY
-    } else {
-        first.gt_pose.unwrap_or(Pose::IDENTITY)
+    // Without ground truth SLAM starts at the identity: the world frame is the
+    // first camera's, and the scene bound is estimated around it.
+    let first_pose = match opts.first_pose {
+        Some(p) => p,
+        None if opts.identity_start => Pose::IDENTITY,
+        None => first.gt_pose.unwrap_or(Pose::IDENTITY),
     };
     let bound = scene_bound(cfg, &first, &k, &first_pose)?;
     let slam_cfg = slam_config(cfg, bound)?;
@@ -514,6 +552,7 @@ fn finish_run(
             .filter_map(|r| r.gt.map(|p| StampedPose::from_pose(r.timestamp, &p)))
             .collect(),
     };
+    let ground_truth_poses = gt.len();
     let ate = (gt.len() >= 3)
         .then(|| ate(&gt, &est, crate::eval::ate::EVO_MAX_DT, true))
         .transpose()?;
@@ -613,6 +652,7 @@ fn finish_run(
         loop_seconds,
         tracking_evaluations: times.tracking_evaluations,
         mapping_evaluations: times.mapping_evaluations,
+        ground_truth_poses,
         ate,
         mean_convergence_iteration,
         converged_share,
@@ -657,7 +697,8 @@ fn png(img: image::RgbImage, path: &Path, overwrite: Overwrite) -> Result<()> {
     Ok(())
 }
 
-/// `trajectory.png` (top-down, ground truth green, aligned estimate red),
+/// `trajectory.png` (top-down, ground truth green, aligned estimate red; the
+/// estimate alone without ground truth),
 /// `losses.png` (per frame: first tracking loss red, best loss green, log scale)
 /// and `convergence.png` (per frame: iteration reaching the colour threshold,
 /// blue; best iteration, red).
@@ -696,8 +737,14 @@ fn write_plots(
         .iter()
         .map(|p| [p.translation.x, p.translation.y, p.translation.z])
         .collect();
+    // Without ground truth the plot shows the estimate alone (and its axes).
+    let paths: Vec<(&[[f64; 3]], _)> = if gt_pts.is_empty() {
+        vec![(&aligned[..], EST)]
+    } else {
+        vec![(&gt_pts[..], GT), (&aligned[..], EST)]
+    };
     png(
-        trajectory_plot(&[(&gt_pts, GT), (&aligned, EST)], 600),
+        trajectory_plot(&paths, 600),
         &out.join("trajectory.png"),
         overwrite,
     )?;

@@ -201,6 +201,34 @@ pub fn run(a: &TrackCheckArgs) -> Result<()> {
 
 /// Tracks the frames (see the module docs); prints a row per frame when `verbose`.
 pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
+    let mut source = a.source.clone();
+    if source.preset.is_none() && source.config.is_none() {
+        source.preset = Some(crate::commands::default_preset(&a.dataset, None)?.to_string());
+    }
+    let cfg = source.resolve()?;
+    let ds = dataset::open(&a.dataset, cfg.load_options())?;
+    let last = if a.max_frames == 0 {
+        ds.len()
+    } else {
+        a.max_frames.min(ds.len())
+    };
+    let frames: Vec<usize> = (0..last).filter(|&i| ds.gt_pose(i).is_some()).collect();
+    if a.frames == 0 {
+        bail!("--frames must be at least 1");
+    }
+    if frames.is_empty() {
+        bail!(
+            "{}: this {} dataset has no ground-truth poses{}, which track-check starts from",
+            a.dataset.display(),
+            ds.format(),
+            if last < ds.len() {
+                format!(" in its first {last} frames")
+            } else {
+                String::new()
+            }
+        );
+    }
+    // The map is read once the dataset is known to have what the check needs.
     let bytes = std::fs::read(&a.map).with_context(|| format!("reading {}", a.map.display()))?;
     let scene =
         persist::read_config(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", a.map.display()))?;
@@ -209,25 +237,10 @@ pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
     persist::restore(&bytes, &mut model)
         .map_err(|e| anyhow::anyhow!("{}: {e}", a.map.display()))?;
 
-    let mut source = a.source.clone();
-    if source.preset.is_none() && source.config.is_none() {
-        source.preset = Some(crate::commands::default_preset(&a.dataset, None)?.to_string());
-    }
-    let cfg = source.resolve()?;
     let mut tracking = crate::slam_config::slam_config(&cfg, scene.query.bound)?.tracking;
     if let Some(i) = a.iterations {
         tracking.iterations = i;
         tracking.warmup_iterations = tracking.warmup_iterations.max(i);
-    }
-    let ds = dataset::open(&a.dataset, cfg.load_options())?;
-    let last = if a.max_frames == 0 {
-        ds.len()
-    } else {
-        a.max_frames.min(ds.len())
-    };
-    let frames: Vec<usize> = (0..last).filter(|&i| ds.gt_pose(i).is_some()).collect();
-    if frames.is_empty() || a.frames == 0 {
-        bail!("{}: no frames with ground-truth poses", a.dataset.display());
     }
     let k = ds.intrinsics();
     let mut tmem = crate::memory::arena_buffer(Tracker::plan(&tracking, &scene).bytes());

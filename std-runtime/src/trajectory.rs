@@ -226,6 +226,76 @@ impl Trajectory {
     }
 }
 
+/// A pose from `tx ty tz qx qy qz qw` (TUM order, camera-to-world; an eighth,
+/// leading timestamp is ignored), the quaternion normalised; the error says
+/// what is wrong.
+fn pose_from_values(v: &[f64]) -> std::result::Result<StampedPose, String> {
+    let v = match v.len() {
+        7 => v,
+        8 => &v[1..],
+        n => {
+            return Err(format!(
+            "expected 7 numbers `tx ty tz qx qy qz qw` (or 8 with a leading timestamp), found {n}"
+        ))
+        }
+    };
+    if let Some(x) = v.iter().find(|x| !x.is_finite()) {
+        return Err(format!("non-finite value `{x}`"));
+    }
+    let q = nalgebra::Quaternion::new(v[6], v[3], v[4], v[5]);
+    if q.norm() < 1e-9 {
+        return Err("the quaternion `qx qy qz qw` is zero and cannot be normalised".into());
+    }
+    Ok(StampedPose {
+        timestamp: 0.0,
+        translation: Vector3::new(v[0], v[1], v[2]),
+        rotation: UnitQuaternion::from_quaternion(q),
+    })
+}
+
+/// Parses a camera-to-world pose given as text (`qqslam run --first-pose`):
+/// either the numbers `tx ty tz qx qy qz qw` themselves (spaces or commas
+/// between them), or the path of a file whose first line (after `#` comments)
+/// holds them, such as a TUM trajectory, whose leading timestamp is ignored.
+/// Values must be finite and the quaternion non-zero (it is normalised).
+/// Errors name the text, or the file and line.
+pub fn parse_pose_arg(arg: &str) -> Result<StampedPose> {
+    let tokens: Vec<&str> = arg
+        .split(|c: char| c.is_whitespace() || c == ',')
+        .filter(|s| !s.is_empty())
+        .collect();
+    let looks_numeric = tokens.len() > 1 || tokens.iter().all(|t| t.parse::<f64>().is_ok());
+    if looks_numeric {
+        let v = tokens
+            .iter()
+            .map(|t| {
+                t.parse::<f64>()
+                    .map_err(|_| Error::Invalid(format!("`{arg}`: `{t}` is not a number")))
+            })
+            .collect::<Result<Vec<f64>>>()?;
+        return pose_from_values(&v).map_err(|m| Error::Invalid(format!("`{arg}`: {m}")));
+    }
+    let path = Path::new(arg);
+    if !path.is_file() {
+        return Err(Error::Invalid(format!(
+            "`{arg}` is neither `tx ty tz qx qy qz qw` nor an existing file"
+        )));
+    }
+    let text = crate::io::read_text(path)?;
+    let (line_no, line) = content_lines(&text)
+        .next()
+        .ok_or_else(|| Error::parse(path, 1, "no pose in file"))?;
+    let v = line
+        .split(|c: char| c.is_whitespace() || c == ',')
+        .filter(|s| !s.is_empty())
+        .map(|t| {
+            t.parse::<f64>()
+                .map_err(|_| Error::parse(path, line_no, format!("`{t}` is not a number")))
+        })
+        .collect::<Result<Vec<f64>>>()?;
+    pose_from_values(&v).map_err(|m| Error::parse(path, line_no, m))
+}
+
 /// A rigid pose from a 4x4 matrix (rotation re-orthonormalised by SVD), or `None`
 /// if not finite, degenerate or a reflection.
 #[must_use]
@@ -273,5 +343,52 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.starts_with("gt.txt:2:"), "{e}");
+    }
+
+    #[test]
+    fn pose_args_parse_numbers_or_a_file_and_reject_bad_values() {
+        let p = parse_pose_arg("1 2 3 0 0 0 1").unwrap();
+        assert_eq!(p.translation, Vector3::new(1.0, 2.0, 3.0));
+        assert!(p.rotation.angle() < 1e-12);
+        // Commas work, and the quaternion is normalised (qw = 2 is the identity).
+        let q = parse_pose_arg("0.5,0,0, 0,0,0,2").unwrap();
+        assert!(q.rotation.angle() < 1e-12 && q.translation.x == 0.5);
+        let r = parse_pose_arg("0 0 0 0 0 0.7071068 0.7071068").unwrap();
+        assert!((r.rotation.angle() - std::f64::consts::FRAC_PI_2).abs() < 1e-6);
+        // A leading timestamp (a TUM line) is ignored.
+        assert_eq!(
+            parse_pose_arg("17.5 1 2 3 0 0 0 1").unwrap().translation,
+            p.translation
+        );
+        for (bad, says) in [
+            ("1 2 3 0 0 1", "found 6"),
+            ("1 2 3 0 0 0 0", "zero"),
+            ("1 2 nan 0 0 0 1", "non-finite"),
+            ("1 2 3 0 0 0 inf", "non-finite"),
+            ("1 2 3 0 0 x 1", "`x` is not a number"),
+            ("5", "found 1"),
+            ("/nonexistent/first-pose.txt", "neither"),
+        ] {
+            let e = parse_pose_arg(bad).unwrap_err().to_string();
+            assert!(e.contains(says) && e.contains(bad), "{bad}: {e}");
+        }
+        // A file: its first pose line, errors with file and line.
+        let dir = std::env::temp_dir().join(format!("qqslam-pose-arg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("start.txt");
+        std::fs::write(
+            &f,
+            "# timestamp tx ty tz qx qy qz qw\n3.0 1 2 3 0 0 0 1\n4.0 9 9 9 0 0 0 1\n",
+        )
+        .unwrap();
+        let from_file = parse_pose_arg(f.to_str().unwrap()).unwrap();
+        assert_eq!(from_file.translation, p.translation);
+        std::fs::write(&f, "\n# c\n1 2 3 0 0 0 0\n").unwrap();
+        let e = parse_pose_arg(f.to_str().unwrap()).unwrap_err().to_string();
+        assert!(e.contains("start.txt:3:") && e.contains("zero"), "{e}");
+        std::fs::write(&f, "# nothing\n").unwrap();
+        let e = parse_pose_arg(f.to_str().unwrap()).unwrap_err().to_string();
+        assert!(e.contains("start.txt:1:") && e.contains("no pose"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

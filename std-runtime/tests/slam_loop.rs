@@ -38,6 +38,7 @@ fn options(out: &Path) -> RunOptions {
         no_mesh: true,
         no_map: false,
         identity_start: false,
+        first_pose: None,
         gt_keyframes: false,
     }
 }
