@@ -657,10 +657,7 @@ fn png(img: image::RgbImage, path: &Path, overwrite: Overwrite) -> Result<()> {
     Ok(())
 }
 
-/// `trajectory.png` (top-down, ground truth green, aligned estimate red),
-/// `losses.png` (per frame: first tracking loss red, best loss green, log scale)
-/// and `convergence.png` (per frame: iteration reaching the colour threshold,
-/// blue; best iteration, red).
+/// `trajectory.png`, `losses.png` and `convergence.png` (see [`crate::plot`]).
 fn write_plots(
     records: &[FrameRecord],
     est: &Trajectory,
@@ -669,71 +666,94 @@ fn write_plots(
     out: &Path,
     overwrite: Overwrite,
 ) -> Result<()> {
-    use crate::plot::{curves, trajectory_plot, BLUE, EST, GT};
-    let aligned: Vec<[f64; 3]> = est
-        .poses
-        .iter()
-        .map(|p| {
-            let t = p.translation;
-            match ate {
-                Some(a) => {
-                    let r = a.rotation;
-                    let v = [t.x, t.y, t.z];
-                    let mut o = a.translation;
-                    for i in 0..3 {
-                        for j in 0..3 {
-                            o[i] += r[i][j] * v[j];
-                        }
+    use crate::plot::{
+        convergence_plot, losses_plot, trajectory_plot, ConvergencePlot, TrajectoryPlot,
+    };
+    let align = |p: &StampedPose| {
+        let t = p.translation;
+        let v = [t.x, t.y, t.z];
+        match ate {
+            Some(a) => {
+                let r = a.rotation;
+                let mut o = a.translation;
+                for i in 0..3 {
+                    for j in 0..3 {
+                        o[i] += r[i][j] * v[j];
                     }
-                    o
                 }
-                None => [t.x, t.y, t.z],
+                o
             }
-        })
-        .collect();
+            None => v,
+        }
+    };
+    let aligned: Vec<[f64; 3]> = est.poses.iter().map(align).collect();
     let gt_pts: Vec<[f64; 3]> = gt
         .poses
         .iter()
         .map(|p| [p.translation.x, p.translation.y, p.translation.z])
         .collect();
+    let frames: Vec<f64> = records.iter().map(|r| r.dataset_index as f64).collect();
+    // One estimated pose per record, so a frame's ground truth pairs with the
+    // estimate at the same index (the ATE associates the same pairs).
+    let errors: Vec<(f64, f64)> = if ate.is_some() {
+        records
+            .iter()
+            .zip(&aligned)
+            .filter_map(|(r, e)| {
+                let g = StampedPose::from_pose(r.timestamp, &r.gt?).translation;
+                let d = [e[0] - g.x, e[1] - g.y, e[2] - g.z];
+                Some((
+                    r.dataset_index as f64,
+                    (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt(),
+                ))
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let map = TrajectoryPlot {
+        estimate: &aligned,
+        ground_truth: &gt_pts,
+        ate,
+        errors: &errors,
+    };
     png(
-        trajectory_plot(&[(&gt_pts, GT), (&aligned, EST)], 600),
+        trajectory_plot(&map).context("trajectory.png")?,
         &out.join("trajectory.png"),
         overwrite,
     )?;
-    let first: Vec<f64> = records
-        .iter()
-        .map(|r| r.losses.first().map_or(f64::NAN, |&v| f64::from(v)))
-        .collect();
+    let loss_at = |r: &FrameRecord, i: usize| r.losses.get(i).map_or(f64::NAN, |&v| f64::from(v));
+    let first: Vec<f64> = records.iter().map(|r| loss_at(r, 0)).collect();
     let best: Vec<f64> = records
         .iter()
-        .map(|r| {
-            r.losses
-                .get(r.best_iteration)
-                .map_or(f64::NAN, |&v| f64::from(v))
-        })
+        .map(|r| loss_at(r, r.best_iteration))
         .collect();
     png(
-        curves(&[(&first, EST), (&best, GT)], 800, 300, true),
+        losses_plot(&frames, &first, &best).context("losses.png")?,
         &out.join("losses.png"),
         overwrite,
     )?;
-    let conv: Vec<f64> = records
+    let tracked = |r: &FrameRecord, v: usize| if r.iterations > 0 { v as f64 } else { f64::NAN };
+    let reached: Vec<f64> = records
         .iter()
         .map(|r| r.converged_at.map_or(f64::NAN, |c| c as f64))
         .collect();
     let best_it: Vec<f64> = records
         .iter()
-        .map(|r| {
-            if r.iterations > 0 {
-                r.best_iteration as f64
-            } else {
-                f64::NAN
-            }
-        })
+        .map(|r| tracked(r, r.best_iteration))
         .collect();
+    let last: Vec<f64> = records
+        .iter()
+        .map(|r| tracked(r, r.iterations.saturating_sub(1)))
+        .collect();
+    let conv = ConvergencePlot {
+        frames: &frames,
+        best: &best_it,
+        reached: &reached,
+        last: &last,
+    };
     png(
-        curves(&[(&conv, BLUE), (&best_it, EST)], 800, 300, false),
+        convergence_plot(&conv).context("convergence.png")?,
         &out.join("convergence.png"),
         overwrite,
     )?;
