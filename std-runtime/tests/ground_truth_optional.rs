@@ -325,7 +325,8 @@ fn run_without_ground_truth_writes_everything_but_ate() {
         .unwrap()
         .to_rgb8();
     let has = |c: [u8; 3]| plot.pixels().any(|p| p.0 == c);
-    assert!(has(qqslam::plot::EST.0) && !has(qqslam::plot::GT.0));
+    let rgb = |c: plotters::style::RGBColor| [c.0, c.1, c.2];
+    assert!(has(rgb(qqslam::plot::EST)) && !has(rgb(qqslam::plot::GT)));
 }
 
 #[test]
