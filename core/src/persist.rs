@@ -14,14 +14,15 @@
 //! - [`fingerprint`]`(&config) -> u64`.
 //!
 //! Restores validate the *whole* buffer (length, magic, version, checksum,
-//! fingerprint, section table, every section length, fixed-point parameters)
-//! before writing anything, so a rejected buffer leaves the target untouched.
+//! fingerprint, section table, every section length, the TSDF's coding,
+//! fixed-point parameters) before writing anything, so a rejected buffer leaves
+//! the target untouched.
 //! No input bytes can make them read or write out of bounds or panic.
 //!
-//! # Format, version 1 (all integers little-endian, floats as their IEEE bits)
+//! # Format, version 2 (all integers little-endian, floats as their IEEE bits)
 //! ```text
 //! 0   magic  "QQSLAMAP"                       8 bytes
-//! 8   format version (1)                      u32
+//! 8   format version (2)                      u32
 //! 12  section count S (1..=32)                u32
 //! 16  configuration fingerprint (FNV-1a 64)   u64
 //! 24  total length in bytes, checksum incl.   u64
@@ -32,8 +33,17 @@
 //! Section kinds ([`section`]): the configuration, `f_s` and `f_c` parameters
 //! (f32), the hash table (f32), the codes (f32), code usage counts (u32), the TSDF
 //! volume as stored (f32 sums + counts, or i32 sums + u16 counts + i16 averages),
-//! and optionally the fixed-point map. Unknown kinds are skipped (covered by the
-//! checksum), so a later version can add sections without breaking readers.
+//! run-length coded so that unobserved space costs next to nothing (format in
+//! `persist/rle.rs`), and optionally the fixed-point map (whose TSDF points at
+//! the model's averages when it is a copy of them). Unknown kinds are skipped
+//! (covered by the checksum), so a later version can add sections without
+//! breaking readers.
+//! The hash table and the networks are stored whole: entries still at their
+//! random initial values are part of the map.
+//!
+//! Version 1 (read, not written) differs only in the TSDF: dense sections
+//! (`TSDF_F32`, `TSDF_FIXED`, `FIXED_MAP` with `i16 x vertices`) instead of
+//! `TSDF_F32_RLE`, `TSDF_FIXED_RLE` and `FIXED_MAP_V2`.
 //!
 //! The fingerprint hashes every configuration field that shapes the stored
 //! tensors or changes what a query returns (the query configuration without its
@@ -42,19 +52,22 @@
 
 mod codec;
 mod fixed_section;
+mod rle;
 
 use crate::fixed_map::FixedSceneMap;
 use crate::scene::{SceneConfig, SceneModel};
 use crate::tsdf::{TsdfData, TsdfDataMut};
-use codec::{crc32, put_f32s, put_i16s, put_i32s, put_u16s, put_u32s, Reader};
+use codec::{crc32, put_f32s, put_u32s, Reader};
 use core::fmt;
 
 pub use codec::fingerprint;
 
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"QQSLAMAP";
-/// Format version written (and the only one read).
-pub const VERSION: u32 = 1;
+/// Format version written.
+pub const VERSION: u32 = 2;
+/// Oldest format version read.
+pub const MIN_VERSION: u32 = 1;
 /// Header bytes before the section table.
 pub const HEADER_LEN: usize = 32;
 /// Bytes per section table entry.
@@ -76,12 +89,18 @@ pub mod section {
     pub const CODES: u32 = 5;
     /// Code usage counts, u32.
     pub const CODE_USAGE: u32 = 6;
-    /// TSDF with f32 storage: sums then counts.
+    /// Version 1: TSDF with f32 storage, dense: sums then counts.
     pub const TSDF_F32: u32 = 7;
-    /// TSDF with fixed storage: i32 sums, u16 counts, i16 averages.
+    /// Version 1: TSDF with fixed storage, dense: i32 sums, u16 counts, i16 averages.
     pub const TSDF_FIXED: u32 = 8;
-    /// The fixed-point map.
+    /// TSDF with fixed storage, run-length coded.
+    pub const TSDF_FIXED_RLE: u32 = 9;
+    /// TSDF with f32 storage, run-length coded.
+    pub const TSDF_F32_RLE: u32 = 10;
+    /// Version 1: the fixed-point map, with a dense TSDF.
     pub const FIXED_MAP: u32 = 16;
+    /// The fixed-point map, with a run-length coded (or shared) TSDF.
+    pub const FIXED_MAP_V2: u32 = 17;
 }
 
 /// Why serialisation or a restore was refused.
@@ -101,7 +120,7 @@ pub enum PersistError {
     TrailingData,
     /// The input does not start with [`MAGIC`].
     BadMagic,
-    /// The format version is not [`VERSION`].
+    /// The format version is not in [`MIN_VERSION`]`..=`[`VERSION`].
     UnsupportedVersion(u32),
     /// The CRC-32 does not match the contents.
     BadChecksum,
@@ -145,7 +164,10 @@ impl fmt::Display for PersistError {
             Self::TrailingData => f.write_str("map data continues past its stated length"),
             Self::BadMagic => f.write_str("not a qqslam map (bad magic)"),
             Self::UnsupportedVersion(v) => {
-                write!(f, "map format version {v} is not supported (only {VERSION})")
+                write!(
+                    f,
+                    "map format version {v} is not supported (this build reads versions {MIN_VERSION} to {VERSION})"
+                )
             }
             Self::BadChecksum => f.write_str("map checksum mismatch (corrupted data)"),
             Self::WrongFingerprint { expected, found } => write!(
@@ -194,6 +216,7 @@ struct Entry {
 /// A validated buffer.
 struct Parsed<'b> {
     buf: &'b [u8],
+    version: u32,
     fingerprint: u64,
     entries: [Entry; MAX_SECTIONS],
     count: usize,
@@ -228,7 +251,7 @@ fn parse(buf: &[u8]) -> Result<Parsed<'_>, PersistError> {
     let mut h = Reader::new(head);
     h.bytes(8);
     let version = h.u32().ok_or(PersistError::Truncated)?;
-    if version != VERSION {
+    if !(MIN_VERSION..=VERSION).contains(&version) {
         return Err(PersistError::UnsupportedVersion(version));
     }
     let count = h.u32().ok_or(PersistError::Truncated)? as usize;
@@ -288,22 +311,16 @@ fn parse(buf: &[u8]) -> Result<Parsed<'_>, PersistError> {
     }
     Ok(Parsed {
         buf,
+        version,
         fingerprint: fp,
         entries,
         count,
     })
 }
 
-/// Byte lengths of the model's sections, in file order.
-fn model_sections(model: &SceneModel<'_>) -> [(u32, usize); 7] {
+/// Byte lengths of the model's fixed-length sections, in file order.
+fn fixed_sections(model: &SceneModel<'_>) -> [(u32, usize); 6] {
     let enc = model.encoder();
-    let tsdf = match model.tsdf().data() {
-        TsdfData::F32 { sum, count } => (section::TSDF_F32, 4 * (sum.len() + count.len())),
-        TsdfData::Fixed { sum, count, value } => (
-            section::TSDF_FIXED,
-            4 * sum.len() + 2 * count.len() + 2 * value.len(),
-        ),
-    };
     [
         (section::CONFIG, codec::CONFIG_LEN),
         (section::SDF_PARAMS, 4 * model.sdf_params().len()),
@@ -311,23 +328,73 @@ fn model_sections(model: &SceneModel<'_>) -> [(u32, usize); 7] {
         (section::GRID_TABLE, 4 * enc.grid().table().len()),
         (section::CODES, 4 * enc.codebook().codes().len()),
         (section::CODE_USAGE, 4 * enc.codebook().usage().len()),
-        tsdf,
     ]
 }
 
+/// The TSDF section kind of `model`'s storage in a file of `version`, and its
+/// length in version 1 (fixed).
+fn tsdf_kind(model: &SceneModel<'_>, version: u32) -> (u32, usize) {
+    match (model.tsdf().data(), version) {
+        (TsdfData::F32 { sum, count }, 1) => (section::TSDF_F32, 4 * (sum.len() + count.len())),
+        (TsdfData::Fixed { sum, count, value }, 1) => (
+            section::TSDF_FIXED,
+            4 * sum.len() + 2 * count.len() + 2 * value.len(),
+        ),
+        (TsdfData::F32 { .. }, _) => (section::TSDF_F32_RLE, 0),
+        (TsdfData::Fixed { .. }, _) => (section::TSDF_FIXED_RLE, 0),
+    }
+}
+
+/// Whether `fixed`'s TSDF is exactly the averages of `model`'s (fixed storage),
+/// so that its section can point at the model's instead of repeating them.
+fn shares_tsdf(model: &SceneModel<'_>, fixed: &FixedSceneMap<'_>) -> bool {
+    match model.tsdf().data() {
+        TsdfData::Fixed { value, .. } => !value.is_empty() && value == fixed.tsdf(),
+        TsdfData::F32 { .. } => false,
+    }
+}
+
+/// Section kinds and lengths of a file, in order, with their count and the total.
+struct Layout {
+    table: [(u32, usize); MAX_SECTIONS],
+    count: usize,
+    total: usize,
+    shared: bool,
+}
+
+fn layout(model: &SceneModel<'_>, fixed: Option<&FixedSceneMap<'_>>) -> Layout {
+    let mut table = [(0u32, 0usize); MAX_SECTIONS];
+    let secs = fixed_sections(model);
+    table[..secs.len()].copy_from_slice(&secs);
+    let mut count = secs.len();
+    table[count] = (tsdf_kind(model, VERSION).0, rle::volume_len(model.tsdf()));
+    count += 1;
+    let mut shared = false;
+    if let Some(f) = fixed {
+        shared = shares_tsdf(model, f);
+        table[count] = (section::FIXED_MAP_V2, fixed_section::len(f, shared));
+        count += 1;
+    }
+    let payload = table[..count]
+        .iter()
+        .fold(0usize, |a, s| a.saturating_add(s.1));
+    let total = (HEADER_LEN + count * ENTRY_LEN)
+        .saturating_add(payload)
+        .saturating_add(4);
+    Layout {
+        table,
+        count,
+        total,
+        shared,
+    }
+}
+
 /// Bytes [`serialize`] writes for `model` (and `fixed`, if given); saturates.
+/// It depends on the TSDF's contents (run-length coded), so ask again after
+/// fusing more frames.
 #[must_use]
 pub fn serialized_len(model: &SceneModel<'_>, fixed: Option<&FixedSceneMap<'_>>) -> usize {
-    let secs = model_sections(model);
-    let mut n = secs.len();
-    let mut payload: usize = secs.iter().fold(0usize, |a, s| a.saturating_add(s.1));
-    if let Some(f) = fixed {
-        n += 1;
-        payload = payload.saturating_add(fixed_section::len(f));
-    }
-    (HEADER_LEN + n * ENTRY_LEN)
-        .saturating_add(payload)
-        .saturating_add(4)
+    layout(model, fixed).total
 }
 
 /// Writes `model` (and `fixed`) into `out`; returns the bytes written
@@ -342,7 +409,8 @@ pub fn serialize(
             return Err(PersistError::FixedMismatch);
         }
     }
-    let total = serialized_len(model, fixed);
+    let lay = layout(model, fixed);
+    let total = lay.total;
     if out.len() < total {
         return Err(PersistError::BufferTooSmall {
             needed: total,
@@ -350,14 +418,7 @@ pub fn serialize(
         });
     }
     let out = &mut out[..total];
-    let secs = model_sections(model);
-    let mut table = [(0u32, 0usize); MAX_SECTIONS];
-    table[..secs.len()].copy_from_slice(&secs);
-    let mut count = secs.len();
-    if let Some(f) = fixed {
-        table[count] = (section::FIXED_MAP, fixed_section::len(f));
-        count += 1;
-    }
+    let count = lay.count;
     // Header.
     out[..8].copy_from_slice(&MAGIC);
     out[8..12].copy_from_slice(&VERSION.to_le_bytes());
@@ -365,14 +426,14 @@ pub fn serialize(
     out[16..24].copy_from_slice(&fingerprint(model.config()).to_le_bytes());
     out[24..32].copy_from_slice(&(total as u64).to_le_bytes());
     let mut offset = HEADER_LEN + count * ENTRY_LEN;
-    for (i, &(kind, len)) in table[..count].iter().enumerate() {
+    for (i, &(kind, len)) in lay.table[..count].iter().enumerate() {
         let e = &mut out[HEADER_LEN + i * ENTRY_LEN..HEADER_LEN + (i + 1) * ENTRY_LEN];
         e[..4].copy_from_slice(&kind.to_le_bytes());
         e[4..8].fill(0);
         e[8..16].copy_from_slice(&(offset as u64).to_le_bytes());
         e[16..24].copy_from_slice(&(len as u64).to_le_bytes());
         let dst = &mut out[offset..offset + len];
-        write_section(model, fixed, kind, dst);
+        write_section(model, fixed, lay.shared, kind, dst);
         offset += len;
     }
     let crc = crc32(&out[..total - 4]);
@@ -383,6 +444,7 @@ pub fn serialize(
 fn write_section(
     model: &SceneModel<'_>,
     fixed: Option<&FixedSceneMap<'_>>,
+    shared: bool,
     kind: u32,
     dst: &mut [u8],
 ) {
@@ -394,26 +456,22 @@ fn write_section(
         section::GRID_TABLE => put_f32s(dst, enc.grid().table()),
         section::CODES => put_f32s(dst, enc.codebook().codes()),
         section::CODE_USAGE => put_u32s(dst, enc.codebook().usage()),
-        section::TSDF_F32 | section::TSDF_FIXED => match model.tsdf().data() {
-            TsdfData::F32 { sum, count } => {
-                let (a, b) = dst.split_at_mut(4 * sum.len());
-                put_f32s(a, sum);
-                put_f32s(b, count);
-            }
-            TsdfData::Fixed { sum, count, value } => {
-                let (a, rest) = dst.split_at_mut(4 * sum.len());
-                let (b, c) = rest.split_at_mut(2 * count.len());
-                put_i32s(a, sum);
-                put_u16s(b, count);
-                put_i16s(c, value);
-            }
-        },
-        section::FIXED_MAP => {
+        section::TSDF_F32_RLE | section::TSDF_FIXED_RLE => rle::write_volume(model.tsdf(), dst),
+        section::FIXED_MAP_V2 => {
             if let Some(f) = fixed {
-                fixed_section::write(f, dst);
+                fixed_section::write(f, shared, dst);
             }
         }
         _ => {}
+    }
+}
+
+/// The fixed-point map's section kind in a file of `version`.
+const fn fixed_kind(version: u32) -> u32 {
+    if version == 1 {
+        section::FIXED_MAP
+    } else {
+        section::FIXED_MAP_V2
     }
 }
 
@@ -421,11 +479,11 @@ fn write_section(
 pub fn inspect(buf: &[u8]) -> Result<MapInfo, PersistError> {
     let p = parse(buf)?;
     Ok(MapInfo {
-        version: VERSION,
+        version: p.version,
         fingerprint: p.fingerprint,
         total_len: buf.len(),
         sections: p.count,
-        has_fixed: p.section(section::FIXED_MAP).is_some(),
+        has_fixed: p.section(fixed_kind(p.version)).is_some(),
     })
 }
 
@@ -452,24 +510,38 @@ fn check_fingerprint(p: &Parsed<'_>, config: &SceneConfig) -> Result<(), Persist
     Ok(())
 }
 
-/// Restores `model` (created from the same configuration) from `buf`.
-/// Nothing is written unless the whole buffer is valid.
+/// Restores `model` (created from the same configuration) from `buf` (format
+/// version 1 or 2). Nothing is written unless the whole buffer is valid.
 pub fn restore(buf: &[u8], model: &mut SceneModel<'_>) -> Result<(), PersistError> {
     let p = parse(buf)?;
     check_fingerprint(&p, model.config())?;
-    let secs = model_sections(model);
-    let mut data: [&[u8]; 7] = [&[]; 7];
+    let secs = fixed_sections(model);
+    let mut data: [&[u8]; 6] = [&[]; 6];
     for (d, &(kind, len)) in data.iter_mut().zip(secs.iter()) {
         *d = p.require(kind, len)?;
     }
+    let (kind, dense_len) = tsdf_kind(model, p.version);
+    let tsdf = if p.version == 1 {
+        p.require(kind, dense_len)?
+    } else {
+        let s = p
+            .section(kind)
+            .ok_or(PersistError::MissingSection { kind })?;
+        rle::check_volume(s, model.tsdf()).ok_or(PersistError::BadSection { kind })?;
+        s
+    };
     // Validated: from here on nothing can fail.
-    let [_, sdf, rgb, table, codes, usage, tsdf] = data;
+    let [_, sdf, rgb, table, codes, usage] = data;
     codec::get_f32s(sdf, model.sdf_params_mut());
     codec::get_f32s(rgb, model.rgb_params_mut());
     let enc = model.encoder_mut();
     codec::get_f32s(table, enc.grid_mut().table_mut());
     codec::get_f32s(codes, enc.codebook_mut().codes_mut());
     codec::get_u32s(usage, enc.codebook_mut().usage_mut());
+    if p.version != 1 {
+        let _ = rle::read_volume(tsdf, model.tsdf_mut());
+        return Ok(());
+    }
     match model.tsdf_mut().data_mut() {
         TsdfDataMut::F32 { sum, count } => {
             let (a, b) = tsdf.split_at(4 * sum.len());
@@ -487,14 +559,34 @@ pub fn restore(buf: &[u8], model: &mut SceneModel<'_>) -> Result<(), PersistErro
     Ok(())
 }
 
-/// Restores the fixed-point section of `buf` into `map` (created from the same
-/// configuration). Nothing is written unless the whole buffer is valid.
+/// Restores the fixed-point section of `buf` (format version 1 or 2) into `map`
+/// (created from the same configuration). Nothing is written unless the whole
+/// buffer is valid.
 pub fn restore_fixed(buf: &[u8], map: &mut FixedSceneMap<'_>) -> Result<(), PersistError> {
     let p = parse(buf)?;
     check_fingerprint(&p, map.config())?;
-    let kind = section::FIXED_MAP;
-    let s = p.require(kind, fixed_section::len(map))?;
-    fixed_section::validate(map, s).ok_or(PersistError::BadSection { kind })?;
-    fixed_section::read(map, s);
+    if p.version == 1 {
+        let kind = section::FIXED_MAP;
+        let s = p.require(kind, fixed_section::len_v1(map))?;
+        fixed_section::validate_v1(map, s).ok_or(PersistError::BadSection { kind })?;
+        fixed_section::read_v1(map, s);
+        return Ok(());
+    }
+    let kind = section::FIXED_MAP_V2;
+    let s = p
+        .section(kind)
+        .ok_or(PersistError::MissingSection { kind })?;
+    let bad = PersistError::BadSection { kind };
+    let shared = if fixed_section::shares_tsdf(map, s).ok_or(bad)? {
+        let k = section::TSDF_FIXED_RLE;
+        Some(
+            p.section(k)
+                .ok_or(PersistError::MissingSection { kind: k })?,
+        )
+    } else {
+        None
+    };
+    fixed_section::validate(map, s, shared).ok_or(bad)?;
+    fixed_section::read(map, s, shared);
     Ok(())
 }

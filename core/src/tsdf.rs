@@ -40,7 +40,7 @@ fn quantize(x: f32) -> i16 {
 
 /// `round(sum / count)` in exact integer arithmetic (ties away from zero).
 #[inline]
-fn average_q(sum: i32, count: u16) -> i16 {
+pub(crate) fn average_q(sum: i32, count: u16) -> i16 {
     let (s, c) = (i64::from(sum), i64::from(count.max(1)));
     let q = if s >= 0 {
         (2 * s + c) / (2 * c)
@@ -93,6 +93,12 @@ impl TsdfConfig {
     pub fn voxel_count(&self) -> usize {
         let r = self.resolution as usize;
         r.saturating_mul(r).saturating_mul(r)
+    }
+
+    /// The empty value as fixed storage holds it (`+-1 = +-32767`).
+    #[must_use]
+    pub(crate) fn empty_fixed(&self) -> i16 {
+        quantize(self.empty_value)
     }
 
     /// Checks ranges.

@@ -116,7 +116,7 @@ fn round_trip_is_bit_exact() {
     assert_eq!(
         persist::restore_fixed(&buf0, &mut fixed2),
         Err(PersistError::MissingSection {
-            kind: persist::section::FIXED_MAP
+            kind: persist::section::FIXED_MAP_V2
         })
     );
 

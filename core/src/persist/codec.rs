@@ -64,6 +64,15 @@ impl<'b> Reader<'b> {
         Some(self.array::<1>()?[0])
     }
 
+    pub(super) fn i16(&mut self) -> Option<i16> {
+        Some(i16::from_le_bytes(self.array()?))
+    }
+
+    /// Whether every byte was read.
+    pub(super) fn at_end(&self) -> bool {
+        self.pos == self.buf.len()
+    }
+
     pub(super) fn u32(&mut self) -> Option<u32> {
         Some(u32::from_le_bytes(self.array()?))
     }
@@ -102,6 +111,9 @@ macro_rules! array_codec {
             }
         }
 
+        array_codec!($get, $t, $n);
+    };
+    ($get:ident, $t:ty, $n:expr) => {
         /// Reads little-endian values from `src` into `dst` (as many as fit).
         pub(super) fn $get(src: &[u8], dst: &mut [$t]) {
             for (v, s) in dst.iter_mut().zip(src.chunks_exact($n)) {
@@ -115,7 +127,8 @@ macro_rules! array_codec {
 
 array_codec!(put_u32s, get_u32s, u32, 4);
 array_codec!(put_i32s, get_i32s, i32, 4);
-array_codec!(put_u16s, get_u16s, u16, 2);
+// u16 arrays are only read (the dense TSDF of version 1).
+array_codec!(get_u16s, u16, 2);
 array_codec!(put_i16s, get_i16s, i16, 2);
 
 /// Writes f32 bit patterns (NaN payloads included) little-endian.

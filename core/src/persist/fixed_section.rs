@@ -1,32 +1,67 @@
-//! The fixed-point map section:
+//! The fixed-point map section. Version 2 (`FIXED_MAP_V2`):
 //! ```text
 //! level_mul     i32 x 24     level_scale  f32 x 24
 //! weight_scale  f32 x 5      act_scale    f32 x 4
 //! requantizers  7 x { multiplier i32, shift u32 }
 //! hash table    i16 x 2 entries      codes      i16 x codes dim
-//! TSDF          i16 x vertices       weights    i16 (five layers)
+//! weights       i16 (five layers)
 //! sigmoid LUT   i16 x 1025           tanh LUT   i16 x 1025
 //! bell LUT      u32 x 1537
+//! TSDF          mode u8 | 0 x 7 | vertices u64 | [value stream]
 //! ```
-//! Every length follows from the configuration (pinned by the fingerprint).
+//! TSDF mode 0: the values follow as a run-length coded stream ([`super::rle`]);
+//! mode 1: they are the averages of the file's `TSDF_FIXED_RLE` section (the
+//! map was exported from a model with fixed TSDF storage, whose averages it
+//! copies), and nothing follows.
+//!
+//! Version 1 (`FIXED_MAP`, read only) has the same fields up to the codes, then
+//! the TSDF as `i16 x vertices`, then the weights and the LUTs.
+//!
+//! Every fixed length follows from the configuration (pinned by the fingerprint).
 
 use super::codec::{get_i16s, get_u32s, put_f32s, put_i16s, put_i32s, put_u32s, Reader};
+use super::rle::{self, Count, FixedTargets, Out, Write};
 use crate::encoding::hashgrid::MAX_LEVELS;
 use crate::fixed_map::{FixedParams, FixedSceneMap};
 use crate::nn::fixed::{FixedDense, Requantize};
 
 const PARAMS_LEN: usize = 4 * MAX_LEVELS + 4 * MAX_LEVELS + 4 * 5 + 4 * 4 + 7 * 8;
 
-/// Bytes of the section for `map`.
-pub(super) fn len(map: &FixedSceneMap<'_>) -> usize {
+/// Header bytes of the version 2 TSDF part.
+const TSDF_HEAD: usize = 16;
+
+/// Bytes of everything but the TSDF.
+fn fixed_len(map: &FixedSceneMap<'_>) -> usize {
     PARAMS_LEN
-        + 2 * (map.table.len() + map.codes.len() + map.tsdf.len() + map.weights.len())
+        + 2 * (map.table.len() + map.codes.len() + map.weights.len())
         + 2 * (map.lut_sigmoid.len() + map.lut_tanh.len())
         + 4 * map.lut_bell.len()
 }
 
+/// Bytes of a version 1 section for `map`.
+pub(super) fn len_v1(map: &FixedSceneMap<'_>) -> usize {
+    fixed_len(map) + 2 * map.tsdf.len()
+}
+
+/// Writes the TSDF part (mode, vertex count, stream unless shared).
+fn encode_tsdf(map: &FixedSceneMap<'_>, shared: bool, o: &mut impl Out) {
+    o.bytes(&[u8::from(shared), 0, 0, 0, 0, 0, 0, 0]);
+    o.bytes(&(map.tsdf.len() as u64).to_le_bytes());
+    if !shared {
+        rle::encode_values(map.tsdf, o);
+    }
+}
+
+/// Bytes of the section for `map`; `shared`: its TSDF is the averages of the
+/// file's `TSDF_FIXED_RLE` section.
+pub(super) fn len(map: &FixedSceneMap<'_>, shared: bool) -> usize {
+    let mut c = Count(0);
+    encode_tsdf(map, shared, &mut c);
+    fixed_len(map) + c.0
+}
+
 /// Writes the section (`dst` is exactly [`len`] bytes).
-pub(super) fn write(map: &FixedSceneMap<'_>, dst: &mut [u8]) {
+pub(super) fn write(map: &FixedSceneMap<'_>, shared: bool, dst: &mut [u8]) {
     let p = &map.params;
     let mut off = 0;
     let mut next = |n: usize| {
@@ -50,7 +85,6 @@ pub(super) fn write(map: &FixedSceneMap<'_>, dst: &mut [u8]) {
     for arr in [
         &*map.table,
         &*map.codes,
-        &*map.tsdf,
         &*map.weights,
         &*map.lut_sigmoid,
         &*map.lut_tanh,
@@ -60,6 +94,9 @@ pub(super) fn write(map: &FixedSceneMap<'_>, dst: &mut [u8]) {
     }
     let r = next(4 * map.lut_bell.len());
     put_u32s(&mut dst[r], map.lut_bell);
+    if let Some(rest) = dst.get_mut(off..) {
+        encode_tsdf(map, shared, &mut Write::new(rest));
+    }
 }
 
 /// The scalar parameters of a section (`None` if too short).
@@ -91,12 +128,12 @@ fn read_params(src: &[u8]) -> Option<FixedParams> {
 }
 
 /// Checks what the integer query relies on: parameter ranges and every layer's
-/// accumulator proof (read straight from the bytes; nothing is written).
-pub(super) fn validate(map: &FixedSceneMap<'_>, src: &[u8]) -> Option<()> {
-    if src.len() != len(map) || !read_params(src)?.is_valid() {
+/// accumulator proof, for weights starting at byte `start` (read straight from
+/// the bytes; nothing is written).
+fn validate_params(map: &FixedSceneMap<'_>, src: &[u8], start: usize) -> Option<()> {
+    if !read_params(src)?.is_valid() {
         return None;
     }
-    let start = PARAMS_LEN + 2 * (map.table.len() + map.codes.len() + map.tsdf.len());
     let d = map.dims();
     let mut off = start;
     let mut row = [0i16; 4096];
@@ -119,8 +156,77 @@ pub(super) fn validate(map: &FixedSceneMap<'_>, src: &[u8]) -> Option<()> {
     Some(())
 }
 
-/// Reads a validated section into `map`.
-pub(super) fn read(map: &mut FixedSceneMap<'_>, src: &[u8]) {
+/// Checks a version 1 section.
+pub(super) fn validate_v1(map: &FixedSceneMap<'_>, src: &[u8]) -> Option<()> {
+    if src.len() != len_v1(map) {
+        return None;
+    }
+    let start = PARAMS_LEN + 2 * (map.table.len() + map.codes.len() + map.tsdf.len());
+    validate_params(map, src, start)
+}
+
+/// Whether a version 2 section's TSDF is shared (`None`: the section is too
+/// short or its TSDF header is malformed).
+pub(super) fn shares_tsdf(map: &FixedSceneMap<'_>, src: &[u8]) -> Option<bool> {
+    let mut r = Reader::new(src.get(fixed_len(map)..)?);
+    let head = r.bytes(8)?;
+    let vertices = usize::try_from(r.u64()?).ok()?;
+    let mode = head.first().copied()?;
+    if mode > 1 || head.iter().skip(1).any(|&b| b != 0) || vertices != map.tsdf.len() {
+        return None;
+    }
+    Some(mode == 1)
+}
+
+/// Checks a version 2 section; `shared`: the file's `TSDF_FIXED_RLE` section
+/// when [`shares_tsdf`] says the TSDF is there.
+pub(super) fn validate(map: &FixedSceneMap<'_>, src: &[u8], shared: Option<&[u8]>) -> Option<()> {
+    let is_shared = shares_tsdf(map, src)?;
+    let start = PARAMS_LEN + 2 * (map.table.len() + map.codes.len());
+    validate_params(map, src, start)?;
+    let own = src.get(fixed_len(map) + TSDF_HEAD..)?;
+    read_tsdf(
+        map.tsdf.len(),
+        tsdf_empty(map),
+        own,
+        is_shared,
+        shared,
+        None,
+    )
+}
+
+/// The TSDF's empty value in fixed point.
+fn tsdf_empty(map: &FixedSceneMap<'_>) -> i16 {
+    map.config.query.tsdf_volume.empty_fixed()
+}
+
+/// Decodes the `n` TSDF values of a version 2 section (`own`: the bytes after
+/// its TSDF header), into `dst` if given.
+fn read_tsdf(
+    n: usize,
+    empty: i16,
+    own: &[u8],
+    is_shared: bool,
+    shared: Option<&[u8]>,
+    dst: Option<&mut [i16]>,
+) -> Option<()> {
+    if is_shared {
+        let t = FixedTargets {
+            sums: None,
+            values: dst,
+        };
+        own.is_empty().then_some(())?;
+        rle::read_fixed(shared?, n, empty, t)
+    } else {
+        let mut r = Reader::new(own);
+        rle::decode_values(&mut r, n, dst)?;
+        r.at_end().then_some(())
+    }
+}
+
+/// Reads the arrays of a validated section (version 1 or 2 order) into `map`;
+/// returns the offset after them.
+fn read_arrays(map: &mut FixedSceneMap<'_>, src: &[u8], v1: bool) -> usize {
     if let Some(p) = read_params(src) {
         map.params = p;
     }
@@ -130,10 +236,11 @@ pub(super) fn read(map: &mut FixedSceneMap<'_>, src: &[u8]) {
         off += n;
         s
     };
+    let tsdf: &mut [i16] = if v1 { &mut *map.tsdf } else { &mut [] };
     for arr in [
         &mut *map.table,
         &mut *map.codes,
-        &mut *map.tsdf,
+        tsdf,
         &mut *map.weights,
         &mut *map.lut_sigmoid,
         &mut *map.lut_tanh,
@@ -144,4 +251,21 @@ pub(super) fn read(map: &mut FixedSceneMap<'_>, src: &[u8]) {
     let n = 4 * map.lut_bell.len();
     get_u32s(next(n), map.lut_bell);
     map.refresh_code_norms();
+    off
+}
+
+/// Reads a validated version 1 section into `map`.
+pub(super) fn read_v1(map: &mut FixedSceneMap<'_>, src: &[u8]) {
+    read_arrays(map, src, true);
+}
+
+/// Reads a section [`validate`] accepted (with the same `shared`) into `map`.
+pub(super) fn read(map: &mut FixedSceneMap<'_>, src: &[u8], shared: Option<&[u8]>) {
+    let Some(is_shared) = shares_tsdf(map, src) else {
+        return;
+    };
+    let off = read_arrays(map, src, false);
+    let own = src.get(off + TSDF_HEAD..).unwrap_or(&[]);
+    let (n, empty) = (map.tsdf.len(), tsdf_empty(map));
+    let _ = read_tsdf(n, empty, own, is_shared, shared, Some(&mut *map.tsdf));
 }
