@@ -4,14 +4,17 @@
 
 use libfuzzer_sys::fuzz_target;
 use qqslam_core::persist;
+use qqslam_core::tsdf::TsdfStorage;
 
 mod common;
 
 fuzz_target!(|data: &[u8]| {
     let _ = persist::inspect(data);
     let _ = persist::read_config(data);
-    common::with_targets(|model, fixed| {
-        let _ = persist::restore(data, model);
-        let _ = persist::restore_fixed(data, fixed);
-    });
+    for storage in [TsdfStorage::Fixed, TsdfStorage::F32] {
+        common::with_targets(storage, false, |model, fixed| {
+            let _ = persist::restore(data, model);
+            let _ = persist::restore_fixed(data, fixed);
+        });
+    }
 });
