@@ -209,7 +209,8 @@ int qqslam_get_pose_matrix(struct qqslam *h, float *out, size_t len);
 int qqslam_query(struct qqslam *h, const float *points, size_t n, float *sdf, float *rgb);
 
 // Bytes `qqslam_save_map` writes for the current map (networks, hash grid,
-// codebook, TSDF), or 0 for a NULL or invalid handle.
+// codebook, TSDF), or 0 for a NULL or invalid handle. The TSDF is run-length
+// coded, so this changes as frames are fused: ask right before saving.
 //
 // # Safety
 // `h` NULL or a live handle.

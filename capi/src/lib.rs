@@ -823,7 +823,8 @@ fn map_error(e: PersistError) -> c_int {
 }
 
 /// Bytes `qqslam_save_map` writes for the current map (networks, hash grid,
-/// codebook, TSDF), or 0 for a NULL or invalid handle.
+/// codebook, TSDF), or 0 for a NULL or invalid handle. The TSDF is run-length
+/// coded, so this changes as frames are fused: ask right before saving.
 ///
 /// # Safety
 /// `h` NULL or a live handle.

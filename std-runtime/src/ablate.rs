@@ -86,7 +86,7 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
             force: true,
             quiet,
             no_mesh: mode == Mode::Slam,
-            // One map per variant would be ~180 MB each; the table needs none.
+            // The table needs no map, and writing one per variant costs time.
             no_map: true,
             identity_start: a.identity_start,
             gt_keyframes: false,

@@ -103,7 +103,7 @@ pub struct RunArgs {
     /// Do not extract a mesh.
     #[arg(long)]
     pub no_mesh: bool,
-    /// Do not write the trained map `map.qqm` (about 180 MB at the default sizes).
+    /// Do not write the trained map `map.qqm`.
     #[arg(long)]
     pub no_map: bool,
     /// Start from the identity pose instead of the first ground-truth pose.
