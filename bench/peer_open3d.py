@@ -12,7 +12,9 @@ from the (orthonormalised) ground-truth pose of the first kept frame, and
 writes two TUM trajectory files (timestamp tx ty tz qx qy qz qw):
     <out>/est.txt   Open3D's estimate (camera-to-world)
     <out>/gt.txt    ground truth of the same frames
-plus <out>/stats.json (frames, frames/s, tracking failures, parameters).
+plus <out>/stats.json (frames, frames/s, tracking failures, parameters), and
+with --mesh PATH the model's TSDF mesh (marching cubes of the volume it
+integrated at its own estimated poses) as PLY.
 
 Timestamps are N / rate with N the 7-Scenes frame number in the file name
 (default rate 30 Hz), so a stride-3 (10 Hz) run keeps the real times and its
@@ -170,6 +172,10 @@ def main():
                     help="TSDF truncation in voxels")
     ap.add_argument("--intrinsics", type=float, nargs=4,
                     metavar=("FX", "FY", "CX", "CY"))
+    ap.add_argument("--mesh", metavar="PATH",
+                    help="also write the TSDF mesh of the model (PLY)")
+    ap.add_argument("--mesh-weight-threshold", type=float, default=3.0,
+                    help="Open3D's extraction weight threshold (frames)")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args()
     if args.stride < 1:
@@ -300,6 +306,14 @@ def main():
         },
         "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
     }
+    if args.mesh:
+        mesh = model.extract_trianglemesh(args.mesh_weight_threshold).to_legacy()
+        if len(mesh.triangles) == 0:
+            die("the model's mesh is empty")
+        if not o3d.io.write_triangle_mesh(args.mesh, mesh):
+            die(f"cannot write {args.mesh}")
+        stats["mesh"] = {"path": args.mesh, "triangles": len(mesh.triangles),
+                         "weight_threshold": args.mesh_weight_threshold}
     with open(os.path.join(args.out, "stats.json"), "w") as f:
         json.dump(stats, f, indent=2)
     print(f"open3d: {n} frames, {stats['fps_slam']:.2f} frames/s (SLAM only; "

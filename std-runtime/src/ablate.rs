@@ -80,6 +80,9 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
         if let Some(m) = a.max_frames {
             cfg.dataset.max_frames = m;
         }
+        // The table's mesh metrics cull every variant's mesh alike (ground-truth
+        // cameras and depth, below), so each variant delivers its whole mesh.
+        cfg.mesh.cull = false;
         let dir = out_root.join(slug(name));
         let opts = RunOptions {
             out: dir.clone(),
@@ -87,6 +90,7 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
             force: true,
             quiet,
             no_mesh: mode == Mode::Slam,
+            mesh_raw: a.mesh_raw,
             // The table needs no map, and writing one per variant costs time.
             no_map: true,
             identity_start: a.identity_start,

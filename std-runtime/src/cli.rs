@@ -103,6 +103,10 @@ pub struct RunArgs {
     /// Do not extract a mesh.
     #[arg(long)]
     pub no_mesh: bool,
+    /// Also write the unculled mesh as `mesh_raw.ply` (`mesh.ply` keeps only the
+    /// surface the cameras measured; `--set mesh.cull=false` turns that off).
+    #[arg(long, conflicts_with = "no_mesh")]
+    pub mesh_raw: bool,
     /// Do not write the trained map `map.qqm`.
     #[arg(long)]
     pub no_map: bool,
@@ -219,7 +223,7 @@ pub struct EvalArgs {
     /// Points sampled on each mesh.
     #[arg(long, default_value_t = 200_000)]
     pub samples: usize,
-    /// Completion-ratio threshold, metres.
+    /// Threshold of the precision and completion ratios (and F-score), metres.
     #[arg(long, default_value_t = 0.05)]
     pub threshold: f64,
     /// Seed of the surface sampling.

@@ -3,9 +3,9 @@
 use crate::cli::{BudgetArgs, ConfigArgs, EvalArgs, InfoArgs, SynthArgs};
 use crate::dataset::{self, Dataset, LoadOptions, NOMINAL_FPS};
 use crate::eval::ate::{ate, AteResult};
-use crate::eval::cull::{cull_mesh, cull_points, CullParams, View};
 use crate::eval::mesh_metrics::{mesh_metrics, MeshMetrics};
 use crate::io::{write_bytes, Overwrite};
+use crate::mesh::cull::{cull_mesh, cull_points, CullParams, DepthRule, View};
 use crate::mesh::ply::read_ply;
 use crate::synth::{generate, SynthParams};
 use crate::trajectory::Trajectory;
@@ -131,6 +131,12 @@ pub fn evaluate(a: &EvalArgs, quiet: bool) -> anyhow::Result<EvalReport> {
         let Some(gt_path) = &a.gt_mesh else {
             bail!("--mesh needs --gt-mesh");
         };
+        if !(a.threshold.is_finite() && a.threshold > 0.0) {
+            bail!(
+                "--threshold {}: must be a positive distance in metres",
+                a.threshold
+            );
+        }
         let mut rec = read_ply(rec_path)?;
         let (_, mut gt_pts) = samples_of(gt_path, a.samples, a.seed ^ 1)?;
         if a.cull || a.cull_depth || a.cull_gt {
@@ -169,7 +175,7 @@ pub fn evaluate(a: &EvalArgs, quiet: bool) -> anyhow::Result<EvalReport> {
                 intrinsics: d.intrinsics(),
                 near: 0.01,
                 far: 12.0,
-                tolerance: 0.05,
+                rule: DepthRule::NotOccluded { tolerance: 0.05 },
             };
             if a.cull_gt {
                 gt_pts = cull_points(&gt_pts, &views, &c);
@@ -236,8 +242,18 @@ pub fn report_table(r: &EvalReport) -> String {
         ));
         s.push_str(&format!(
             "{:<28} {:>14.3}\n",
+            format!("precision <{} m [%]", m.threshold),
+            100.0 * m.precision_ratio
+        ));
+        s.push_str(&format!(
+            "{:<28} {:>14.3}\n",
             format!("completion ratio <{} m [%]", m.threshold),
             100.0 * m.completion_ratio
+        ));
+        s.push_str(&format!(
+            "{:<28} {:>14.4}\n",
+            format!("F-score <{} m", m.threshold),
+            m.f_score
         ));
     }
     if let Some((k, n)) = r.culled_faces {
@@ -482,6 +498,7 @@ pub fn run(
         force: a.force,
         quiet,
         no_mesh: a.no_mesh,
+        mesh_raw: a.mesh_raw,
         no_map: a.no_map,
         identity_start: a.identity_start,
         first_pose,
@@ -557,6 +574,21 @@ pub fn run(
             d.median * 100.0,
             d.over_10cm * 100.0,
             h * 100.0
+        );
+    }
+    if let Some(c) = &s.mesh_cull {
+        println!(
+            "  mesh.ply: {} of {} faces kept ({:.1}%), {:.2} of {:.2} m2: the surface {} views (frame stride {}) measured within {} m{}; culled in {:.2} s",
+            c.faces_kept,
+            c.faces_total,
+            100.0 * c.faces_kept as f64 / c.faces_total.max(1) as f64,
+            c.area_kept_m2,
+            c.area_total_m2,
+            c.views,
+            c.stride,
+            c.band,
+            if c.tsdf { ", in the TSDF's observed region" } else { "" },
+            c.seconds
         );
     }
     if s.fallbacks > 0 {

@@ -489,6 +489,17 @@ pub struct MeshConfig {
     pub preview_voxel: f32,
     /// Colour vertices by codebook id instead of f_c.
     pub color_by_code: bool,
+    /// Keep only the surface the cameras measured in `mesh.ply` (see
+    /// [`crate::mesh::cull`]): a vertex stays if the TSDF prior observed it (when
+    /// the TSDF is on) and one of the culling views measured a depth within
+    /// `cull_band` of it; a face stays if its three vertices do.
+    pub cull: bool,
+    /// Every n-th processed frame (its final pose, its depth image read again) is a
+    /// culling view; the default equals `mapping.keyframe_every`'s.
+    pub cull_stride: u32,
+    /// Largest distance between a vertex and a culling view's measured depth along
+    /// that view's optical axis, metres.
+    pub cull_band: f32,
 }
 
 impl Default for MeshConfig {
@@ -497,6 +508,9 @@ impl Default for MeshConfig {
             voxel: 0.02,
             preview_voxel: 0.05,
             color_by_code: false,
+            cull: true,
+            cull_stride: 5,
+            cull_band: 0.05,
         }
     }
 }
@@ -744,6 +758,12 @@ impl Config {
         }
         if self.encoding.voxel <= 0.0 || self.mesh.voxel <= 0.0 {
             return bad("encoding.voxel", "voxel sizes must be positive");
+        }
+        if self.mesh.cull_stride == 0 {
+            return bad("mesh.cull_stride", "must be at least 1");
+        }
+        if !(self.mesh.cull_band.is_finite() && self.mesh.cull_band > 0.0) {
+            return bad("mesh.cull_band", "must be a positive distance in metres");
         }
         if self.rendering.chunk_rays == 0 {
             return bad("rendering.chunk_rays", "must be at least 1");

@@ -5,10 +5,12 @@
 
 use crate::dataset::{self, LoadOptions};
 use crate::io::{write_bytes, Overwrite};
+use crate::mesh::cull::{CullParams, DepthRule};
 use crate::mesh::marching_cubes::McParams;
 use crate::mesh::ply::{write_ply, PlyFormat};
 use anyhow::{bail, Context, Result};
 use glam::Vec3;
+use qqslam_core::encoding::TsdfMode;
 use qqslam_core::fixed_map::{
     from_q16, to_q16, FixedRay, FixedRender, FixedSceneMap, FixedScratch,
 };
@@ -74,6 +76,12 @@ pub struct FixedEvalArgs {
     /// Random seed of the point sampling.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Keep the whole fixed-point mesh. By default it is culled as `run` /
+    /// `reconstruct` cull `mesh.ply` (default `mesh.cull*` settings, every 5th
+    /// ground-truth camera), so that it compares with the f32 `mesh.ply`; use
+    /// this flag for a map whose run had `mesh.cull = false`.
+    #[arg(long)]
+    pub no_cull: bool,
     /// Overwrite existing outputs.
     #[arg(long)]
     pub force: bool,
@@ -102,8 +110,10 @@ pub struct FixedReport {
     pub depth_l1_f32_vs_gt_m: f64,
     /// Mean |depth_fixed - depth_gt|, metres.
     pub depth_l1_fixed_vs_gt_m: f64,
-    /// Mesh of the fixed-point SDF: vertices, faces.
+    /// Mesh of the fixed-point SDF (after culling): vertices, faces.
     pub fixed_mesh: (usize, usize),
+    /// Faces kept by culling / total, unless `--no-cull`.
+    pub fixed_mesh_culled_faces: Option<(usize, usize)>,
     /// Mesh metrics of the fixed-point mesh against the ground truth.
     pub fixed_mesh_metrics: Option<crate::eval::mesh_metrics::MeshMetrics>,
     /// The same for the f32 map's mesh (`mesh.ply` next to the map), if present.
@@ -411,6 +421,27 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
     let (mut mesh, rgb) =
         crate::pipeline::mesh_from_query(query_fixed, &params, "fixed mesh", quiet)?;
     mesh.colors = Some(crate::pipeline::rgb8(&rgb));
+    let mut culled_faces = None;
+    if !a.no_cull {
+        let defaults = crate::config::MeshConfig::default();
+        let views: Vec<(usize, qqslam_core::camera::Pose)> = frames
+            .iter()
+            .step_by(defaults.cull_stride as usize)
+            .map(|&f| Ok((f, ds.gt_pose(f).context("ground-truth pose")?)))
+            .collect::<Result<_>>()?;
+        let c = CullParams {
+            intrinsics: k,
+            near: cfg.sampling.near,
+            far: cfg.sampling.far,
+            rule: DepthRule::NearSurface {
+                band: defaults.cull_band,
+            },
+        };
+        let tsdf = (cfg.query.tsdf != TsdfMode::Off).then(|| model.tsdf());
+        let total = mesh.faces.len();
+        mesh = crate::pipeline::cull_to_observed(&mesh, tsdf, ds.as_ref(), &views, &c, threads)?;
+        culled_faces = Some((mesh.faces.len(), total));
+    }
     std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     let mesh_path = out_dir.join("mesh_fixed.ply");
     write_ply(&mesh_path, &mesh, PlyFormat::BinaryLittleEndian, overwrite)?;
@@ -457,6 +488,7 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
         depth_l1_f32_vs_gt_m: l_fg / nrf,
         depth_l1_fixed_vs_gt_m: l_xg / nrf,
         fixed_mesh: (mesh.vertices.len(), mesh.faces.len()),
+        fixed_mesh_culled_faces: culled_faces,
         fixed_mesh_metrics: metrics_of(mesh_path)?,
         f32_mesh_metrics: metrics_of(float_mesh)?,
     };
@@ -486,17 +518,22 @@ fn print_report(r: &FixedReport) {
         1e3 * r.depth_l1_f32_vs_gt_m,
         1e3 * r.depth_l1_fixed_vs_gt_m
     );
+    if let Some((k, n)) = r.fixed_mesh_culled_faces {
+        println!("  fixed-point mesh culled to the observed surface: {k} of {n} faces kept");
+    }
     for (name, m) in [
         ("fixed", &r.fixed_mesh_metrics),
         ("f32", &r.f32_mesh_metrics),
     ] {
         if let Some(m) = m {
             println!(
-                "  {name} mesh: accuracy {:.2} cm, completion {:.2} cm, completion ratio {:.2}% (<{} m)",
+                "  {name} mesh: accuracy {:.2} cm, completion {:.2} cm, precision {:.2}%, completion ratio {:.2}% (<{} m), F-score {:.4}",
                 100.0 * m.accuracy,
                 100.0 * m.completion,
+                100.0 * m.precision_ratio,
                 100.0 * m.completion_ratio,
-                m.threshold
+                m.threshold,
+                m.f_score
             );
         }
     }

@@ -8,6 +8,7 @@ use crate::config::{Config, Schedule};
 use crate::dataset::{Dataset, Frame};
 use crate::eval::ate::{ate, AteResult};
 use crate::io::{write_bytes, Overwrite};
+use crate::mesh::cull::{keep_faces, observed_streaming, CullParams, DepthRule};
 use crate::mesh::marching_cubes::{marching_cubes_batched, McParams};
 use crate::mesh::ply::{write_ply, PlyFormat};
 use crate::mesh::Mesh;
@@ -20,6 +21,7 @@ use qqslam_core::camera::{Intrinsics, Pose};
 use qqslam_core::encoding::SceneBound;
 use qqslam_core::scene::{ChunkScratch, Ray, SceneConfig, SceneModel};
 use qqslam_core::slam::{FrameReport, KeyframeStore, Mapper, SlamConfig, SlamSystem};
+use qqslam_core::tsdf::TsdfVolume;
 use qqslam_core::Arena;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -48,6 +50,8 @@ pub struct RunOptions {
     pub quiet: bool,
     /// Skip mesh extraction.
     pub no_mesh: bool,
+    /// Also write the unculled mesh as `mesh_raw.ply`.
+    pub mesh_raw: bool,
     /// Do not write the trained map (`map.qqm`).
     pub no_map: bool,
     /// Start from the identity instead of the first ground-truth pose.
@@ -200,8 +204,34 @@ pub struct RunSummary {
     pub mesh_depth_errors: Option<DepthErrors>,
     /// Share of valid-depth pixels the mesh covers.
     pub mesh_depth_hit_rate: Option<f64>,
-    /// Mesh vertices / faces.
+    /// Vertices / faces of `mesh.ply`.
     pub mesh: Option<(usize, usize)>,
+    /// What culling `mesh.ply` to the observed surface kept.
+    pub mesh_cull: Option<MeshCullStats>,
+}
+
+/// What culling the mesh to the observed surface did (see [`cull_to_observed`]
+/// and the `mesh.cull*` configuration keys).
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct MeshCullStats {
+    /// Faces kept.
+    pub faces_kept: usize,
+    /// Faces of the unculled mesh.
+    pub faces_total: usize,
+    /// Surface area kept, square metres.
+    pub area_kept_m2: f64,
+    /// Surface area of the unculled mesh, square metres.
+    pub area_total_m2: f64,
+    /// Culling views (every `stride`-th processed frame).
+    pub views: usize,
+    /// Processed frames between two culling views.
+    pub stride: usize,
+    /// Largest vertex-to-measured-depth distance, metres.
+    pub band: f32,
+    /// The TSDF prior's observed region was required too.
+    pub tsdf: bool,
+    /// Wall time of the culling, including reading the views' depth images, seconds.
+    pub seconds: f64,
 }
 
 /// The bound: from the configuration, or estimated from `first` seen from `pose`.
@@ -302,6 +332,9 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
     .collect();
     if !opts.no_map {
         outputs.push("map.qqm".into());
+    }
+    if opts.mesh_raw && !opts.no_mesh {
+        outputs.push("mesh_raw.ply".into());
     }
     let depth_views = depth_view_picks(indices.len(), cfg.mapping.keyframe_every as usize);
     for r in preview_picks(&depth_views) {
@@ -599,7 +632,7 @@ fn finish_run(
     let mesh = if opts.no_mesh {
         None
     } else {
-        let mesh = extract_mesh(
+        let raw = extract_mesh(
             model,
             bound,
             cfg.mesh.voxel,
@@ -607,6 +640,46 @@ fn finish_run(
             cfg.mesh.color_by_code,
             opts.quiet,
         )?;
+        if opts.mesh_raw {
+            write_ply(
+                &opts.out.join("mesh_raw.ply"),
+                &raw,
+                PlyFormat::BinaryLittleEndian,
+                overwrite,
+            )?;
+        }
+        let (mesh, cull) = if cfg.mesh.cull {
+            let stride = cfg.mesh.cull_stride.max(1) as usize;
+            let views: Vec<(usize, Pose)> = (0..records.len())
+                .step_by(stride)
+                .map(|r| (records[r].dataset_index, est.poses[r].to_pose()))
+                .collect();
+            let c = CullParams {
+                intrinsics: k,
+                near: cfg.rendering.near,
+                far: cfg.rendering.far,
+                rule: DepthRule::NearSurface {
+                    band: cfg.mesh.cull_band,
+                },
+            };
+            let tsdf = cfg.tsdf.enabled.then(|| model.tsdf());
+            let start = Instant::now();
+            let mesh = cull_to_observed(&raw, tsdf, dataset.as_ref(), &views, &c, threads)?;
+            let stats = MeshCullStats {
+                faces_kept: mesh.faces.len(),
+                faces_total: raw.faces.len(),
+                area_kept_m2: mesh.area(),
+                area_total_m2: raw.area(),
+                views: views.len(),
+                stride,
+                band: cfg.mesh.cull_band,
+                tsdf: tsdf.is_some(),
+                seconds: start.elapsed().as_secs_f64(),
+            };
+            (mesh, Some(stats))
+        } else {
+            (raw, None)
+        };
         write_ply(
             &opts.out.join("mesh.ply"),
             &mesh,
@@ -627,11 +700,11 @@ fn finish_run(
             overwrite,
         )?;
         let depth = mesh_depth_errors(&mesh, &view_frames, &depth_views, &est, &k);
-        Some(((mesh.vertices.len(), mesh.faces.len()), depth))
+        Some(((mesh.vertices.len(), mesh.faces.len()), depth, cull))
     };
-    let (mesh, mesh_depth) = match mesh {
-        Some((m, d)) => (Some(m), d),
-        None => (None, None),
+    let (mesh, mesh_depth, mesh_cull) = match mesh {
+        Some((m, d, c)) => (Some(m), d, c),
+        None => (None, None, None),
     };
 
     // The trained map (float + fixed point), for `qqslam fixed-eval` and the C ABI.
@@ -671,6 +744,7 @@ fn finish_run(
         mesh_depth_errors: mesh_depth.map(|d| d.0),
         mesh_depth_hit_rate: mesh_depth.map(|d| d.1),
         mesh,
+        mesh_cull,
     };
     write_bytes(
         &opts.out.join("metrics.json"),
@@ -965,6 +1039,55 @@ pub fn rgb8(colors: &[[f32; 3]]) -> Vec<[u8; 3]> {
         .iter()
         .map(|c| c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
         .collect()
+}
+
+/// The faces of `mesh` on surface the cameras measured: a vertex is kept when
+/// `tsdf` (if given) observed it ([`TsdfVolume::observed`]: some fused keyframe
+/// saw it, in front of its surface or within the truncation behind) and one of
+/// `views` (dataset frame index, camera-to-world pose; its depth image is read
+/// again) observes it under `c` ([`crate::mesh::cull`]); a face is kept when its
+/// three vertices are. Vertex colours stay with their vertices.
+pub fn cull_to_observed(
+    mesh: &Mesh,
+    tsdf: Option<&TsdfVolume<'_>>,
+    dataset: &dyn Dataset,
+    views: &[(usize, Pose)],
+    c: &CullParams,
+    threads: usize,
+) -> Result<Mesh> {
+    // Only the vertices the TSDF observed are tested against the views.
+    let candidates: Vec<u32> = (0..mesh.vertices.len() as u32)
+        .filter(|&i| tsdf.is_none_or(|t| t.observed(mesh.vertices[i as usize])))
+        .collect();
+    let points: Vec<Vec3> = candidates
+        .iter()
+        .map(|&i| mesh.vertices[i as usize])
+        .collect();
+    let seen = observed_streaming(
+        &points,
+        views.len(),
+        |j| -> Result<(Pose, Option<Vec<f32>>)> {
+            let (index, pose) = views[j];
+            if index >= dataset.len() {
+                bail!(
+                    "{}: culling view {index} is not a frame (the dataset has {})",
+                    dataset.root().display(),
+                    dataset.len()
+                );
+            }
+            let frame = dataset
+                .frame(index)
+                .with_context(|| format!("reading frame {index} again to cull the mesh"))?;
+            Ok((pose, Some(frame.depth)))
+        },
+        c,
+        threads,
+    )?;
+    let mut keep = vec![false; mesh.vertices.len()];
+    for (&i, &s) in candidates.iter().zip(&seen) {
+        keep[i as usize] = s;
+    }
+    Ok(keep_faces(mesh, &keep))
 }
 
 /// Marching cubes of the model's SDF over `bound`, coloured by the colour network

@@ -3,6 +3,7 @@
 //! under both schedules (ray-parallel and concurrent tracking/mapping).
 
 use qqslam::config::{Config, Schedule};
+use qqslam::mesh::ply::read_ply;
 use qqslam::pipeline::{run, Mode, RunOptions};
 use qqslam::trajectory::Trajectory;
 use std::path::{Path, PathBuf};
@@ -36,6 +37,7 @@ fn options(out: &Path) -> RunOptions {
         force: true,
         quiet: true,
         no_mesh: true,
+        mesh_raw: false,
         no_map: false,
         identity_start: false,
         first_pose: None,
@@ -83,6 +85,37 @@ fn slam_on_the_fixture_tracks_within_bound_and_is_deterministic() {
         traj,
         std::fs::read_to_string(b.join("trajectory.txt")).unwrap()
     );
+}
+
+#[test]
+fn reconstruct_delivers_the_measured_surface_and_the_raw_mesh_on_request() {
+    let mut cfg = small_config();
+    cfg.mesh.voxel = 0.05;
+    let dir = tempfile::tempdir().unwrap();
+    let mut o = options(dir.path());
+    o.no_mesh = false;
+    o.mesh_raw = true;
+    o.no_map = true;
+    let s = run(&cfg, &fixture(), Mode::Reconstruct, &o).unwrap();
+    let c = s.mesh_cull.expect("mesh.ply is culled by default");
+    let raw = read_ply(&dir.path().join("mesh_raw.ply")).unwrap();
+    let mesh = read_ply(&dir.path().join("mesh.ply")).unwrap();
+    assert_eq!(
+        (c.faces_kept, c.faces_total),
+        (mesh.faces.len(), raw.faces.len())
+    );
+    assert_eq!(s.mesh, Some((mesh.vertices.len(), mesh.faces.len())));
+    assert_eq!(c.views, 4, "frames 0, 5, 10, 15");
+    assert!(c.tsdf);
+    assert_eq!(
+        mesh.colors.as_ref().map(Vec::len),
+        Some(mesh.vertices.len()),
+        "network colours stay"
+    );
+    // This scaled-down map is too coarse to score (tests/mesh_cull.rs scores
+    // the culling itself); the culled mesh is a subset of the raw one.
+    assert!(c.faces_kept <= c.faces_total && c.area_kept_m2 <= c.area_total_m2);
+    assert!(mesh.vertices.iter().all(|v| raw.vertices.contains(v)));
 }
 
 #[test]

@@ -1,8 +1,7 @@
-//! Evaluation: trajectory error ([`ate`]), mesh accuracy / completion
-//! ([`mesh_metrics`]) after culling to the observed region ([`cull`]), and
-//! depth L1 ([`depth`]).
+//! Evaluation: trajectory error ([`ate`]), mesh accuracy / completion /
+//! precision ([`mesh_metrics`]) after culling to the observed region
+//! ([`crate::mesh::cull`]), and depth L1 ([`depth`]).
 
 pub mod ate;
-pub mod cull;
 pub mod depth;
 pub mod mesh_metrics;

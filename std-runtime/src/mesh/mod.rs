@@ -1,6 +1,7 @@
 //! Triangle meshes: marching cubes over any SDF callback, PLY input/output,
-//! area-weighted surface sampling.
+//! area-weighted surface sampling, culling to what cameras observed.
 
+pub mod cull;
 pub mod marching_cubes;
 pub mod ply;
 
