@@ -74,9 +74,9 @@ pub trait RayEvaluator {
     ) -> Result<LossTerms, SceneError>;
 
     /// Zeroes `grads` before a batch (a threaded evaluator splits the work).
-    fn zero_grads(&mut self, grads: &mut ModelGrads<'_>) {
-        grads.zero();
-    }
+    /// No default body: a wrapper that forgot to forward it would silently
+    /// fall back to the serial path.
+    fn zero_grads(&mut self, grads: &mut ModelGrads<'_>);
 
     /// `optimizer.step(model, grads)` (a threaded evaluator splits the hash
     /// table's update across its threads; the result is the same).
@@ -85,9 +85,7 @@ pub trait RayEvaluator {
         optimizer: &mut MapOptimizer<'_>,
         model: &mut SceneModel<'_>,
         grads: &ModelGrads<'_>,
-    ) -> Result<(), SceneError> {
-        optimizer.step(model, grads)
-    }
+    ) -> Result<(), SceneError>;
 }
 
 /// Runs the chunks of a batch one after the other on the calling thread.
@@ -202,5 +200,18 @@ impl RayEvaluator for SerialEvaluator<'_> {
         request: GradientRequest<'_, '_>,
     ) -> Result<LossTerms, SceneError> {
         evaluate_chunks(model, rays, z, norm, z.len(), &mut self.chunk, request)
+    }
+
+    fn zero_grads(&mut self, grads: &mut ModelGrads<'_>) {
+        grads.zero();
+    }
+
+    fn optimizer_step(
+        &mut self,
+        optimizer: &mut MapOptimizer<'_>,
+        model: &mut SceneModel<'_>,
+        grads: &ModelGrads<'_>,
+    ) -> Result<(), SceneError> {
+        optimizer.step(model, grads)
     }
 }

@@ -509,6 +509,13 @@ pub fn run(
         "{} frames in {:.1} s: {:.2} frames/s on {} threads",
         s.frames, s.loop_seconds, s.fps, s.threads
     );
+    if let Some(t) = s.first_tracked_seconds {
+        let what = match s.mode {
+            crate::pipeline::Mode::Slam => "first tracked frame",
+            crate::pipeline::Mode::Reconstruct => "second frame mapped",
+        };
+        println!("  {what} {t:.1} s after the start");
+    }
     println!(
         "  tracking {:.1} s over {} iterations ({:.1} ms each), mapping {:.1} s over {} iterations ({:.1} ms each)",
         s.tracking_seconds,

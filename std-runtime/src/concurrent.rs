@@ -30,7 +30,7 @@ use anyhow::{anyhow, Context, Result};
 use qqslam_core::camera::{Intrinsics, Pose};
 use qqslam_core::render::{LossNormalizers, LossTerms};
 use qqslam_core::rng::SplitMix64;
-use qqslam_core::scene::{Ray, SceneError, SceneModel};
+use qqslam_core::scene::{MapOptimizer, ModelGrads, Ray, SceneError, SceneModel};
 use qqslam_core::slam::{
     FrameReport, GradientRequest, KeyframeKind, KeyframeOutcome, Mapper, RayEvaluator, SlamConfig,
     TrackingFrontEnd,
@@ -119,6 +119,19 @@ impl<E: RayEvaluator> RayEvaluator for TimedEvaluator<'_, E> {
             self.tracking_calls += 1;
         }
         r
+    }
+
+    fn zero_grads(&mut self, grads: &mut ModelGrads<'_>) {
+        self.inner.zero_grads(grads);
+    }
+
+    fn optimizer_step(
+        &mut self,
+        optimizer: &mut MapOptimizer<'_>,
+        model: &mut SceneModel<'_>,
+        grads: &ModelGrads<'_>,
+    ) -> Result<(), SceneError> {
+        self.inner.optimizer_step(optimizer, model, grads)
     }
 }
 

@@ -152,6 +152,11 @@ pub struct RunSummary {
     pub mapping_seconds: f64,
     /// Seconds of the whole frame loop.
     pub loop_seconds: f64,
+    /// Seconds from the start of the frame loop (before the first frame is
+    /// decoded) until the second frame's pose: the first tracked frame of a
+    /// SLAM run, or the second mapped frame of a reconstruction. `None` with
+    /// fewer than two frames.
+    pub first_tracked_seconds: Option<f64>,
     /// Tracking evaluations (iterations) run.
     pub tracking_evaluations: usize,
     /// Mapping evaluations (iterations) run.
@@ -394,6 +399,7 @@ fn run_frames(
     );
     let mut records: Vec<FrameRecord> = Vec::with_capacity(indices.len());
     let loop_start = Instant::now();
+    let mut first_tracked: Option<f64> = None;
     // Decode frames on a second thread while the first one computes.
     let (tx, rx) = mpsc::sync_channel::<(usize, crate::Result<Frame>)>(3);
     let wanted = indices.to_vec();
@@ -427,6 +433,9 @@ fn run_frames(
                 tracking_threads,
                 |t| {
                     records.push(FrameRecord::new(t.dataset_index, t.frame, &t.report, t.ms));
+                    if records.len() == 2 {
+                        first_tracked = Some(loop_start.elapsed().as_secs_f64());
+                    }
                     if t.report.fell_back && !opts.quiet {
                         pb.println(format!(
                             "frame {}: tracking diverged, using the constant-velocity pose",
@@ -453,6 +462,7 @@ fn run_frames(
         }
         let times = LoopTimes {
             loop_seconds,
+            first_tracked_seconds: first_tracked,
             tracking_seconds: stats.tracking_eval_seconds,
             mapping_seconds: stats.mapping_eval_seconds,
             tracking_evaluations: stats.tracking_evaluations,
@@ -507,6 +517,9 @@ fn run_frames(
             };
             let ms = t.elapsed().as_secs_f64() * 1e3;
             records.push(FrameRecord::new(i, &frame, &report, ms));
+            if records.len() == 2 {
+                first_tracked = Some(loop_start.elapsed().as_secs_f64());
+            }
             if report.fell_back && !opts.quiet {
                 pb.println(format!(
                     "frame {i}: tracking diverged, using the constant-velocity pose"
@@ -526,6 +539,7 @@ fn run_frames(
     pb.finish_and_clear();
     let times = LoopTimes {
         loop_seconds: loop_start.elapsed().as_secs_f64(),
+        first_tracked_seconds: first_tracked,
         tracking_seconds: eval.tracking,
         mapping_seconds: eval.mapping,
         tracking_evaluations: eval.tracking_calls,
@@ -550,6 +564,7 @@ fn run_frames(
 /// Timings of the frame loop.
 struct LoopTimes {
     loop_seconds: f64,
+    first_tracked_seconds: Option<f64>,
     tracking_seconds: f64,
     mapping_seconds: f64,
     tracking_evaluations: usize,
@@ -723,6 +738,7 @@ fn finish_run(
         tracking_seconds: times.tracking_seconds,
         mapping_seconds: times.mapping_seconds,
         loop_seconds,
+        first_tracked_seconds: times.first_tracked_seconds,
         tracking_evaluations: times.tracking_evaluations,
         mapping_evaluations: times.mapping_evaluations,
         ground_truth_poses,
