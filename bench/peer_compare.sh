@@ -7,7 +7,7 @@
 #   bash bench/peer_compare.sh [DATASET]
 #
 # Environment:
-#   DATASET      folder (default /work/shared/data/7scenes-redkitchen-600-799)
+#   DATASET      folder (default ../shared/data/7scenes-redkitchen-600-799, beside the repository)
 #   PEER_ARGS    extra arguments for bench/peer_open3d.py (e.g. "--voxel-size 0.02")
 #   QQSLAM       qqslam binary (default target/release/qqslam)
 #   PEER_VENV    venv folder (default target/peer-venv)
@@ -16,7 +16,7 @@ set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
-DATASET="${1:-${DATASET:-/work/shared/data/7scenes-redkitchen-600-799}}"
+DATASET="${1:-${DATASET:-$ROOT/../shared/data/7scenes-redkitchen-600-799}}"
 VENV="${PEER_VENV:-$ROOT/target/peer-venv}"
 OUT="$ROOT/target/peer"
 QQSLAM="${QQSLAM:-$ROOT/target/release/qqslam}"

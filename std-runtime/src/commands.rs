@@ -604,6 +604,17 @@ pub fn run(
             s.fallbacks
         );
     }
+    let o = &s.output_seconds;
+    println!(
+        "  outputs written in {:.1} s: trajectory and plots {:.1} s, depth evaluation {:.1} s, mesh extraction {:.1} s, culling {:.1} s, mesh files and renders {:.1} s, map {:.1} s",
+        o.total,
+        o.trajectory_and_plots,
+        o.depth_evaluation,
+        o.mesh_extraction,
+        o.mesh_cull,
+        o.mesh_write_and_render,
+        o.map
+    );
     println!("  outputs in {}", out.display());
     Ok(())
 }

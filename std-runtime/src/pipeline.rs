@@ -213,6 +213,27 @@ pub struct RunSummary {
     pub mesh: Option<(usize, usize)>,
     /// What culling `mesh.ply` to the observed surface kept.
     pub mesh_cull: Option<MeshCullStats>,
+    /// Where the time after the frame loop went.
+    pub output_seconds: OutputSeconds,
+}
+
+/// Wall time of each step after the frame loop, seconds.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct OutputSeconds {
+    /// Trajectory, ATE and the three plots.
+    pub trajectory_and_plots: f64,
+    /// Depth L1 at the held-out views and their previews (decoding included).
+    pub depth_evaluation: f64,
+    /// Marching cubes of the SDF network (with its colours).
+    pub mesh_extraction: f64,
+    /// Culling the mesh to the measured surface (see [`MeshCullStats`]).
+    pub mesh_cull: f64,
+    /// Writing the mesh files, their two renderings and the mesh depth L1.
+    pub mesh_write_and_render: f64,
+    /// Writing `map.qqm`.
+    pub map: f64,
+    /// Everything from the end of the frame loop to `metrics.json`.
+    pub total: f64,
 }
 
 /// What culling the mesh to the observed surface did (see [`cull_to_observed`]
@@ -590,6 +611,14 @@ fn finish_run(
     let k = dataset.intrinsics();
     let threads = opts.threads.max(1);
     let loop_seconds = times.loop_seconds;
+    let outputs_start = Instant::now();
+    let mut output_seconds = OutputSeconds::default();
+    let mut step = Instant::now();
+    let mut lap = move || {
+        let dt = step.elapsed().as_secs_f64();
+        step = Instant::now();
+        dt
+    };
     // Final trajectory: every frame through its keyframe's final pose.
     let est = final_trajectory(records, store, mode);
     let overwrite = Overwrite(opts.force);
@@ -606,6 +635,7 @@ fn finish_run(
         .transpose()?;
 
     write_plots(records, &est, &gt, ate.as_ref(), &opts.out, overwrite)?;
+    output_seconds.trajectory_and_plots = lap();
 
     let tracked: Vec<&FrameRecord> = records.iter().filter(|r| r.iterations > 0).collect();
     let converged: Vec<usize> = tracked.iter().filter_map(|r| r.converged_at).collect();
@@ -643,6 +673,7 @@ fn finish_run(
         &opts.out,
         overwrite,
     )?;
+    output_seconds.depth_evaluation = lap();
 
     let mesh = if opts.no_mesh {
         None
@@ -655,6 +686,7 @@ fn finish_run(
             cfg.mesh.color_by_code,
             opts.quiet,
         )?;
+        output_seconds.mesh_extraction = lap();
         if opts.mesh_raw {
             write_ply(
                 &opts.out.join("mesh_raw.ply"),
@@ -695,6 +727,7 @@ fn finish_run(
         } else {
             (raw, None)
         };
+        output_seconds.mesh_cull = cull.map_or(0.0, |c| c.seconds);
         write_ply(
             &opts.out.join("mesh.ply"),
             &mesh,
@@ -715,6 +748,7 @@ fn finish_run(
             overwrite,
         )?;
         let depth = mesh_depth_errors(&mesh, &view_frames, &depth_views, &est, &k);
+        output_seconds.mesh_write_and_render = lap() - output_seconds.mesh_cull;
         Some(((mesh.vertices.len(), mesh.faces.len()), depth, cull))
     };
     let (mesh, mesh_depth, mesh_cull) = match mesh {
@@ -724,8 +758,11 @@ fn finish_run(
 
     // The trained map (float + fixed point), for `qqslam fixed-eval` and the C ABI.
     if !opts.no_map {
+        lap();
         crate::fixed_eval::save_map(model, &opts.out.join("map.qqm"), overwrite)?;
+        output_seconds.map = lap();
     }
+    output_seconds.total = outputs_start.elapsed().as_secs_f64();
 
     let summary = RunSummary {
         mode,
@@ -761,6 +798,7 @@ fn finish_run(
         mesh_depth_hit_rate: mesh_depth.map(|d| d.1),
         mesh,
         mesh_cull,
+        output_seconds,
     };
     write_bytes(
         &opts.out.join("metrics.json"),

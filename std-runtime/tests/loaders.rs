@@ -199,12 +199,14 @@ fn icl_nuim_real_frames_read_back_consistently() {
 
 #[test]
 fn real_7scenes_frames_if_present() {
-    let root = Path::new("/work/shared/data/7scenes-redkitchen-600-799");
+    // `../shared/data` beside the repository (not part of it).
+    let root =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/7scenes-redkitchen-600-799");
     if !root.exists() {
         eprintln!("skipped: {} not present", root.display());
         return;
     }
-    let d = open(root);
+    let d = open(&root);
     assert_eq!(d.format(), Format::SevenScenes);
     assert_eq!(d.len(), 200);
     let k = d.intrinsics();
