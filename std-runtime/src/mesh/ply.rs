@@ -133,6 +133,18 @@ pub fn read_ply(path: &Path) -> Result<Mesh> {
             ))
         })()
         .ok_or_else(|| Error::dataset(path, format!("vertex {i}: no float x, y, z")))?;
+        // A NaN breaks the nearest-neighbour search and an infinity every mean
+        // distance: refuse them here, where the file and vertex are known.
+        if let Some((axis, c)) = ["x", "y", "z"]
+            .into_iter()
+            .zip(p.to_array())
+            .find(|(_, c)| !c.is_finite())
+        {
+            return Err(Error::dataset(
+                path,
+                format!("vertex {i}: {axis} = {c} is not a finite coordinate"),
+            ));
+        }
         mesh.vertices.push(p);
         if let (Some(r), Some(g), Some(b)) = (
             byte(v.get("red")),

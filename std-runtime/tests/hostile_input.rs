@@ -1,0 +1,104 @@
+//! Hostile input to the `qqslam` binary: each case must end in a clear error
+//! naming the file, key or value at fault, never a panic, a hang or silently
+//! wrong output.
+
+mod common;
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// What one run of the binary did.
+struct Outcome {
+    /// Exit code, `None` when it was killed for taking too long.
+    code: Option<i32>,
+    stdout: String,
+    stderr: String,
+}
+
+/// Runs `qqslam args`, killing it after `limit` (a hang is a failure, not a stuck test).
+fn qqslam_within(args: &[&str], limit: Duration) -> Outcome {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_qqslam"))
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run qqslam");
+    let start = Instant::now();
+    let killed = loop {
+        if child.try_wait().expect("wait for qqslam").is_some() {
+            break false;
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            break true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let out = child.wait_with_output().expect("collect qqslam output");
+    Outcome {
+        code: if killed { None } else { out.status.code() },
+        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
+        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+    }
+}
+
+fn qqslam(args: &[&str]) -> Outcome {
+    qqslam_within(args, Duration::from_secs(60))
+}
+
+/// Asserts a clean failure (exit 1, not a panic's 101 or a kill) whose message
+/// contains every one of `needles`.
+fn assert_error(o: &Outcome, needles: &[&str]) {
+    assert_eq!(
+        o.code,
+        Some(1),
+        "expected exit 1 (None = killed after the time limit)\nstdout: {}\nstderr: {}",
+        o.stdout,
+        o.stderr
+    );
+    for n in needles {
+        assert!(o.stderr.contains(n), "stderr lacks `{n}`:\n{}", o.stderr);
+    }
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// A binary little-endian PLY point cloud of `points`.
+fn write_points_ply(path: &Path, points: &[[f32; 3]]) {
+    let mut b = format!(
+        "ply\nformat binary_little_endian 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
+        points.len()
+    )
+    .into_bytes();
+    for p in points {
+        for c in p {
+            b.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    std::fs::write(path, b).unwrap();
+}
+
+#[test]
+fn eval_rejects_a_mesh_with_a_non_finite_vertex_naming_file_index_and_value() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = dir.path().join("good.ply");
+    write_points_ply(&good, &[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]);
+    for (name, bad_value, shown) in [
+        ("nan.ply", f32::NAN, "NaN"),
+        ("inf.ply", f32::INFINITY, "inf"),
+        ("neginf.ply", f32::NEG_INFINITY, "-inf"),
+    ] {
+        let bad = dir.path().join(name);
+        write_points_ply(
+            &bad,
+            &[[0.0, 0.0, 0.0], [1.0, bad_value, 0.0], [0.0, 1.0, 0.0]],
+        );
+        for (mesh, gt) in [(&bad, &good), (&good, &bad)] {
+            let o = qqslam(&["eval", "-q", "--mesh", s(mesh), "--gt-mesh", s(gt)]);
+            assert_error(&o, &[name, "vertex 1", shown, "y"]);
+        }
+    }
+}
