@@ -102,3 +102,68 @@ fn eval_rejects_a_mesh_with_a_non_finite_vertex_naming_file_index_and_value() {
         }
     }
 }
+
+/// `qqslam synth` into a fresh folder with small images and `extra` arguments
+/// (which replace the defaults of the same flags).
+fn synth_with(extra: &[&str]) -> (Outcome, tempfile::TempDir) {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("seq");
+    let mut args = vec!["synth", "-q", "--out", s(&out), "--no-gt"];
+    for (flag, value) in [("--frames", "3"), ("--width", "32"), ("--height", "24")] {
+        if !extra.iter().any(|a| a.split('=').next() == Some(flag)) {
+            args.extend_from_slice(&[flag, value]);
+        }
+    }
+    args.extend_from_slice(extra);
+    let o = qqslam_within(&args, Duration::from_secs(20));
+    (o, dir)
+}
+
+#[test]
+fn synth_rejects_out_of_range_arguments_naming_flag_value_and_range() {
+    for (flag, value) in [
+        ("--fps", "0"),
+        ("--fps", "-30"),
+        ("--fps", "nan"),
+        ("--fps", "inf"),
+        ("--speed", "nan"),
+        ("--speed", "inf"),
+        ("--holes", "2"),
+        ("--holes", "-0.5"),
+        ("--holes", "nan"),
+        ("--gt-voxel", "0"),
+        ("--gt-voxel", "nan"),
+        ("--gt-samples", "0"),
+        ("--frames", "0"),
+        ("--width", "4"),
+        ("--height", "100000"),
+    ] {
+        // `--flag=value`: a separate "-30" would be taken for a flag.
+        let (o, dir) = synth_with(&[&format!("{flag}={value}")]);
+        assert_error(&o, &[flag, "allowed"]);
+        assert!(
+            o.stderr.to_lowercase().contains(value),
+            "stderr lacks the value {value}: {}",
+            o.stderr
+        );
+        assert!(
+            !dir.path().join("seq").exists(),
+            "{flag} {value}: nothing may be written"
+        );
+    }
+    // The ground-truth settings are checked whether or not they are used.
+    let (o, _dir) = synth_with(&["--gt-voxel=-1"]);
+    assert_error(&o, &["--gt-voxel", "-1"]);
+}
+
+#[test]
+fn synth_accepts_the_edges_of_the_allowed_ranges() {
+    for extra in [
+        &["--fps", "1", "--speed", "0"][..],
+        &["--holes", "0.5", "--speed=-2"][..],
+        &["--width", "8", "--height", "8"][..],
+    ] {
+        let (o, _dir) = synth_with(extra);
+        assert_eq!(o.code, Some(0), "{extra:?}: {}", o.stderr);
+    }
+}

@@ -62,6 +62,81 @@ impl Default for SynthParams {
     }
 }
 
+impl SynthParams {
+    /// Checks every setting against its allowed range; the error names the
+    /// command-line flag, the value and the range. Out-of-range values would
+    /// otherwise hang the renderer (a zero or NaN frame rate makes every pose
+    /// NaN), write files named `NaN.png`, or run out of memory.
+    pub fn validate(&self) -> crate::Result<()> {
+        fn bad(flag: &str, value: impl std::fmt::Display, allowed: &str) -> crate::Result<()> {
+            Err(crate::Error::Invalid(format!(
+                "{flag} {value}: out of range (allowed: {allowed})"
+            )))
+        }
+        if !(1..=MAX_FRAMES).contains(&self.frames) {
+            return bad("--frames", self.frames, &format!("1..={MAX_FRAMES}"));
+        }
+        for (flag, v) in [("--width", self.width), ("--height", self.height)] {
+            if !(MIN_SIZE..=MAX_SIZE).contains(&v) {
+                return bad(flag, v, &format!("{MIN_SIZE}..={MAX_SIZE} pixels"));
+            }
+        }
+        // TUM depth stamps lie TUM_DEPTH_OFFSET after colour: frames must be
+        // further apart than twice that for the nearest-stamp association to
+        // pair each colour image with its own depth.
+        if !(self.fps > 0.0 && self.fps <= MAX_FPS) {
+            return bad("--fps", self.fps, &format!("0 < fps <= {MAX_FPS} Hz"));
+        }
+        if !(self.speed.is_finite() && self.speed.abs() <= MAX_SPEED) {
+            return bad(
+                "--speed",
+                self.speed,
+                &format!("-{MAX_SPEED} <= speed <= {MAX_SPEED}"),
+            );
+        }
+        if !(0.0..1.0).contains(&self.holes) {
+            return bad(
+                "--holes",
+                self.holes,
+                "0 <= holes < 1, a fraction of pixels",
+            );
+        }
+        if !(MIN_GT_VOXEL..=MAX_GT_VOXEL).contains(&self.gt_voxel) {
+            return bad(
+                "--gt-voxel",
+                self.gt_voxel,
+                &format!("{MIN_GT_VOXEL} <= voxel <= {MAX_GT_VOXEL} m"),
+            );
+        }
+        if !(1..=MAX_GT_SAMPLES).contains(&self.gt_samples) {
+            return bad(
+                "--gt-samples",
+                self.gt_samples,
+                &format!("1..={MAX_GT_SAMPLES}"),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// Most frames of one sequence (7-Scenes and Replica names hold six digits).
+pub const MAX_FRAMES: usize = 1_000_000;
+/// Smallest image side, pixels.
+pub const MIN_SIZE: u32 = 8;
+/// Largest image side, pixels (a frame's buffers stay below 1 GiB).
+pub const MAX_SIZE: u32 = 8192;
+/// Highest frame rate, Hz (see [`SynthParams::validate`]).
+pub const MAX_FPS: f64 = 200.0;
+/// Largest speed factor (at 1 the camera turns about 0.5 rad/s).
+pub const MAX_SPEED: f32 = 100.0;
+/// Finest ground-truth mesh voxel, metres (marching cubes over the room stays
+/// below a billion cells).
+pub const MIN_GT_VOXEL: f32 = 0.005;
+/// Coarsest ground-truth mesh voxel, metres (the table still has a surface).
+pub const MAX_GT_VOXEL: f32 = 0.5;
+/// Most ground-truth surface samples.
+pub const MAX_GT_SAMPLES: usize = 10_000_000;
+
 /// Pinhole intrinsics of the generator (horizontal field of view about 64 degrees,
 /// principal point at the image centre).
 #[must_use]

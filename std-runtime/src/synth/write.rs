@@ -58,11 +58,7 @@ pub fn generate(
     overwrite: Overwrite,
     mut progress: impl FnMut(u64, u64),
 ) -> Result<()> {
-    if p.frames == 0 || p.width < 8 || p.height < 8 {
-        return Err(Error::Invalid(
-            "synth needs frames >= 1 and images of at least 8x8".into(),
-        ));
-    }
+    p.validate()?;
     if !overwrite.0 {
         if let Ok(mut d) = std::fs::read_dir(out) {
             if d.next().is_some() {
