@@ -99,7 +99,11 @@ fn parse_floats(path: &Path, line_no: usize, line: &str, n: usize) -> Result<Vec
 
 /// Lines of a text file without comments (`#`) and blank lines, with 1-based numbers.
 pub(crate) fn content_lines(text: &str) -> impl Iterator<Item = (usize, &str)> {
-    text.lines()
+    // Windows editors start UTF-8 files with a byte-order mark, which is not
+    // whitespace to `trim`.
+    text.strip_prefix('\u{feff}')
+        .unwrap_or(text)
+        .lines()
         .enumerate()
         .map(|(i, l)| (i + 1, l.trim()))
         .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'))

@@ -167,3 +167,50 @@ fn synth_accepts_the_edges_of_the_allowed_ranges() {
         assert_eq!(o.code, Some(0), "{extra:?}: {}", o.stderr);
     }
 }
+
+/// A copy of `fixtures/<name>` in a temporary folder, with its path.
+fn fixture_copy(name: &str) -> (tempfile::TempDir, std::path::PathBuf) {
+    let dir = common::copy_fixture(name);
+    let root = dir.path().to_path_buf();
+    (dir, root)
+}
+
+#[test]
+fn tum_lists_with_duplicate_or_decreasing_timestamps_name_file_and_line() {
+    for list in ["rgb.txt", "depth.txt"] {
+        let (_dir, root) = fixture_copy("synthetic-tum");
+        let path = root.join(list);
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        // Line 1 is the header comment; content lines 2 and 3 swapped: decreasing.
+        let mut swapped = lines.clone();
+        swapped.swap(1, 2);
+        std::fs::write(&path, swapped.join("\n") + "\n").unwrap();
+        let o = qqslam(&["info", s(&root)]);
+        assert_error(&o, &[&format!("{list}:3"), "timestamp"]);
+        // Line 3 repeats line 2's timestamp.
+        let mut dup = lines.clone();
+        dup[2] = lines[1];
+        std::fs::write(&path, dup.join("\n") + "\n").unwrap();
+        let o = qqslam(&["info", s(&root)]);
+        assert_error(&o, &[&format!("{list}:3"), "timestamp"]);
+    }
+}
+
+#[test]
+fn a_utf8_bom_at_the_start_of_rgb_txt_is_accepted() {
+    let (_dir, root) = fixture_copy("synthetic-tum");
+    let path = root.join("rgb.txt");
+    let mut bytes = b"\xEF\xBB\xBF".to_vec();
+    bytes.extend(std::fs::read(&path).unwrap());
+    std::fs::write(&path, bytes).unwrap();
+    let o = qqslam(&["info", s(&root)]);
+    assert_eq!(o.code, Some(0), "{}", o.stderr);
+    assert!(o.stdout.contains("frames      20"), "{}", o.stdout);
+    // Also when the BOM sits on a content line (no header comment).
+    let text = std::fs::read_to_string(&path).unwrap();
+    let body: String = text.lines().skip(1).map(|l| format!("{l}\n")).collect();
+    std::fs::write(&path, format!("\u{feff}{body}")).unwrap();
+    let o = qqslam(&["info", s(&root)]);
+    assert_eq!(o.code, Some(0), "{}", o.stderr);
+}

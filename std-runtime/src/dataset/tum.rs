@@ -35,7 +35,23 @@ fn read_list(path: &Path) -> Result<Vec<(usize, f64, PathBuf)>> {
         };
         let t: f64 = t
             .parse()
-            .map_err(|_| Error::parse(path, line_no, format!("`{t}` is not a timestamp")))?;
+            .ok()
+            .filter(|t: &f64| t.is_finite())
+            .ok_or_else(|| Error::parse(path, line_no, format!("`{t}` is not a timestamp")))?;
+        // Association picks the nearest stamp: a repeated or earlier one would
+        // pair frames with the wrong images without a word.
+        if let Some(&(prev_line, prev, _)) = out.last() {
+            if t <= prev {
+                return Err(Error::parse(
+                    path,
+                    line_no,
+                    format!(
+                        "timestamp {t:.6} is not after {prev:.6} on line {prev_line}: \
+                         timestamps must increase strictly"
+                    ),
+                ));
+            }
+        }
         out.push((line_no, t, dir.join(f)));
     }
     if out.is_empty() {
