@@ -175,6 +175,45 @@ fn fixture_copy(name: &str) -> (tempfile::TempDir, std::path::PathBuf) {
     (dir, root)
 }
 
+/// Replaces line `line` (1-based) of the text file `path` with `text`.
+fn replace_line(path: &Path, line: usize, text: &str) {
+    let old = std::fs::read_to_string(path).unwrap();
+    let mut lines: Vec<String> = old.lines().map(str::to_string).collect();
+    lines[line - 1] = text.to_string();
+    std::fs::write(path, lines.join("\n") + "\n").unwrap();
+}
+
+#[test]
+fn a_nan_in_a_7scenes_pose_file_is_an_error_naming_file_and_line() {
+    let (_dir, root) = fixture_copy("synthetic-7scenes");
+    let pose = root.join("frame-000002.pose.txt");
+    replace_line(&pose, 2, "0 1 nan 0.5");
+    let o = qqslam(&["info", s(&root)]);
+    assert_error(&o, &["frame-000002.pose.txt:2", "NaN"]);
+}
+
+#[test]
+fn seven_scenes_without_intrinsics_at_a_non_kinect_size_asks_for_them() {
+    let (_dir, root) = fixture_copy("synthetic-7scenes");
+    std::fs::remove_file(root.join("camera-intrinsics.txt")).unwrap();
+    // The fixture's frames are 128x96: the Kinect defaults (640x480) do not apply.
+    let o = qqslam(&["info", s(&root)]);
+    assert_error(&o, &["camera-intrinsics.txt", "128x96", "640x480"]);
+}
+
+#[test]
+fn a_principal_point_outside_the_image_is_an_error() {
+    let (_dir, root) = fixture_copy("synthetic-7scenes");
+    let kf = root.join("camera-intrinsics.txt");
+    std::fs::write(&kf, "102.4 0 500\n0 102.4 47.5\n0 0 1\n").unwrap();
+    let o = qqslam(&["info", s(&root)]);
+    assert_error(&o, &["camera-intrinsics.txt", "cx", "500", "128"]);
+    let (_dir, root) = fixture_copy("synthetic-tum");
+    std::fs::write(root.join("intrinsics.txt"), "102.4 102.4 63.5 -3 128 96\n").unwrap();
+    let o = qqslam(&["info", s(&root)]);
+    assert_error(&o, &["intrinsics.txt", "cy", "-3", "96"]);
+}
+
 #[test]
 fn tum_lists_with_duplicate_or_decreasing_timestamps_name_file_and_line() {
     for list in ["rgb.txt", "depth.txt"] {
@@ -213,4 +252,29 @@ fn a_utf8_bom_at_the_start_of_rgb_txt_is_accepted() {
     std::fs::write(&path, format!("\u{feff}{body}")).unwrap();
     let o = qqslam(&["info", s(&root)]);
     assert_eq!(o.code, Some(0), "{}", o.stderr);
+}
+
+#[test]
+fn a_missing_dataset_path_is_said_not_to_exist() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("no-such-sequence");
+    let o = qqslam(&["info", s(&missing)]);
+    assert_error(&o, &["no-such-sequence", "does not exist"]);
+    assert!(!o.stderr.contains("not a folder"), "{}", o.stderr);
+    // A file is still "not a folder".
+    let file = dir.path().join("file.txt");
+    std::fs::write(&file, "x").unwrap();
+    let o = qqslam(&["info", s(&file)]);
+    assert_error(&o, &["file.txt", "not a folder"]);
+}
+
+#[test]
+fn format_7scenes_on_a_tum_folder_says_what_was_expected_and_found() {
+    let o = qqslam(&[
+        "info",
+        s(&common::fixture("synthetic-tum")),
+        "--format",
+        "7scenes",
+    ]);
+    assert_error(&o, &["frame-", ".color.png", "rgb.txt", "TUM RGB-D"]);
 }

@@ -343,6 +343,24 @@ fn tum_intrinsics_from_the_folder_name_when_no_file() {
     let src = copy_fixture("synthetic-tum");
     std::fs::rename(src.path(), &seq).unwrap();
     std::fs::remove_file(seq.join("intrinsics.txt")).unwrap();
+    // The published values are for 640x480: at the fixture's 128x96 they would
+    // put the principal point off the image.
+    let e = open_err(&seq, LoadOptions::default());
+    assert!(
+        e.contains("intrinsics.txt") && e.contains("128x96") && e.contains("640x480"),
+        "{e}"
+    );
+    // The size is read from the first depth image.
+    let first = seq.join("depth").join(
+        std::fs::read_dir(seq.join("depth"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .min()
+            .unwrap(),
+    );
+    image::ImageBuffer::<image::Luma<u16>, _>::new(640, 480)
+        .save(&first)
+        .unwrap();
     let d = open(&seq);
     let k = d.intrinsics();
     assert_eq!((k.fx, k.fy, k.cx, k.cy), (520.9, 521.0, 325.1, 249.7));

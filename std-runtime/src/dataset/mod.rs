@@ -72,6 +72,9 @@ impl Format {
     pub fn detect(root: &Path) -> Result<Self> {
         let has = |p: &str| root.join(p).exists();
         let is_dir = |p: &str| root.join(p).is_dir();
+        if !root.exists() {
+            return Err(Error::dataset(root, "does not exist"));
+        }
         if !root.is_dir() {
             return Err(Error::dataset(root, "not a folder"));
         }
@@ -535,6 +538,18 @@ pub(crate) fn make_intrinsics(
     w: u32,
     h: u32,
 ) -> Result<Intrinsics> {
+    // A principal point off the image is a wrong file (or the intrinsics of
+    // another resolution), never a camera: every ray would be skewed.
+    for (name, c, size) in [("cx", cx, w), ("cy", cy, h)] {
+        if !(0.0..=f64::from(size)).contains(&c) {
+            return Err(Error::dataset(
+                path,
+                format!(
+                    "bad intrinsics: {name} = {c} lies outside the {w}x{h} image (allowed: 0 <= {name} <= {size})"
+                ),
+            ));
+        }
+    }
     Intrinsics::new(fx as f32, fy as f32, cx as f32, cy as f32, w, h)
         .map_err(|e| Error::dataset(path, format!("bad intrinsics: {e}")))
 }

@@ -3,7 +3,7 @@
 //! camera-to-world, slightly non-orthonormal: re-orthonormalised by SVD; optional,
 //! but then for every frame or for none).
 //! Intrinsics from `camera-intrinsics.txt` (3x3) if present, else fx = fy = 585,
-//! cx 320, cy 240. Colour is not exactly registered to depth in the real data.
+//! cx 320, cy 240 for 640x480 images (other sizes need the file). Colour is not exactly registered to depth in the real data.
 //! Timestamps: frame `N` at `N / 30` s.
 
 use super::{
@@ -12,6 +12,29 @@ use super::{
 };
 use crate::error::{Error, Result};
 use std::path::{Path, PathBuf};
+
+/// The image size of the published default intrinsics.
+const DEFAULT_SIZE: (u32, u32) = (640, 480);
+
+/// Up to twelve entry names of `dir` (sorted), for an error message.
+fn found_entries(dir: &Path) -> Result<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .map_err(|e| Error::io(dir, e))?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    if names.is_empty() {
+        return Ok("an empty folder".into());
+    }
+    names.sort();
+    let more = names.len().saturating_sub(12);
+    names.truncate(12);
+    let mut s = names.join(", ");
+    if more > 0 {
+        s.push_str(&format!(" and {more} more"));
+    }
+    Ok(s)
+}
 
 /// Opens a 7-Scenes sequence folder.
 pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
@@ -31,6 +54,22 @@ pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
         }
     }
     frames.sort();
+    if frames.is_empty() {
+        let hint = match super::Format::detect(root) {
+            Ok(f) if f != Format::SevenScenes => {
+                format!(" (this looks like a {f} folder: leave out --format, or give its layout)")
+            }
+            _ => String::new(),
+        };
+        return Err(Error::dataset(
+            root,
+            format!(
+                "not a 7-Scenes sequence: expected frame-NNNNNN.color.png (or .jpg) files with \
+                 frame-NNNNNN.depth.png, found {}{hint}",
+                found_entries(root)?
+            ),
+        ));
+    }
     let pose_paths: Vec<PathBuf> = frames
         .iter()
         .map(|(n, _)| root.join(format!("frame-{n:06}.pose.txt")))
@@ -47,15 +86,23 @@ pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
         })
         .collect();
     let kf = root.join("camera-intrinsics.txt");
-    let (w, h) = match sources.first() {
-        Some(s) => super::image_size(&s.depth)?,
-        None => (640, 480),
-    };
+    let (w, h) = super::image_size(&sources[0].depth)?;
     let k = if kf.exists() {
         let m = read_matrix(&kf, 3, 3)?;
         make_intrinsics(&kf, m[0], m[4], m[2], m[5], w, h)?
-    } else {
+    } else if (w, h) == DEFAULT_SIZE {
         make_intrinsics(root, 585.0, 585.0, 320.0, 240.0, w, h)?
+    } else {
+        // The published defaults are the Kinect's at 640x480; at another size
+        // they would silently put the principal point off centre.
+        return Err(Error::dataset(
+            &kf,
+            format!(
+                "missing, and the images are {w}x{h}: the default intrinsics (fx = fy = 585, \
+                 cx 320, cy 240) hold for 640x480 only; write `fx 0 cx / 0 fy cy / 0 0 1` into \
+                 this file"
+            ),
+        ));
     };
     Sequence::new(
         Format::SevenScenes,

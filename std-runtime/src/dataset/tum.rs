@@ -8,7 +8,7 @@
 //! ground-truth pose is the nearest one within `max_dt`, or none.
 //! Intrinsics: `intrinsics.txt` (`fx fy cx cy [width height]`, written by
 //! `qqslam synth`) if present, else the published fr1 / fr2 / fr3 values picked
-//! from the folder name (`freiburg1`, `fr1`, ...), 640x480. Lens distortion of
+//! from the folder name (`freiburg1`, `fr1`, ...), for 640x480 images only. Lens distortion of
 //! the real sequences is not modelled.
 
 use super::{make_intrinsics, Format, FrameSource, LoadOptions, Sequence};
@@ -104,6 +104,18 @@ fn intrinsics(root: &Path, w: u32, h: u32) -> Result<qqslam_core::camera::Intrin
     for (i, k) in FREIBURG.iter().enumerate() {
         let n = i + 1;
         if name.contains(&format!("freiburg{n}")) || name.contains(&format!("fr{n}")) {
+            // Published for the sensor's 640x480: at another size (a resized
+            // copy) they would put the principal point in the wrong place.
+            if (w, h) != (640, 480) {
+                return Err(Error::dataset(
+                    &f,
+                    format!(
+                        "missing, and the images are {w}x{h}: the published freiburg{n} \
+                         intrinsics hold for 640x480 only; write `fx fy cx cy width height` \
+                         into this file"
+                    ),
+                ));
+            }
             return make_intrinsics(root, k.0, k.1, k.2, k.3, w, h);
         }
     }
