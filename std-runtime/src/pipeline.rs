@@ -343,10 +343,21 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
     for name in &outputs {
         crate::io::check_writable(&opts.out.join(name), overwrite)?;
     }
-    std::fs::create_dir_all(&opts.out)
-        .with_context(|| format!("creating {}", opts.out.display()))?;
     let k = dataset.intrinsics();
     let first = dataset.frame(indices[0])?;
+    // The map starts from the first frame's depth; with none the run would
+    // "succeed" on an empty map (a wrong depth scale or blank depth images).
+    if !first.depth.iter().any(|&z| z.is_finite() && z > 0.0) {
+        bail!(
+            "{}: frame {} (t = {:.6} s), the first processed one, has no valid depth (every pixel is 0 or invalid); \
+             check the depth images and `dataset.depth_scale`",
+            dataset_path.display(),
+            indices[0],
+            first.timestamp
+        );
+    }
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("creating {}", opts.out.display()))?;
     // Without ground truth SLAM starts at the identity: the world frame is the
     // first camera's, and the scene bound is estimated around it.
     let first_pose = match opts.first_pose {

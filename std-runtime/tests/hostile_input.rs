@@ -278,3 +278,30 @@ fn format_7scenes_on_a_tum_folder_says_what_was_expected_and_found() {
     ]);
     assert_error(&o, &["frame-", ".color.png", "rgb.txt", "TUM RGB-D"]);
 }
+
+/// Overwrites every depth PNG of the TUM folder `root` with zeros (no valid depth).
+fn zero_all_depth(root: &Path) {
+    for e in std::fs::read_dir(root.join("depth")).unwrap() {
+        let p = e.unwrap().path();
+        let (w, h) = image::image_dimensions(&p).unwrap();
+        image::ImageBuffer::<image::Luma<u16>, _>::new(w, h)
+            .save(&p)
+            .unwrap();
+    }
+}
+
+#[test]
+fn a_run_on_depth_that_is_all_zero_is_an_error() {
+    let (dir, root) = fixture_copy("synthetic-tum");
+    zero_all_depth(&root);
+    let out = dir.path().join("out");
+    let o = qqslam_within(
+        &["run", "-q", s(&root), "-o", s(&out), "--max-frames", "3"],
+        Duration::from_secs(120),
+    );
+    assert_error(&o, &["no valid depth"]);
+    assert!(
+        !out.join("trajectory.txt").exists(),
+        "no trajectory may be written from no depth"
+    );
+}
