@@ -682,8 +682,8 @@ impl Config {
             None => Self::default(),
         };
         let mut value = toml::Value::try_from(&base).expect("config serialises");
-        if let Some((_, t)) = file_table {
-            merge(&mut value, toml::Value::Table(t));
+        if let Some((_, t)) = &file_table {
+            merge(&mut value, toml::Value::Table(t.clone()));
         }
         for o in overrides {
             let (key, val) = o.split_once('=').ok_or_else(|| Error::Config {
@@ -718,7 +718,52 @@ impl Config {
                 path: file.map_or(cmdline.clone(), Path::to_path_buf),
                 msg: e.to_string(),
             })?;
-        cfg.validate(file.unwrap_or(&cmdline))?;
+        if let Err(bad) = cfg.check() {
+            // Blame where the value came from: the last override touching the
+            // key, else the file if it sets it, else the preset.
+            let key_of = |o: &String| o.split_once('=').map_or("", |(k, _)| k.trim()).to_string();
+            let by_override = overrides
+                .iter()
+                .rev()
+                .find(|o| bad.keys().any(|k| keys_overlap(&key_of(o), k)));
+            let in_file = file_table
+                .as_ref()
+                .filter(|(_, t)| bad.keys().any(|k| table_has(t, k)));
+            if bad.key == CORE_RULE {
+                // The core does not say which key: name every source.
+                let mut from: Vec<String> = file.iter().map(|f| f.display().to_string()).collect();
+                from.extend(overrides.iter().map(|o| format!("`--set {o}`")));
+                let from = if from.is_empty() {
+                    match &cfg.preset {
+                        Some(p) => format!("preset `{p}`"),
+                        None => "the built-in defaults".to_string(),
+                    }
+                } else {
+                    from.join(", ")
+                };
+                return Err(Error::Config {
+                    path: file.map_or(cmdline, Path::to_path_buf),
+                    msg: format!("{bad} (configuration from {from})"),
+                });
+            }
+            return Err(match (by_override, in_file) {
+                (Some(o), _) => Error::Config {
+                    path: cmdline,
+                    msg: format!("{bad} (set by `--set {o}`)"),
+                },
+                (None, Some((path, _))) => Error::Config {
+                    path: path.to_path_buf(),
+                    msg: bad.to_string(),
+                },
+                (None, None) => Error::Config {
+                    path: PathBuf::from(match &cfg.preset {
+                        Some(p) => format!("<preset {p}>"),
+                        None => "<built-in defaults>".to_string(),
+                    }),
+                    msg: bad.to_string(),
+                },
+            });
+        }
         Ok(cfg)
     }
 
@@ -727,56 +772,210 @@ impl Config {
         Self::resolve(None, Some(path), &[])
     }
 
-    /// Checks value ranges; errors name the key.
+    /// Checks value ranges and the settings the core cannot honour; the error
+    /// names the key, its value and the allowed range, and blames `path`.
     pub fn validate(&self, path: &Path) -> Result<()> {
-        let bad = |key: &str, msg: &str| {
-            Err(Error::Config {
-                path: path.to_path_buf(),
-                msg: format!("key `{key}`: {msg}"),
-            })
-        };
-        if self.dataset.downscale == 0 {
-            return bad("dataset.downscale", "must be at least 1");
+        self.check().map_err(|bad| Error::Config {
+            path: path.to_path_buf(),
+            msg: bad.to_string(),
+        })
+    }
+
+    /// The first setting out of range, if any (see [`OutOfRange`]). Besides the
+    /// runtime's own rules this builds the core configuration over
+    /// `bound.min`/`max`, so that whatever `qqslam config` accepts a run accepts.
+    pub fn check(&self) -> std::result::Result<(), OutOfRange> {
+        let d = &self.dataset;
+        at_least("dataset.downscale", d.downscale, 1)?;
+        at_least("dataset.stride", d.stride, 1)?;
+        positive("dataset.max_dt", d.max_dt, "s")?;
+        if let Some(s) = d.depth_scale {
+            positive("dataset.depth_scale", s, "raw units per metre")?;
         }
-        if self.dataset.stride == 0 {
-            return bad("dataset.stride", "must be at least 1");
+        let b = &self.bound;
+        for (key, v) in [("bound.min", b.min), ("bound.max", b.max)] {
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(OutOfRange::new(
+                    key,
+                    format!("{v:?}"),
+                    "finite on every axis",
+                ));
+            }
         }
-        if !(self.bound.margin.is_finite() && self.bound.margin >= 0.0) {
-            return bad("bound.margin", "must be finite and >= 0");
+        if (0..3).any(|i| b.min[i] >= b.max[i]) {
+            return Err(OutOfRange::new(
+                "bound",
+                format!("min {:?}, max {:?}", b.min, b.max),
+                "min below max on every axis",
+            )
+            .related(&["bound.min", "bound.max"]));
         }
-        if (0..3).any(|i| self.bound.min[i] >= self.bound.max[i]) {
-            return bad("bound", "min must be below max on every axis");
+        if !(b.margin.is_finite() && b.margin >= 0.0) {
+            return Err(OutOfRange::new(
+                "bound.margin",
+                b.margin,
+                "finite and >= 0 m",
+            ));
         }
-        if self.codebook.dim != self.encoding.hash_levels * self.encoding.hash_features_per_level {
-            return bad(
+        let e = &self.encoding;
+        positive("encoding.voxel", e.voxel, "m")?;
+        let max_levels = qqslam_core::encoding::hashgrid::MAX_LEVELS as u32;
+        in_range("encoding.hash_levels", e.hash_levels, 1, max_levels)?;
+        in_range(
+            "encoding.hash_log2_table_size",
+            e.hash_log2_table_size,
+            1,
+            26,
+        )?;
+        at_least("encoding.hash_base_resolution", e.hash_base_resolution, 1)?;
+        non_negative("encoding.hash_init_range", e.hash_init_range)?;
+        if e.hash_features_per_level != 2 {
+            return Err(OutOfRange::new(
+                "encoding.hash_features_per_level",
+                e.hash_features_per_level,
+                "2 (the only supported width)",
+            ));
+        }
+        if self.codebook.dim != e.hash_levels * e.hash_features_per_level {
+            return Err(OutOfRange::new(
                 "codebook.dim",
-                "must equal encoding.hash_levels * encoding.hash_features_per_level",
-            );
+                self.codebook.dim,
+                &format!(
+                    "encoding.hash_levels * encoding.hash_features_per_level = {}",
+                    e.hash_levels * e.hash_features_per_level
+                ),
+            )
+            .related(&["encoding.hash_levels", "encoding.hash_features_per_level"]));
         }
-        if !(self.rendering.near >= 0.0 && self.rendering.far > self.rendering.near) {
-            return bad("rendering.far", "must exceed rendering.near >= 0");
+        if self.network.color_hidden_layers != 2 {
+            return Err(OutOfRange::new(
+                "network.color_hidden_layers",
+                self.network.color_hidden_layers,
+                "2 (the colour network's fixed depth)",
+            ));
         }
-        if self.encoding.voxel <= 0.0 || self.mesh.voxel <= 0.0 {
-            return bad("encoding.voxel", "voxel sizes must be positive");
+        let r = &self.rendering;
+        if !(r.near.is_finite() && r.near >= 0.0) {
+            return Err(OutOfRange::new(
+                "rendering.near",
+                r.near,
+                "finite and >= 0 m",
+            ));
         }
-        if self.mesh.cull_stride == 0 {
-            return bad("mesh.cull_stride", "must be at least 1");
+        if !(r.far.is_finite() && r.far > r.near) {
+            return Err(OutOfRange::new(
+                "rendering.far",
+                r.far,
+                &format!("finite and > rendering.near = {} m", r.near),
+            )
+            .related(&["rendering.near"]));
         }
-        if !(self.mesh.cull_band.is_finite() && self.mesh.cull_band > 0.0) {
-            return bad("mesh.cull_band", "must be a positive distance in metres");
+        positive("rendering.truncation", r.truncation, "m")?;
+        let max_samples = qqslam_core::render::MAX_SAMPLES as u32;
+        in_range(
+            "rendering.stratified_samples",
+            r.stratified_samples,
+            1,
+            max_samples,
+        )?;
+        let per_ray = r.stratified_samples.saturating_add(r.surface_samples);
+        if per_ray > max_samples {
+            return Err(OutOfRange::new(
+                "rendering.surface_samples",
+                r.surface_samples,
+                &format!(
+                    "at most {} (stratified + surface samples <= {max_samples} per ray)",
+                    max_samples - r.stratified_samples
+                ),
+            )
+            .related(&["rendering.stratified_samples"]));
         }
-        if self.rendering.chunk_rays == 0 {
-            return bad("rendering.chunk_rays", "must be at least 1");
+        non_negative("rendering.surface_range", r.surface_range)?;
+        non_negative("rendering.depth_margin", r.depth_margin)?;
+        in_range("rendering.chunk_rays", r.chunk_rays, 1, 4096)?;
+        let m = &self.mesh;
+        positive("mesh.voxel", m.voxel, "m")?;
+        positive("mesh.preview_voxel", m.preview_voxel, "m")?;
+        at_least("mesh.cull_stride", m.cull_stride, 1)?;
+        positive("mesh.cull_band", m.cull_band, "m")?;
+        in_range(
+            "runtime.tracking_threads",
+            self.runtime.tracking_threads,
+            1,
+            64,
+        )?;
+        let t = &self.tracking;
+        let max_iterations = qqslam_core::slam::MAX_TRACKING_ITERATIONS as u32;
+        in_range("tracking.iterations", t.iterations, 1, max_iterations)?;
+        if !(t.iterations..=max_iterations).contains(&t.warmup_iterations) {
+            return Err(OutOfRange::new(
+                "tracking.warmup_iterations",
+                t.warmup_iterations,
+                &format!("tracking.iterations ({})..={max_iterations}", t.iterations),
+            )
+            .related(&["tracking.iterations"]));
         }
-        if !(1..=64).contains(&self.runtime.tracking_threads) {
-            return bad("runtime.tracking_threads", "must be in 1..=64");
+        at_least("tracking.rays", t.rays, 1)?;
+        non_negative("tracking.lr_rotation", t.lr_rotation)?;
+        non_negative("tracking.lr_translation", t.lr_translation)?;
+        positive("tracking.lr_final_ratio", t.lr_final_ratio, "")?;
+        let mp = &self.mapping;
+        at_least("mapping.first_rays", mp.first_rays, 1)?;
+        at_least("mapping.rays", mp.rays, 1)?;
+        at_least("mapping.keyframe_every", mp.keyframe_every, 1)?;
+        if mp.every != mp.keyframe_every {
+            return Err(OutOfRange::new(
+                "mapping.every",
+                mp.every,
+                &format!(
+                    "mapping.keyframe_every = {} (bundle adjustment runs at keyframes)",
+                    mp.keyframe_every
+                ),
+            )
+            .related(&["mapping.keyframe_every"]));
         }
-        if self.mapping.max_keyframes < 2 {
-            return bad("mapping.max_keyframes", "must be at least 2");
+        at_least("mapping.keyframe_capacity", mp.keyframe_capacity, 1)?;
+        in_range(
+            "mapping.max_keyframes",
+            mp.max_keyframes,
+            2,
+            u32::from(u16::MAX) - 1,
+        )?;
+        let f = mp.keyframe_pixel_fraction;
+        if !(f > 0.0 && f <= 1.0) {
+            return Err(OutOfRange::new(
+                "mapping.keyframe_pixel_fraction",
+                f,
+                "0 < fraction <= 1",
+            ));
         }
-        if !(0.0..=1.0).contains(&self.mapping.keyframe_pixel_fraction) {
-            return bad("mapping.keyframe_pixel_fraction", "must be in [0, 1]");
+        positive("mapping.lr", mp.lr, "")?;
+        non_negative("mapping.lr_pose", mp.lr_pose)?;
+        for (key, beta) in [
+            ("mapping.adam_beta1", mp.adam_beta1),
+            ("mapping.adam_beta2", mp.adam_beta2),
+        ] {
+            if !(0.0..1.0).contains(&beta) {
+                return Err(OutOfRange::new(key, beta, "0 <= beta < 1"));
+            }
         }
+        if !mp.convergence_threshold.is_finite() {
+            return Err(OutOfRange::new(
+                "mapping.convergence_threshold",
+                mp.convergence_threshold,
+                "finite",
+            ));
+        }
+        positive("eval.threshold", self.eval.threshold, "m")?;
+        positive("eval.max_dt", self.eval.max_dt, "s")?;
+        // Anything else the core refuses (hash grid and sampling sizes).
+        let bound = qqslam_core::encoding::SceneBound::new(b.min, b.max);
+        crate::slam_config::slam_config(self, bound).map_err(|e| OutOfRange {
+            key: CORE_RULE,
+            related: &[],
+            value: String::new(),
+            allowed: format!("{e:#}"),
+        })?;
         Ok(())
     }
 
@@ -807,6 +1006,125 @@ impl Config {
             skip_unassociated: self.dataset.skip_unassociated,
         }
     }
+}
+
+/// [`OutOfRange::key`] of a rule the core enforces without naming a key.
+pub const CORE_RULE: &str = "configuration";
+
+/// A setting out of range: its key, its value and what is allowed.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct OutOfRange {
+    /// The key at fault (dotted, `mapping.lr`).
+    pub key: &'static str,
+    /// Keys the rule compares it with (a wrong value may have come from one of them).
+    pub related: &'static [&'static str],
+    /// The value, as the configuration holds it.
+    pub value: String,
+    /// The allowed values.
+    pub allowed: String,
+}
+
+impl OutOfRange {
+    fn new(key: &'static str, value: impl std::fmt::Display, allowed: &str) -> Self {
+        Self {
+            key,
+            related: &[],
+            value: value.to_string(),
+            allowed: allowed.to_string(),
+        }
+    }
+
+    fn related(mut self, keys: &'static [&'static str]) -> Self {
+        self.related = keys;
+        self
+    }
+
+    /// The key and its related keys.
+    pub fn keys(&self) -> impl Iterator<Item = &'static str> + '_ {
+        std::iter::once(self.key).chain(self.related.iter().copied())
+    }
+}
+
+impl std::fmt::Display for OutOfRange {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.value.is_empty() {
+            // A rule of the core, already worded by it.
+            f.write_str(&self.allowed)
+        } else {
+            write!(
+                f,
+                "key `{}` = {}: must be {}",
+                self.key, self.value, self.allowed
+            )
+        }
+    }
+}
+
+fn positive<T>(key: &'static str, v: T, unit: &str) -> std::result::Result<(), OutOfRange>
+where
+    T: Into<f64> + Copy + std::fmt::Display,
+{
+    let x: f64 = v.into();
+    if x.is_finite() && x > 0.0 {
+        return Ok(());
+    }
+    let allowed = if unit.is_empty() {
+        "finite and > 0".to_string()
+    } else {
+        format!("finite and > 0 {unit}")
+    };
+    Err(OutOfRange::new(key, v, &allowed))
+}
+
+fn non_negative(key: &'static str, v: f32) -> std::result::Result<(), OutOfRange> {
+    if v.is_finite() && v >= 0.0 {
+        return Ok(());
+    }
+    Err(OutOfRange::new(key, v, "finite and >= 0"))
+}
+
+fn at_least<T>(key: &'static str, v: T, min: T) -> std::result::Result<(), OutOfRange>
+where
+    T: PartialOrd + std::fmt::Display,
+{
+    if v >= min {
+        return Ok(());
+    }
+    Err(OutOfRange::new(key, &v, &format!("at least {min}")))
+}
+
+fn in_range<T>(key: &'static str, v: T, lo: T, hi: T) -> std::result::Result<(), OutOfRange>
+where
+    T: PartialOrd + std::fmt::Display,
+{
+    if v >= lo && v <= hi {
+        return Ok(());
+    }
+    Err(OutOfRange::new(key, &v, &format!("in {lo}..={hi}")))
+}
+
+/// Whether the dotted keys `a` and `b` are one, or one holds the other
+/// (`bound` holds `bound.min`).
+fn keys_overlap(a: &str, b: &str) -> bool {
+    let inside = |inner: &str, outer: &str| {
+        inner
+            .strip_prefix(outer)
+            .is_some_and(|rest| rest.starts_with('.'))
+    };
+    a == b || inside(a, b) || inside(b, a)
+}
+
+/// Whether `table` holds the dotted `key` (or a table containing it).
+fn table_has(table: &toml::Table, key: &str) -> bool {
+    let mut t = table;
+    for part in key.split('.') {
+        match t.get(part) {
+            Some(toml::Value::Table(inner)) => t = inner,
+            Some(_) => return true,
+            None => return false,
+        }
+    }
+    true
 }
 
 /// Recursively overlays `over` onto `base` (tables merge, other values replace).

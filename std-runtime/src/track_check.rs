@@ -201,6 +201,10 @@ pub fn run(a: &TrackCheckArgs) -> Result<()> {
 
 /// Tracks the frames (see the module docs); prints a row per frame when `verbose`.
 pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
+    let max = qqslam_core::slam::MAX_TRACKING_ITERATIONS;
+    if let Some(i) = a.iterations.filter(|i| !(1..=max).contains(i)) {
+        bail!("--iterations {i}: out of range (allowed: 1..={max})");
+    }
     let mut source = a.source.clone();
     if source.preset.is_none() && source.config.is_none() {
         source.preset = Some(crate::commands::default_preset(&a.dataset, None)?.to_string());

@@ -255,6 +255,59 @@ fn a_utf8_bom_at_the_start_of_rgb_txt_is_accepted() {
 }
 
 #[test]
+fn config_rejects_bad_values_naming_key_value_range_and_origin() {
+    for (set, key, value) in [
+        ("mesh.voxel=nan", "mesh.voxel", "NaN"),
+        ("mesh.voxel=0", "mesh.voxel", "0"),
+        ("encoding.voxel=-1", "encoding.voxel", "-1"),
+        ("mapping.rays=0", "mapping.rays", "0"),
+        ("mapping.lr=-1", "mapping.lr", "-1"),
+        ("rendering.truncation=0", "rendering.truncation", "0"),
+    ] {
+        let o = qqslam(&["config", "--set", set]);
+        assert_error(&o, &[key, value, "--set", "must"]);
+        // Another key must not take the blame.
+        if key == "mesh.voxel" {
+            assert!(!o.stderr.contains("encoding.voxel"), "{}", o.stderr);
+        }
+    }
+}
+
+#[test]
+fn a_bad_bound_given_with_set_blames_the_override_not_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("run.toml");
+    std::fs::write(&file, "[tracking]\niterations = 5\n").unwrap();
+    let o = qqslam(&[
+        "config",
+        "-c",
+        s(&file),
+        "--set",
+        "bound.min=[5.0, 0.0, 0.0]",
+    ]);
+    assert_error(&o, &["bound", "--set"]);
+    assert!(!o.stderr.contains("run.toml"), "{}", o.stderr);
+    // The same bound in the file blames the file.
+    std::fs::write(&file, "[bound]\nmin = [5.0, 0.0, 0.0]\n").unwrap();
+    let o = qqslam(&["config", "-c", s(&file)]);
+    assert_error(&o, &["run.toml", "bound"]);
+}
+
+#[test]
+fn config_validates_as_run_does() {
+    // The core refuses these; `qqslam config` must not print them as valid.
+    for set in [
+        "encoding.hash_features_per_level=3",
+        "network.color_hidden_layers=3",
+        "mapping.every=3",
+    ] {
+        let o = qqslam(&["config", "--set", set]);
+        let key = set.split('=').next().unwrap();
+        assert_error(&o, &[key]);
+    }
+}
+
+#[test]
 fn a_missing_dataset_path_is_said_not_to_exist() {
     let dir = tempfile::tempdir().unwrap();
     let missing = dir.path().join("no-such-sequence");
@@ -304,4 +357,19 @@ fn a_run_on_depth_that_is_all_zero_is_an_error() {
         !out.join("trajectory.txt").exists(),
         "no trajectory may be written from no depth"
     );
+}
+
+#[test]
+fn track_check_iterations_out_of_range_names_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    for value in ["0", "65"] {
+        let o = qqslam(&[
+            "track-check",
+            s(&dir.path().join("map.qqm")),
+            s(&common::fixture("synthetic-tum")),
+            "--iterations",
+            value,
+        ]);
+        assert_error(&o, &["--iterations", value, "1..=64"]);
+    }
 }
