@@ -61,6 +61,9 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
         .clone()
         .unwrap_or_else(|| PathBuf::from("out").join("ablate"));
     let first_pose = crate::commands::first_pose_arg(a, mode)?;
+    // Refused before the first variant runs, not after all of them.
+    let table = out_root.join("ablation.json");
+    crate::io::check_writable(&table, crate::io::Overwrite(a.force))?;
     let mut rows = Vec::new();
     let mut variants: Vec<(&str, &[&str])> = VARIANTS.to_vec();
     if with_losses {
@@ -87,7 +90,7 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
         let opts = RunOptions {
             out: dir.clone(),
             threads: a.threads,
-            force: true,
+            force: a.force,
             quiet,
             no_mesh: mode == Mode::Slam,
             mesh_raw: a.mesh_raw,
@@ -118,11 +121,7 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
         println!("{note}");
     }
     let json = serde_json::to_string_pretty(&rows)?;
-    crate::io::write_bytes(
-        &out_root.join("ablation.json"),
-        crate::io::Overwrite(true),
-        json.as_bytes(),
-    )?;
+    crate::io::write_bytes(&table, crate::io::Overwrite(a.force), json.as_bytes())?;
     Ok(rows)
 }
 

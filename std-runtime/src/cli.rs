@@ -78,6 +78,9 @@ pub struct BenchArgs {
     /// Also write the figures as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Overwrite an existing JSON output.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// `qqslam run` and `qqslam reconstruct`.
@@ -322,6 +325,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::FixedEval(a) => crate::fixed_eval::run(&a, q),
         Command::TrackCheck(a) => crate::track_check::run(&a),
         Command::Bench(a) => {
+            // Refused before the measurements, not after them.
+            if let Some(p) = &a.json {
+                crate::io::check_writable(p, crate::io::Overwrite(a.force))?;
+            }
             let r = crate::bench::run(
                 &a.threads,
                 a.iters.max(1),
@@ -331,7 +338,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             if let Some(p) = &a.json {
                 crate::io::write_bytes(
                     p,
-                    crate::io::Overwrite(true),
+                    crate::io::Overwrite(a.force),
                     serde_json::to_string_pretty(&r)?.as_bytes(),
                 )?;
             }

@@ -360,6 +360,51 @@ fn a_run_on_depth_that_is_all_zero_is_an_error() {
 }
 
 #[test]
+fn bench_json_does_not_overwrite_an_existing_file_without_force() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("bench.json");
+    std::fs::write(&json, "keep").unwrap();
+    let o = qqslam_within(
+        &[
+            "bench",
+            "-q",
+            "--threads",
+            "1",
+            "--iters",
+            "1",
+            "--json",
+            s(&json),
+        ],
+        Duration::from_secs(120),
+    );
+    assert_error(&o, &["bench.json", "--force"]);
+    assert_eq!(std::fs::read_to_string(&json).unwrap(), "keep");
+}
+
+#[test]
+fn ablate_does_not_overwrite_an_existing_table_without_force() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ablate");
+    std::fs::create_dir_all(&out).unwrap();
+    let table = out.join("ablation.json");
+    std::fs::write(&table, "keep").unwrap();
+    let o = qqslam_within(
+        &[
+            "ablate",
+            "-q",
+            s(&common::fixture("synthetic-tum")),
+            "-o",
+            s(&out),
+            "--max-frames",
+            "2",
+        ],
+        Duration::from_secs(120),
+    );
+    assert_error(&o, &["ablation.json", "--force"]);
+    assert_eq!(std::fs::read_to_string(&table).unwrap(), "keep");
+}
+
+#[test]
 fn track_check_iterations_out_of_range_names_the_flag() {
     let dir = tempfile::tempdir().unwrap();
     for value in ["0", "65"] {
