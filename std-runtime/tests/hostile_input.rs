@@ -418,3 +418,64 @@ fn track_check_iterations_out_of_range_names_the_flag() {
         assert_error(&o, &["--iterations", value, "1..=64"]);
     }
 }
+
+fn count_entries(dir: &Path, pred: impl Fn(&str) -> bool) -> usize {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .filter(|e| pred(&e.as_ref().unwrap().file_name().to_string_lossy()))
+        .count()
+}
+
+#[test]
+fn synth_force_over_an_older_output_leaves_no_old_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    for (layout, frame_dir, is_frame) in [
+        (
+            "tum",
+            "rgb",
+            (|n: &str| n.ends_with(".png")) as fn(&str) -> bool,
+        ),
+        ("7scenes", "", |n: &str| n.starts_with("frame-")),
+        ("replica", "results", |n: &str| n.starts_with("frame")),
+        ("scannet", "color", |n: &str| n.ends_with(".jpg")),
+    ] {
+        let out = dir.path().join(layout);
+        let run = |frames: &str, force: bool| {
+            let mut args = vec![
+                "synth",
+                "-q",
+                "--out",
+                s(&out),
+                "--layout",
+                layout,
+                "--frames",
+                frames,
+                "--width",
+                "32",
+                "--height",
+                "24",
+                "--no-gt",
+            ];
+            if force {
+                args.push("--force");
+            }
+            let o = qqslam(&args);
+            assert_eq!(o.code, Some(0), "{layout}: {}", o.stderr);
+        };
+        run("5", false);
+        std::fs::write(out.join("notes.txt"), "mine").unwrap();
+        run("2", true);
+        let d = out.join(frame_dir);
+        let kind = if layout == "7scenes" { 3 } else { 1 };
+        assert_eq!(
+            count_entries(&d, is_frame),
+            2 * kind,
+            "{layout}: old frames left in {}",
+            d.display()
+        );
+        assert_eq!(
+            std::fs::read_to_string(out.join("notes.txt")).unwrap(),
+            "mine"
+        );
+    }
+}

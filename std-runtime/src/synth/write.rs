@@ -68,6 +68,9 @@ pub fn generate(
             }
         }
     }
+    if overwrite.0 {
+        remove_old_frames(out, layout, p.write_gt)?;
+    }
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let ow = Overwrite(true); // the folder check above covers overwriting
     let scene = Scene::room();
@@ -212,6 +215,53 @@ pub fn generate(
             PlyFormat::BinaryLittleEndian,
             ow,
         )?;
+    }
+    Ok(())
+}
+
+/// Removes what an earlier sequence in `out` left that this one will not
+/// overwrite: the layout's frames (a shorter sequence would keep the older
+/// frames beyond its end) and, without `write_gt`, the ground-truth meshes.
+/// Files of other names stay.
+fn remove_old_frames(out: &Path, layout: Layout, write_gt: bool) -> Result<()> {
+    if !out.is_dir() {
+        return Ok(());
+    }
+    let dirs: &[&str] = match layout {
+        Layout::Tum => &["rgb", "depth"],
+        Layout::Replica => &["results"],
+        Layout::Scannet => &["color", "depth", "pose"],
+        Layout::SevenScenes => &[],
+    };
+    for d in dirs {
+        let dir = out.join(d);
+        if dir.is_dir() {
+            std::fs::remove_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        }
+    }
+    let mut files: Vec<std::path::PathBuf> = Vec::new();
+    if layout == Layout::SevenScenes {
+        for e in std::fs::read_dir(out).map_err(|e| Error::io(out, e))? {
+            let e = e.map_err(|e| Error::io(out, e))?;
+            let name = e.file_name().to_string_lossy().into_owned();
+            let frame_file = name.strip_prefix("frame-").is_some_and(|r| {
+                [".color.png", ".depth.png", ".pose.txt"]
+                    .iter()
+                    .any(|s| r.ends_with(s))
+            });
+            if frame_file {
+                files.push(e.path());
+            }
+        }
+    }
+    if !write_gt {
+        files.push(out.join("gt_mesh.ply"));
+        files.push(out.join("gt_samples.ply"));
+    }
+    for f in files {
+        if f.is_file() {
+            std::fs::remove_file(&f).map_err(|e| Error::io(&f, e))?;
+        }
     }
     Ok(())
 }
