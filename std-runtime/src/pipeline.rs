@@ -367,6 +367,18 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
     };
     let bound = scene_bound(cfg, &first, &k, &first_pose)?;
     let slam_cfg = slam_config(cfg, bound)?;
+    let mut will_write = outputs;
+    if opts.no_mesh {
+        will_write.retain(|n| {
+            !matches!(
+                n.as_str(),
+                "mesh.ply" | "mesh_view.png" | "mesh_normals.png"
+            )
+        });
+    }
+    if opts.force {
+        remove_stale_outputs(&opts.out, &will_write)?;
+    }
     run_frames(
         &slam_cfg,
         dataset,
@@ -378,6 +390,47 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
         cfg,
         dataset_path,
     )
+}
+
+/// Whether `name` is a file some run writes into its output folder.
+fn is_run_output(name: &str) -> bool {
+    const OWNED: [&str; 11] = [
+        "trajectory.txt",
+        "metrics.json",
+        "frames.json",
+        "mesh.ply",
+        "mesh_raw.ply",
+        "trajectory.png",
+        "losses.png",
+        "convergence.png",
+        "mesh_view.png",
+        "mesh_normals.png",
+        "map.qqm",
+    ];
+    let preview = name
+        .strip_prefix("preview_")
+        .and_then(|r| r.strip_suffix(".png"))
+        .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
+    OWNED.contains(&name) || preview
+}
+
+/// Removes the outputs of an earlier run in `out` that this run (writing
+/// `keep`) will not replace, so that a forced run never leaves a stale map,
+/// mesh or preview beside its own results; other files stay.
+fn remove_stale_outputs(out: &Path, keep: &[String]) -> Result<()> {
+    let entries = match std::fs::read_dir(out) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(crate::Error::io(out, e).into()),
+    };
+    for e in entries {
+        let e = e.map_err(|e| crate::Error::io(out, e))?;
+        let name = e.file_name().to_string_lossy().into_owned();
+        if is_run_output(&name) && !keep.contains(&name) && e.path().is_file() {
+            std::fs::remove_file(e.path()).map_err(|err| crate::Error::io(e.path(), err))?;
+        }
+    }
+    Ok(())
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -479,3 +479,54 @@ fn synth_force_over_an_older_output_leaves_no_old_frames() {
         );
     }
 }
+
+#[test]
+fn run_force_removes_the_outputs_of_an_earlier_run_that_this_run_does_not_write() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    for stale in [
+        "map.qqm",
+        "mesh.ply",
+        "mesh_raw.ply",
+        "preview_000999.png",
+        "trajectory.txt",
+    ] {
+        std::fs::write(out.join(stale), "old").unwrap();
+    }
+    std::fs::write(out.join("notes.txt"), "mine").unwrap();
+    let o = qqslam_within(
+        &[
+            "run",
+            "-q",
+            s(&common::fixture("synthetic-tum")),
+            "-o",
+            s(&out),
+            "--max-frames",
+            "2",
+            "--no-map",
+            "--no-mesh",
+            "--force",
+            "--set",
+            "mapping.first_iterations=5",
+            "--set",
+            "tracking.iterations=2",
+        ],
+        Duration::from_secs(300),
+    );
+    assert_eq!(o.code, Some(0), "{}", o.stderr);
+    for stale in ["map.qqm", "mesh.ply", "mesh_raw.ply", "preview_000999.png"] {
+        assert!(
+            !out.join(stale).exists(),
+            "{stale} of the earlier run is still there"
+        );
+    }
+    assert_ne!(
+        std::fs::read_to_string(out.join("trajectory.txt")).unwrap(),
+        "old"
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join("notes.txt")).unwrap(),
+        "mine"
+    );
+}
