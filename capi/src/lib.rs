@@ -35,10 +35,56 @@ use qqslam_core::slam::{
 use qqslam_core::tsdf::{TsdfConfig, TsdfStorage};
 use qqslam_core::{Arena, ArenaPlan, Budget};
 
+/// No code path is meant to reach this. If one does, stop the program at once
+/// with an illegal-instruction trap (SIGILL on Unix) rather than spin: a hang
+/// inside a C program's call is far harder to diagnose than a crash, and no
+/// C library `abort` may exist on a bare-metal target.
 #[cfg(not(test))]
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
-    // No code path is meant to reach this; a loop is the one thing every target has.
+    trap()
+}
+
+#[cfg(all(not(test), any(target_arch = "x86", target_arch = "x86_64")))]
+fn trap() -> ! {
+    // SAFETY: `ud2` is the architecture's defined undefined instruction: it
+    // raises an invalid-opcode exception and never returns; it touches no
+    // memory, stack or register the compiler relies on.
+    unsafe { core::arch::asm!("ud2", options(noreturn, nomem, nostack)) }
+}
+
+#[cfg(all(not(test), target_arch = "aarch64"))]
+fn trap() -> ! {
+    // SAFETY: `udf #0` is permanently undefined: it raises an exception and
+    // never returns; it touches no memory, stack or register.
+    unsafe { core::arch::asm!("udf #0", options(noreturn, nomem, nostack)) }
+}
+
+#[cfg(all(not(test), target_arch = "arm"))]
+fn trap() -> ! {
+    // SAFETY: `udf #0` is permanently undefined in both ARM and Thumb state:
+    // it raises an undefined-instruction exception and never returns.
+    unsafe { core::arch::asm!("udf #0", options(noreturn, nomem, nostack)) }
+}
+
+#[cfg(all(not(test), target_arch = "wasm32"))]
+fn trap() -> ! {
+    core::arch::wasm32::unreachable()
+}
+
+#[cfg(all(
+    not(test),
+    not(any(
+        target_arch = "x86",
+        target_arch = "x86_64",
+        target_arch = "aarch64",
+        target_arch = "arm",
+        target_arch = "wasm32"
+    ))
+))]
+#[allow(clippy::empty_loop)]
+fn trap() -> ! {
+    // No trap instruction is known for this architecture: stop here.
     loop {}
 }
 

@@ -154,3 +154,68 @@ fn c_program_runs_slam_through_the_abi() {
     );
     assert!(out.contains("all C ABI checks passed"));
 }
+
+/// The panic handler of the library must stop the process, not spin. No input
+/// reaches it through the API, so a C program calls it directly: the handler's
+/// symbol (mangled, found with `nm`) is aliased to a C name at link time, and
+/// the handler ignores its argument. The program must die by a signal well
+/// within the time limit.
+#[cfg(target_os = "linux")]
+#[test]
+fn the_panic_handler_stops_the_program_instead_of_hanging() {
+    use std::os::unix::process::ExitStatusExt;
+    use std::time::{Duration, Instant};
+    let lib = build_capi();
+    let symbols = run(Command::new("nm").arg(&lib), "nm libqqslam_capi.a");
+    let handler = symbols
+        .lines()
+        .filter_map(|l| {
+            l.split_whitespace()
+                .collect::<Vec<_>>()
+                .get(1..3)
+                .map(|v| (v[0], v[1]))
+        })
+        .find(|&(kind, name)| kind == "T" && name.ends_with("rust_begin_unwind"))
+        .map(|(_, name)| name.to_string())
+        .expect("the panic handler's symbol in the library");
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("panic.c");
+    std::fs::write(
+        &src,
+        "void qqslam_test_panic(const void *info);\n\
+         int main(void) { qqslam_test_panic(0); return 0; }\n",
+    )
+    .unwrap();
+    let exe = dir.path().join("panic");
+    let cc = std::env::var_os("CC").unwrap_or_else(|| "cc".into());
+    run(
+        Command::new(cc)
+            .arg(&src)
+            .arg(&lib)
+            // `-u` pulls the handler's archive member into the link.
+            .arg(format!(
+                "-Wl,-u,{handler},--defsym=qqslam_test_panic={handler}"
+            ))
+            .args(["-lm", "-o"])
+            .arg(&exe),
+        "cc panic.c",
+    );
+    let mut child = Command::new(&exe).spawn().unwrap();
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break Some(s);
+        }
+        if start.elapsed() > Duration::from_secs(10) {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let status = status.expect("the panic handler hangs instead of stopping the program");
+    assert!(
+        status.signal().is_some(),
+        "the panic handler returned normally: {status}"
+    );
+}
