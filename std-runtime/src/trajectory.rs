@@ -51,10 +51,29 @@ impl StampedPose {
             r.z_axis.z as f64,
         );
         let t = pose.translation;
+        // `Rotation3::from_matrix` iterates until it converges, which it never
+        // does on a NaN (a diverged pose): such a rotation stays NaN, so that
+        // it is refused downstream instead of becoming the identity, and the
+        // iterations are bounded (a rotation converges in a few).
+        let rotation = if m.iter().all(|x| x.is_finite()) {
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_eps(
+                &m,
+                f64::EPSILON,
+                100,
+                Rotation3::identity(),
+            ))
+        } else {
+            UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(
+                f64::NAN,
+                f64::NAN,
+                f64::NAN,
+                f64::NAN,
+            ))
+        };
         Self {
             timestamp,
             translation: Vector3::new(t.x as f64, t.y as f64, t.z as f64),
-            rotation: UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&m)),
+            rotation,
         }
     }
 
@@ -324,6 +343,34 @@ pub fn pose_from_matrix(m: &Matrix4<f64>) -> Option<StampedPose> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_non_finite_rotation_converts_in_bounded_time() {
+        // A NaN rotation (a diverged pose, or synth at --fps 0) must not hang
+        // the conversion, nor turn into a valid rotation.
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let mut pose = Pose::IDENTITY;
+            pose.rotation.x_axis.x = f32::NAN;
+            let _ = tx.send(StampedPose::from_pose(0.0, &pose));
+        });
+        let p = rx
+            .recv_timeout(std::time::Duration::from_secs(10))
+            .expect("from_pose does not return for a NaN rotation");
+        assert!(!p.rotation.coords.iter().all(|c| c.is_finite()));
+        // A proper rotation converts exactly as before.
+        let q = glam::Quat::from_axis_angle(glam::Vec3::new(0.3, -0.8, 0.5).normalize(), 3.0);
+        let pose = Pose {
+            rotation: glam::Mat3::from_quat(q),
+            translation: glam::Vec3::ZERO,
+        };
+        let p = StampedPose::from_pose(0.0, &pose);
+        let back = p.rotation.quaternion();
+        let dot =
+            (back.w * q.w as f64 + back.i * q.x as f64 + back.j * q.y as f64 + back.k * q.z as f64)
+                .abs();
+        assert!((dot - 1.0).abs() < 1e-6, "{dot}");
+    }
 
     #[test]
     fn tum_and_replica_roundtrip() {
