@@ -597,6 +597,13 @@ pub fn run(
             s.fallbacks
         );
     }
+    if let Some(first) = s.frames_without_depth.first() {
+        println!(
+            "  warning: {} of {} frames had no valid depth (the first: frame {first}; all in frames_without_depth of metrics.json)",
+            s.frames_without_depth.len(),
+            s.frames
+        );
+    }
     println!("  outputs in {}", out.display());
     Ok(())
 }

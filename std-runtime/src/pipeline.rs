@@ -86,6 +86,8 @@ pub struct FrameRecord {
     pub fell_back: bool,
     /// This frame became a keyframe.
     pub keyframe: bool,
+    /// The frame's depth image had no valid pixel.
+    pub no_valid_depth: bool,
     /// Wall time of the frame, milliseconds.
     pub ms: f64,
     #[serde(skip)]
@@ -120,6 +122,7 @@ impl FrameRecord {
             rgb_losses,
             fell_back: report.fell_back,
             keyframe: report.keyframe.is_some(),
+            no_valid_depth: !frame.depth.iter().any(|&z| z.is_finite() && z > 0.0),
             ms,
             reference: report.reference_keyframe,
             relative: report.relative,
@@ -177,6 +180,8 @@ pub struct RunSummary {
     pub mean_loss_reduction: Option<f64>,
     /// Frames whose tracking diverged.
     pub fallbacks: usize,
+    /// Dataset indices of the frames whose depth image had no valid pixel.
+    pub frames_without_depth: Vec<usize>,
     /// Scene bound used.
     pub bound: [[f32; 3]; 2],
     /// Held-out (non-keyframe) views the depth L1 is measured at.
@@ -797,6 +802,11 @@ fn finish_run(
         mean_iteration_to_90_percent,
         mean_loss_reduction,
         fallbacks: records.iter().filter(|r| r.fell_back).count(),
+        frames_without_depth: records
+            .iter()
+            .filter(|r| r.no_valid_depth)
+            .map(|r| r.dataset_index)
+            .collect(),
         bound: [bound.min, bound.max],
         depth_views: depth_views.len(),
         depth_l1: depth_l1.map(|d| d.mean),

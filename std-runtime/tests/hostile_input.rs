@@ -530,3 +530,51 @@ fn run_force_removes_the_outputs_of_an_earlier_run_that_this_run_does_not_write(
         "mine"
     );
 }
+
+#[test]
+fn a_run_names_the_frames_that_had_no_valid_depth() {
+    let (dir, root) = fixture_copy("synthetic-tum");
+    let mut depths: Vec<_> = std::fs::read_dir(root.join("depth"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    depths.sort();
+    // Frames 2, 3 and 4 of the six processed have blank depth.
+    for p in &depths[2..5] {
+        let (w, h) = image::image_dimensions(p).unwrap();
+        image::ImageBuffer::<image::Luma<u16>, _>::new(w, h)
+            .save(p)
+            .unwrap();
+    }
+    let out = dir.path().join("out");
+    let o = qqslam_within(
+        &[
+            "run",
+            "-q",
+            s(&root),
+            "-o",
+            s(&out),
+            "--max-frames",
+            "6",
+            "--no-map",
+            "--no-mesh",
+            "--set",
+            "mapping.first_iterations=5",
+            "--set",
+            "tracking.iterations=2",
+        ],
+        Duration::from_secs(300),
+    );
+    assert_eq!(o.code, Some(0), "{}", o.stderr);
+    assert!(
+        o.stdout
+            .contains("3 of 6 frames had no valid depth (the first: frame 2;"),
+        "{}",
+        o.stdout
+    );
+    let metrics = std::fs::read_to_string(out.join("metrics.json")).unwrap();
+    assert!(
+        metrics.contains("\"frames_without_depth\": [\n    2,\n    3,\n    4\n  ]"),
+        "{metrics}"
+    );
+}
