@@ -604,6 +604,13 @@ pub fn run(
             s.fallbacks
         );
     }
+    if let Some(first) = s.frames_without_depth.first() {
+        println!(
+            "  warning: {} of {} frames had no valid depth (the first: frame {first}; all in frames_without_depth of metrics.json)",
+            s.frames_without_depth.len(),
+            s.frames
+        );
+    }
     let o = &s.output_seconds;
     println!(
         "  outputs written in {:.1} s: trajectory and plots {:.1} s, depth evaluation {:.1} s, mesh extraction {:.1} s, culling {:.1} s, mesh files and renders {:.1} s, map {:.1} s",

@@ -86,6 +86,8 @@ pub struct FrameRecord {
     pub fell_back: bool,
     /// This frame became a keyframe.
     pub keyframe: bool,
+    /// The frame's depth image had no valid pixel.
+    pub no_valid_depth: bool,
     /// Wall time of the frame, milliseconds.
     pub ms: f64,
     #[serde(skip)]
@@ -120,6 +122,7 @@ impl FrameRecord {
             rgb_losses,
             fell_back: report.fell_back,
             keyframe: report.keyframe.is_some(),
+            no_valid_depth: !frame.depth.iter().any(|&z| z.is_finite() && z > 0.0),
             ms,
             reference: report.reference_keyframe,
             relative: report.relative,
@@ -182,6 +185,8 @@ pub struct RunSummary {
     pub mean_loss_reduction: Option<f64>,
     /// Frames whose tracking diverged.
     pub fallbacks: usize,
+    /// Dataset indices of the frames whose depth image had no valid pixel.
+    pub frames_without_depth: Vec<usize>,
     /// Scene bound used.
     pub bound: [[f32; 3]; 2],
     /// Held-out (non-keyframe) views the depth L1 is measured at.
@@ -369,10 +374,21 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
     for name in &outputs {
         crate::io::check_writable(&opts.out.join(name), overwrite)?;
     }
-    std::fs::create_dir_all(&opts.out)
-        .with_context(|| format!("creating {}", opts.out.display()))?;
     let k = dataset.intrinsics();
     let first = dataset.frame(indices[0])?;
+    // The map starts from the first frame's depth; with none the run would
+    // "succeed" on an empty map (a wrong depth scale or blank depth images).
+    if !first.depth.iter().any(|&z| z.is_finite() && z > 0.0) {
+        bail!(
+            "{}: frame {} (t = {:.6} s), the first processed one, has no valid depth (every pixel is 0 or invalid); \
+             check the depth images and `dataset.depth_scale`",
+            dataset_path.display(),
+            indices[0],
+            first.timestamp
+        );
+    }
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("creating {}", opts.out.display()))?;
     // Without ground truth SLAM starts at the identity: the world frame is the
     // first camera's, and the scene bound is estimated around it.
     let first_pose = match opts.first_pose {
@@ -382,6 +398,18 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
     };
     let bound = scene_bound(cfg, &first, &k, &first_pose)?;
     let slam_cfg = slam_config(cfg, bound)?;
+    let mut will_write = outputs;
+    if opts.no_mesh {
+        will_write.retain(|n| {
+            !matches!(
+                n.as_str(),
+                "mesh.ply" | "mesh_view.png" | "mesh_normals.png"
+            )
+        });
+    }
+    if opts.force {
+        remove_stale_outputs(&opts.out, &will_write)?;
+    }
     run_frames(
         &slam_cfg,
         dataset,
@@ -393,6 +421,47 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
         cfg,
         dataset_path,
     )
+}
+
+/// Whether `name` is a file some run writes into its output folder.
+fn is_run_output(name: &str) -> bool {
+    const OWNED: [&str; 11] = [
+        "trajectory.txt",
+        "metrics.json",
+        "frames.json",
+        "mesh.ply",
+        "mesh_raw.ply",
+        "trajectory.png",
+        "losses.png",
+        "convergence.png",
+        "mesh_view.png",
+        "mesh_normals.png",
+        "map.qqm",
+    ];
+    let preview = name
+        .strip_prefix("preview_")
+        .and_then(|r| r.strip_suffix(".png"))
+        .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
+    OWNED.contains(&name) || preview
+}
+
+/// Removes the outputs of an earlier run in `out` that this run (writing
+/// `keep`) will not replace, so that a forced run never leaves a stale map,
+/// mesh or preview beside its own results; other files stay.
+fn remove_stale_outputs(out: &Path, keep: &[String]) -> Result<()> {
+    let entries = match std::fs::read_dir(out) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(crate::Error::io(out, e).into()),
+    };
+    for e in entries {
+        let e = e.map_err(|e| crate::Error::io(out, e))?;
+        let name = e.file_name().to_string_lossy().into_owned();
+        if is_run_output(&name) && !keep.contains(&name) && e.path().is_file() {
+            std::fs::remove_file(e.path()).map_err(|err| crate::Error::io(e.path(), err))?;
+        }
+    }
+    Ok(())
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -786,6 +855,11 @@ fn finish_run(
         mean_iteration_to_90_percent,
         mean_loss_reduction,
         fallbacks: records.iter().filter(|r| r.fell_back).count(),
+        frames_without_depth: records
+            .iter()
+            .filter(|r| r.no_valid_depth)
+            .map(|r| r.dataset_index)
+            .collect(),
         bound: [bound.min, bound.max],
         depth_views: depth_views.len(),
         depth_l1: depth_l1.map(|d| d.mean),
