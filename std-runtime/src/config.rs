@@ -459,7 +459,11 @@ pub struct MappingConfig {
 impl Default for MappingConfig {
     fn default() -> Self {
         Self {
-            first_iterations: 500,
+            // Below METHOD.md's 200-1000: on real 7-Scenes frames 100 keeps
+            // the ATE of 500 and tracks the first frame within ~8 s instead
+            // of ~60 s on 2 cores; 50 lost 0.15 cm on one segment
+            // (docs/RESULTS.md).
+            first_iterations: 100,
             first_rays: 2048,
             iterations: 10,
             rays: 2048,
@@ -593,7 +597,6 @@ impl Config {
             // The `qqslam synth` room.
             "synthetic" => {
                 c.rendering.far = 6.0;
-                c.mapping.first_iterations = 200;
                 // Noise-free (or Kinect-like) synthetic depth supports a band half
                 // as wide as METHOD's 0.1 m, and the narrow band removes a 1.8%
                 // scale drift of the whole trajectory: ATE 1.95 -> 0.90 cm on the
