@@ -459,10 +459,9 @@ pub struct MappingConfig {
 impl Default for MappingConfig {
     fn default() -> Self {
         Self {
-            // Below METHOD.md's 200-1000: on real 7-Scenes frames 100 keeps
-            // the ATE of 500 and tracks the first frame within ~8 s instead
-            // of ~60 s on 2 cores; 50 lost 0.15 cm on one segment
-            // (docs/RESULTS.md).
+            // Below METHOD.md's 200-1000 so that the first frame is tracked
+            // within ~7 s on 2 cores (33 s with 500); on real 7-Scenes frames
+            // the ATE stays within the seed spread of 500 (docs/RESULTS.md).
             first_iterations: 100,
             first_rays: 2048,
             iterations: 10,
