@@ -122,7 +122,7 @@ impl FrameRecord {
             rgb_losses,
             fell_back: report.fell_back,
             keyframe: report.keyframe.is_some(),
-            no_valid_depth: !frame.depth.iter().any(|&z| z.is_finite() && z > 0.0),
+            no_valid_depth: !frame.has_valid_depth(),
             ms,
             reference: report.reference_keyframe,
             relative: report.relative,
@@ -347,20 +347,7 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
     }
     let overwrite = Overwrite(opts.force);
     // Refuse up front (not after a long run) if any output exists already.
-    let mut outputs: Vec<String> = [
-        "trajectory.txt",
-        "metrics.json",
-        "frames.json",
-        "mesh.ply",
-        "trajectory.png",
-        "losses.png",
-        "convergence.png",
-        "mesh_view.png",
-        "mesh_normals.png",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    let mut outputs: Vec<String> = RUN_FILES.iter().map(|s| s.to_string()).collect();
     if !opts.no_map {
         outputs.push("map.qqm".into());
     }
@@ -378,7 +365,7 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
     let first = dataset.frame(indices[0])?;
     // The map starts from the first frame's depth; with none the run would
     // "succeed" on an empty map (a wrong depth scale or blank depth images).
-    if !first.depth.iter().any(|&z| z.is_finite() && z > 0.0) {
+    if !first.has_valid_depth() {
         bail!(
             "{}: frame {} (t = {:.6} s), the first processed one, has no valid depth (every pixel is 0 or invalid); \
              check the depth images and `dataset.depth_scale`",
@@ -423,26 +410,27 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
     )
 }
 
+/// The files every run writes (or, with `--no-mesh`, refuses to leave from an
+/// earlier run); `map.qqm`, `mesh_raw.ply` and the previews depend on options.
+const RUN_FILES: [&str; 9] = [
+    "trajectory.txt",
+    "metrics.json",
+    "frames.json",
+    "mesh.ply",
+    "trajectory.png",
+    "losses.png",
+    "convergence.png",
+    "mesh_view.png",
+    "mesh_normals.png",
+];
+
 /// Whether `name` is a file some run writes into its output folder.
 fn is_run_output(name: &str) -> bool {
-    const OWNED: [&str; 11] = [
-        "trajectory.txt",
-        "metrics.json",
-        "frames.json",
-        "mesh.ply",
-        "mesh_raw.ply",
-        "trajectory.png",
-        "losses.png",
-        "convergence.png",
-        "mesh_view.png",
-        "mesh_normals.png",
-        "map.qqm",
-    ];
     let preview = name
         .strip_prefix("preview_")
         .and_then(|r| r.strip_suffix(".png"))
         .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
-    OWNED.contains(&name) || preview
+    RUN_FILES.contains(&name) || matches!(name, "mesh_raw.ply" | "map.qqm") || preview
 }
 
 /// Removes the outputs of an earlier run in `out` that this run (writing

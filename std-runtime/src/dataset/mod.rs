@@ -175,6 +175,12 @@ pub struct Frame {
 }
 
 impl Frame {
+    /// Whether some pixel has a valid (finite, positive) depth.
+    #[must_use]
+    pub fn has_valid_depth(&self) -> bool {
+        self.depth.iter().any(|&z| z.is_finite() && z > 0.0)
+    }
+
     /// A borrowed view for the core.
     pub fn view(&self) -> Result<FrameView<'_>, CameraError> {
         FrameView::new(
