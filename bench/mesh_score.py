@@ -37,7 +37,7 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from peer_open3d import list_frames, read_intrinsics, read_pose  # noqa: E402
+from peer_open3d import list_frames, load_rgbd, read_intrinsics, read_pose  # noqa: E402
 
 
 def die(msg, code=2):
@@ -65,18 +65,7 @@ def build_reference(args, path):
     )
     t0 = time.perf_counter()
     for i, (_, dpath, cpath, ppath) in enumerate(frames):
-        depth = o3d.t.io.read_image(dpath)
-        if depth.is_empty():
-            die(f"cannot read depth image {dpath}")
-        d = np.asarray(depth.as_tensor().numpy())
-        if d.dtype != np.uint16:
-            die(f"depth {dpath} is {d.dtype}, expected 16-bit")
-        d = d.copy()
-        d[d == 65535] = 0  # 7-Scenes marks invalid depth with 65535 as well as 0
-        depth = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(d)))
-        color = o3d.t.io.read_image(cpath)
-        if color.is_empty():
-            die(f"cannot read colour image {cpath}")
+        depth, color = load_rgbd(dpath, cpath)
         # Open3D takes world-to-camera extrinsics.
         extrinsic = o3c.Tensor(np.linalg.inv(read_pose(ppath)), o3c.Dtype.Float64)
         blocks = vbg.compute_unique_block_coordinates(

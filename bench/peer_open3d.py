@@ -150,6 +150,30 @@ def read_intrinsics(folder, args):
     return K
 
 
+def load_rgbd(dpath, cpath):
+    """One 7-Scenes frame as Open3D tensor images: u16 depth with 65535 set to 0
+    (7-Scenes marks invalid depth with 65535 as well as 0), and its colour image
+    of the same size."""
+    import open3d as o3d
+    import open3d.core as o3c
+
+    depth = o3d.t.io.read_image(dpath)
+    if depth.is_empty():
+        die(f"cannot read depth image {dpath}")
+    d = np.asarray(depth.as_tensor().numpy())
+    if d.dtype != np.uint16:
+        die(f"depth {dpath} is {d.dtype}, expected 16-bit")
+    d = d.copy()
+    d[d == 65535] = 0
+    color = o3d.t.io.read_image(cpath)
+    if color.is_empty():
+        die(f"cannot read colour image {cpath}")
+    if color.rows != d.shape[0] or color.columns != d.shape[1]:
+        die(f"colour {cpath} is {color.columns}x{color.rows}, depth is "
+            f"{d.shape[1]}x{d.shape[0]}")
+    return o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(d))), color
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -197,23 +221,6 @@ def main():
     device = o3c.Device("CPU:0")
     intrinsic = o3c.Tensor(K, o3c.Dtype.Float64)
 
-    def load(num, dpath, cpath):
-        depth = o3d.t.io.read_image(dpath)
-        if depth.is_empty():
-            die(f"cannot read depth image {dpath}")
-        d = np.asarray(depth.as_tensor().numpy())
-        if d.dtype != np.uint16:
-            die(f"depth {dpath} is {d.dtype}, expected 16-bit")
-        d = d.copy()
-        d[d == 65535] = 0  # 7-Scenes: 65535 marks invalid, as does 0
-        color = o3d.t.io.read_image(cpath)
-        if color.is_empty():
-            die(f"cannot read colour image {cpath}")
-        if color.rows != d.shape[0] or color.columns != d.shape[1]:
-            die(f"colour {cpath} is {color.columns}x{color.rows}, depth is "
-                f"{d.shape[1]}x{d.shape[0]}")
-        return o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(d))), color
-
     T0 = read_pose(frames[0][3])
     gt_poses = [read_pose(f[3]) for f in frames]
     stamps = [f[0] / args.rate for f in frames]
@@ -221,7 +228,7 @@ def main():
     T_frame_to_model = o3c.Tensor(T0, o3c.Dtype.Float64)
     model = o3d.t.pipelines.slam.Model(args.voxel_size, 16, args.block_count,
                                        T_frame_to_model, device)
-    d0, _ = load(*frames[0][:3])
+    d0, _ = load_rgbd(frames[0][1], frames[0][2])
     input_frame = o3d.t.pipelines.slam.Frame(d0.rows, d0.columns, intrinsic, device)
     raycast_frame = o3d.t.pipelines.slam.Frame(d0.rows, d0.columns, intrinsic, device)
 
@@ -234,7 +241,7 @@ def main():
     wall0 = time.perf_counter()
     for i, (num, dpath, cpath, _) in enumerate(frames):
         a = time.perf_counter()
-        depth, color = load(num, dpath, cpath)
+        depth, color = load_rgbd(dpath, cpath)
         b = time.perf_counter()
         input_frame.set_data_from_image("depth", depth)
         input_frame.set_data_from_image("color", color)
