@@ -91,6 +91,14 @@ pub enum Error {
     /// Invalid arguments or data that is not tied to one file.
     #[error("{0}")]
     Invalid(String),
+    /// SIGINT or SIGTERM stopped the command before it finished.
+    #[error("interrupted {at}: {kept}")]
+    Interrupted {
+        /// Where the command was (for example "at frame 57 of 300").
+        at: String,
+        /// What happened to the outputs.
+        kept: String,
+    },
 }
 
 impl Error {

@@ -165,6 +165,9 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
     for name in ["mesh_fixed.ply", "fixed_metrics.json"] {
         crate::io::check_writable(&out_dir.join(name), overwrite)?;
     }
+    // Both outputs appear together or not at all (a failure or an interrupt
+    // leaves the folder as it was); this also proves it writable up front.
+    let staging = crate::io::Staging::new(&out_dir)?;
     let mut mmem = crate::memory::arena_buffer(SceneModel::plan(&cfg)?.bytes());
     let mut model = SceneModel::new(cfg, &mut Arena::new(&mut mmem))?;
     persist::restore(&bytes, &mut model)
@@ -442,8 +445,7 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
         mesh = crate::pipeline::cull_to_observed(&mesh, tsdf, ds.as_ref(), &views, &c, threads)?;
         culled_faces = Some((mesh.faces.len(), total));
     }
-    std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
-    let mesh_path = out_dir.join("mesh_fixed.ply");
+    let mesh_path = staging.dir().join("mesh_fixed.ply");
     write_ply(&mesh_path, &mesh, PlyFormat::BinaryLittleEndian, overwrite)?;
     let gt_mesh = a.dataset.join("gt_mesh.ply");
     let metrics_of = |mesh: PathBuf| -> Result<Option<crate::eval::mesh_metrics::MeshMetrics>> {
@@ -493,10 +495,11 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
         f32_mesh_metrics: metrics_of(float_mesh)?,
     };
     write_bytes(
-        &out_dir.join("fixed_metrics.json"),
+        &staging.dir().join("fixed_metrics.json"),
         overwrite,
         serde_json::to_string_pretty(&report)?.as_bytes(),
     )?;
+    staging.commit("fixed_metrics.json", || Ok(()))?;
     print_report(&report);
     Ok(())
 }

@@ -18,6 +18,7 @@ pub mod error;
 pub mod eval;
 pub mod fixed_eval;
 pub mod image_io;
+pub mod interrupt;
 pub mod io;
 pub mod memory;
 pub mod mesh;

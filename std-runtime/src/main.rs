@@ -2,11 +2,32 @@
 use clap::Parser;
 
 fn main() -> std::process::ExitCode {
+    restore_default_sigpipe();
+    qqslam::interrupt::install();
     match qqslam::cli::run(qqslam::cli::Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {}", qqslam::error::report(e.as_ref()));
-            std::process::ExitCode::FAILURE
+            let interrupted = e
+                .chain()
+                .any(|c| matches!(c.downcast_ref(), Some(qqslam::Error::Interrupted { .. })));
+            if interrupted {
+                std::process::ExitCode::from(qqslam::interrupt::EXIT_CODE)
+            } else {
+                std::process::ExitCode::FAILURE
+            }
         }
+    }
+}
+
+/// Output piped into a program that stops reading (`qqslam budget | head`)
+/// ends the process quietly, as it does for other command-line tools, instead
+/// of a panic in `println!` (Rust ignores SIGPIPE by default).
+fn restore_default_sigpipe() {
+    #[cfg(unix)]
+    // SAFETY: called first in `main`, before any other thread exists; SIG_DFL
+    // is a valid disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }

@@ -374,8 +374,11 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
             first.timestamp
         );
     }
-    std::fs::create_dir_all(&opts.out)
-        .with_context(|| format!("creating {}", opts.out.display()))?;
+    // All outputs go to a staging folder first: the output folder changes only
+    // when the run is complete, so an error or an interrupt leaves it as it was.
+    let out_existed = opts.out.exists();
+    let staging = crate::io::Staging::new(&opts.out)?;
+    let _cooperative = crate::interrupt::Cooperative::enter();
     // Without ground truth SLAM starts at the identity: the world frame is the
     // first camera's, and the scene bound is estimated around it.
     let first_pose = match opts.first_pose {
@@ -394,20 +397,69 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
             )
         });
     }
-    if opts.force {
-        remove_stale_outputs(&opts.out, &will_write)?;
-    }
-    run_frames(
+    let staged = RunOptions {
+        out: staging.dir().to_path_buf(),
+        ..opts.clone()
+    };
+    let result = run_frames(
         &slam_cfg,
         dataset,
         &indices,
         first_pose,
         mode,
-        opts,
+        &staged,
         bound,
         cfg,
         dataset_path,
-    )
+    );
+    let kept = || {
+        let out = opts.out.display();
+        if out_existed {
+            format!("nothing of this run was kept; {out} is as it was")
+        } else {
+            format!("nothing of this run was kept; {out} was not created")
+        }
+    };
+    let summary = match result {
+        Ok(_) if crate::interrupt::requested() => {
+            return Err(crate::Error::Interrupted {
+                at: "while the outputs were written".into(),
+                kept: kept(),
+            }
+            .into())
+        }
+        Ok(summary) => summary,
+        Err(e) => {
+            return Err(match e.downcast_ref::<crate::Error>() {
+                Some(crate::Error::Interrupted { at, .. }) => crate::Error::Interrupted {
+                    at: at.clone(),
+                    kept: kept(),
+                }
+                .into(),
+                _ => e,
+            })
+        }
+    };
+    staging.commit("metrics.json", || {
+        if opts.force {
+            remove_stale_outputs(&opts.out, &will_write)?;
+        }
+        Ok(())
+    })?;
+    Ok(summary)
+}
+
+/// Stops a run at a point where nothing is half done, if SIGINT or SIGTERM
+/// arrived; [`run`] discards the staged outputs and says so.
+fn stop_if_interrupted(at: impl FnOnce() -> String) -> Result<()> {
+    if crate::interrupt::requested() {
+        return Err(crate::Error::Interrupted {
+            at: at(),
+            kept: String::new(),
+        }
+        .into());
+    }
+    Ok(())
 }
 
 /// The files every run writes (or, with `--no-mesh`, refuses to leave from an
@@ -433,14 +485,32 @@ fn is_run_output(name: &str) -> bool {
     RUN_FILES.contains(&name) || matches!(name, "mesh_raw.ply" | "map.qqm") || preview
 }
 
+/// The first file in `out` (in name order) that a run writes, if any.
+pub fn existing_run_output(out: &Path) -> crate::Result<Option<PathBuf>> {
+    let entries = match std::fs::read_dir(out) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(crate::Error::io(out, e)),
+    };
+    let mut found = Vec::new();
+    for e in entries {
+        let e = e.map_err(|e| crate::Error::io(out, e))?;
+        if is_run_output(&e.file_name().to_string_lossy()) {
+            found.push(e.path());
+        }
+    }
+    found.sort();
+    Ok(found.into_iter().next())
+}
+
 /// Removes the outputs of an earlier run in `out` that this run (writing
 /// `keep`) will not replace, so that a forced run never leaves a stale map,
 /// mesh or preview beside its own results; other files stay.
-fn remove_stale_outputs(out: &Path, keep: &[String]) -> Result<()> {
+fn remove_stale_outputs(out: &Path, keep: &[String]) -> crate::Result<()> {
     let entries = match std::fs::read_dir(out) {
         Ok(e) => e,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
-        Err(e) => return Err(crate::Error::io(out, e).into()),
+        Err(e) => return Err(crate::Error::io(out, e)),
     };
     for e in entries {
         let e = e.map_err(|e| crate::Error::io(out, e))?;
@@ -510,6 +580,9 @@ fn run_frames(
                 threads,
                 tracking_threads,
                 |t| {
+                    stop_if_interrupted(|| {
+                        format!("at frame {} of {}", records.len() + 1, indices.len())
+                    })?;
                     records.push(FrameRecord::new(t.dataset_index, t.frame, &t.report, t.ms));
                     if records.len() == 2 {
                         first_tracked = Some(loop_start.elapsed().as_secs_f64());
@@ -575,6 +648,7 @@ fn run_frames(
     std::thread::scope(|s| -> Result<()> {
         s.spawn(move || loader(tx));
         for (n, (i, frame)) in rx.iter().enumerate() {
+            stop_if_interrupted(|| format!("at frame {} of {}", n + 1, indices.len()))?;
             let frame = frame?;
             let view = frame
                 .view()
@@ -712,6 +786,7 @@ fn finish_run(
             .map(|r| f64::from(r.losses[r.best_iteration]) / f64::from(r.losses[0]).max(1e-30)),
     );
 
+    stop_if_interrupted(|| "while the outputs were written".into())?;
     // Depth L1 at held-out views, previews at three of them.
     let depth_views = depth_view_picks(records.len(), cfg.mapping.keyframe_every as usize);
     // Decoded once for the volume, zero-crossing and mesh depth errors.
@@ -732,6 +807,7 @@ fn finish_run(
     )?;
     output_seconds.depth_evaluation = lap();
 
+    stop_if_interrupted(|| "while the outputs were written".into())?;
     let mesh = if opts.no_mesh {
         None
     } else {
@@ -813,6 +889,7 @@ fn finish_run(
         None => (None, None, None),
     };
 
+    stop_if_interrupted(|| "while the outputs were written".into())?;
     // The trained map (float + fixed point), for `qqslam fixed-eval` and the C ABI.
     if !opts.no_map {
         lap();

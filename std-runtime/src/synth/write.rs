@@ -68,10 +68,11 @@ pub fn generate(
             }
         }
     }
-    if overwrite.0 {
-        remove_old_frames(out, layout, p.write_gt)?;
-    }
-    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    // Frames are written into a staging folder and moved into `out` at the
+    // end, so an error or an interrupt never leaves a partial sequence.
+    let target = out;
+    let staging = crate::io::Staging::new(target)?;
+    let out = staging.dir();
     let ow = Overwrite(true); // the folder check above covers overwriting
     let scene = Scene::room();
     let k = intrinsics(p.width, p.height);
@@ -216,6 +217,12 @@ pub fn generate(
             ow,
         )?;
     }
+    staging.commit("scene.json", || {
+        if overwrite.0 {
+            remove_old_frames(target, layout, p.write_gt)?;
+        }
+        Ok(())
+    })?;
     Ok(())
 }
 
