@@ -17,7 +17,7 @@ use qqslam_core::glam::Vec3;
 use qqslam_core::persist;
 use qqslam_core::render::LossNormalizers;
 use qqslam_core::rng::SplitMix64;
-use qqslam_core::scene::{sample_batch, Ray, SceneModel};
+use qqslam_core::scene::{sample_batch, ChunkScratch, Ray, SceneModel};
 use qqslam_core::slam::{
     recast_rays, sample_frame_rays, GradientRequest, PoseGroups, RayEvaluator, Tracker,
 };
@@ -58,13 +58,83 @@ pub struct TrackCheckArgs {
     pub gradient_check: bool,
     /// Write the tracked poses (from the offset start) here, TUM format, one per
     /// checked frame; `qqslam eval --dataset D --est FILE --no-align` then gives
-    /// their errors. An existing file is left alone (error).
+    /// their errors. An existing file is left alone (error) unless `--force`.
     #[arg(long)]
     pub poses_out: Option<PathBuf>,
+    /// Overwrite an existing `--poses-out` file.
+    #[arg(long)]
+    pub force: bool,
     /// Preset, file and overrides for the tracking settings and dataset options
     /// (the preset defaults to the dataset's layout).
     #[command(flatten)]
     pub source: ConfigSource,
+}
+
+/// Why the map seems not to be of this dataset, if it does not: the checked
+/// frames' depth points at their ground-truth poses should lie inside the map's
+/// bound and near its surface (where a map of this scene has |SDF| well under
+/// one truncation).
+fn map_mismatch(
+    model: &SceneModel<'_>,
+    ds: &dyn dataset::Dataset,
+    frames: &[usize],
+) -> Result<Option<String>> {
+    const PER_FRAME: usize = 256;
+    let k = ds.intrinsics();
+    let b = model.config().query.bound;
+    let inside = |p: Vec3| (0..3).all(|d| p[d] > b.min[d] && p[d] < b.max[d]);
+    let (mut total, mut points) = (0usize, Vec::new());
+    for &i in frames {
+        let f = ds.frame(i)?;
+        let pose = ds.gt_pose(i).context("ground-truth pose")?;
+        let valid: Vec<usize> = (0..f.depth.len())
+            .filter(|&j| f.depth[j].is_finite() && f.depth[j] > 0.0)
+            .collect();
+        for &j in valid.iter().step_by(valid.len().div_ceil(PER_FRAME).max(1)) {
+            let (u, v) = ((j as u32 % f.width) as f32, (j as u32 / f.width) as f32);
+            let p = pose.transform_point(k.unproject(u, v, f.depth[j]));
+            total += 1;
+            if inside(p) {
+                points.push(p);
+            }
+        }
+    }
+    if total == 0 {
+        return Ok(None);
+    }
+    let share = points.len() as f64 / total as f64;
+    if share < 0.5 {
+        return Ok(Some(format!(
+            "only {:.0}% of the depth points lie inside its bound {:?}..{:?}",
+            100.0 * share,
+            b.min,
+            b.max
+        )));
+    }
+    let scene = *model.config();
+    let mut scratch_mem = crate::memory::arena_buffer(ChunkScratch::plan(&scene)?.bytes());
+    let mut scratch = ChunkScratch::new(&scene, &mut Arena::new(&mut scratch_mem))?;
+    let cap = scene.chunk_points();
+    let mut sdf_abs = Vec::with_capacity(points.len());
+    let (mut soa, mut sdf) = (vec![0.0f32; 3 * cap], vec![0.0f32; cap]);
+    for batch in points.chunks(cap) {
+        let n = batch.len();
+        for (i, p) in batch.iter().enumerate() {
+            for d in 0..3 {
+                soa[d * n + i] = p[d];
+            }
+        }
+        model.query(&soa[..3 * n], n, &mut scratch, &mut sdf[..n], None)?;
+        sdf_abs.extend(sdf[..n].iter().map(|s| s.abs()));
+    }
+    sdf_abs.sort_by(f32::total_cmp);
+    let median = sdf_abs[sdf_abs.len() / 2];
+    // The surface of this scene sits at |SDF| ~ 0; a map of another scene
+    // gives values of the order of a truncation or more.
+    // NaN (a diverged map) counts as a mismatch.
+    Ok((median.is_nan() || median >= 0.5).then(|| {
+        format!("the median |SDF| at the depth points is {median:.2} truncations (a map of this scene: near 0)")
+    }))
 }
 
 /// Translation (m) and rotation (degrees) between two poses.
@@ -205,6 +275,10 @@ pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
     if let Some(i) = a.iterations.filter(|i| !(1..=max).contains(i)) {
         bail!("--iterations {i}: out of range (allowed: 1..={max})");
     }
+    // Refused before any work, not after it.
+    if let Some(p) = &a.poses_out {
+        crate::io::check_writable(p, Overwrite(a.force))?;
+    }
     let mut source = a.source.clone();
     if source.preset.is_none() && source.config.is_none() {
         source.preset = Some(crate::commands::default_preset(&a.dataset, None)?.to_string());
@@ -241,6 +315,16 @@ pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
     persist::restore(&bytes, &mut model)
         .map_err(|e| anyhow::anyhow!("{}: {e}", a.map.display()))?;
 
+    let step = frames.len().div_ceil(a.frames).max(1);
+    let checked: Vec<usize> = frames.iter().copied().step_by(step).collect();
+    if let Some(why) = map_mismatch(&model, ds.as_ref(), &checked)? {
+        eprintln!(
+            "warning: {} does not look like a map of {}: {why}; the figures below mean little",
+            a.map.display(),
+            a.dataset.display()
+        );
+    }
+
     let mut tracking = crate::slam_config::slam_config(&cfg, scene.query.bound)?.tracking;
     if let Some(i) = a.iterations {
         tracking.iterations = i;
@@ -262,15 +346,10 @@ pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
         );
         println!("frame   from GT: cm    deg | offset start -> final: cm    deg | loss at GT, best from GT, best from offset");
     }
-    // Refused before the tracking, not after it.
-    if let Some(p) = &a.poses_out {
-        crate::io::check_writable(p, Overwrite(false))?;
-    }
     let mut tracked = Trajectory { poses: vec![] };
     let (mut gt_t, mut gt_r, mut off_t, mut off_r) = (vec![], vec![], vec![], vec![]);
     let mut losses = vec![];
-    let step = frames.len().div_ceil(a.frames).max(1);
-    for &i in frames.iter().step_by(step) {
+    for &i in &checked {
         let gt = ds.gt_pose(i).context("ground-truth pose")?;
         let frame = ds.frame(i)?;
         let view = frame
@@ -325,7 +404,7 @@ pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
         off_r.push(r1);
     }
     if let Some(p) = &a.poses_out {
-        tracked.write_tum(p, Overwrite(false))?;
+        tracked.write_tum(p, Overwrite(a.force))?;
     }
     let report = TrackCheckReport {
         frames: gt_t.len(),

@@ -184,6 +184,7 @@ fn track_check_pulls_an_offset_pose_back_on_a_ground_truth_map() {
     ];
     let args = qqslam::track_check::TrackCheckArgs {
         map: out.join("map.qqm"),
+        force: false,
         dataset: fixture(),
         frames: 4,
         max_frames: 0,
