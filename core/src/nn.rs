@@ -27,4 +27,4 @@ mod mlp;
 
 pub use activation::Activation;
 pub use kernels::Backend;
-pub use mlp::{LayerSpec, MlpScratch, MlpSpec, MAX_LAYERS};
+pub use mlp::{LayerSpec, MlpScratch, MlpSpec, MAX_LAYERS, MAX_WIDTH};

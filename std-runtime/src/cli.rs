@@ -98,7 +98,7 @@ pub struct RunArgs {
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
     /// Use every n-th frame (overrides `dataset.stride`).
-    #[arg(long)]
+    #[arg(long, value_parser = frame_stride)]
     pub stride: Option<usize>,
     /// Process at most n frames (overrides `dataset.max_frames`).
     #[arg(long)]
@@ -244,7 +244,7 @@ pub struct EvalArgs {
 /// that needs a [`crate::config::Config`] (`run`, `reconstruct`, `bench`).
 #[derive(Debug, Args, Clone, Default)]
 pub struct ConfigSource {
-    /// Start from this preset (replica, tum, scannet, 7scenes, synthetic, mcu, desktop).
+    /// Start from this preset (replica, tum, icl, scannet, 7scenes, synthetic, mcu, desktop).
     #[arg(long)]
     pub preset: Option<String>,
     /// TOML configuration file (may itself name a `preset`).
@@ -344,5 +344,13 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
+    }
+}
+
+/// `--stride`: a whole number of at least 1.
+fn frame_stride(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err("must be a whole number of at least 1 (1 takes every frame)".into()),
     }
 }

@@ -420,7 +420,8 @@ pub fn default_preset(
         None => dataset::Format::detect(dataset)?,
     };
     Ok(match f {
-        dataset::Format::Tum | dataset::Format::Icl => "tum",
+        dataset::Format::Tum => "tum",
+        dataset::Format::Icl => "icl",
         dataset::Format::Replica => "replica",
         dataset::Format::Scannet => "scannet",
         dataset::Format::SevenScenes => "7scenes",

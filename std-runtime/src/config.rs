@@ -16,9 +16,10 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The names of the built-in presets.
-pub const PRESETS: [&str; 7] = [
+pub const PRESETS: [&str; 8] = [
     "replica",
     "tum",
+    "icl",
     "scannet",
     "7scenes",
     "synthetic",
@@ -569,6 +570,18 @@ impl Config {
                 };
                 c.rendering.far = 5.0;
             }
+            // ICL-NUIM 640x480 (rendered, so no black border to crop); the
+            // living-room and office sequences differ: bound from the first frame.
+            "icl" => {
+                c.dataset.format = Some(Format::Icl);
+                c.bound = BoundConfig {
+                    min: [-3.0, -3.0, -3.0],
+                    max: [3.0, 3.0, 3.0],
+                    auto: true,
+                    margin: 1.5,
+                };
+                c.rendering.far = 5.0;
+            }
             // ScanNet: large rooms, bigger hash tables; bound of scene0000_00.
             "scannet" => {
                 c.dataset.format = Some(Format::Scannet);
@@ -856,6 +869,30 @@ impl Config {
                 "2 (the colour network's fixed depth)",
             ));
         }
+        let width = qqslam_core::nn::MAX_WIDTH as u32;
+        let n = &self.network;
+        in_range("network.sdf_hidden", n.sdf_hidden, 1, width)?;
+        in_range("network.color_hidden", n.color_hidden, 1, width)?;
+        in_range(
+            "network.geometry_features",
+            n.geometry_features,
+            0,
+            width - 1,
+        )?;
+        let c = &self.codebook;
+        in_range(
+            "codebook.size",
+            c.size,
+            1,
+            qqslam_core::encoding::codebook::MAX_CODES as u32,
+        )?;
+        non_negative("codebook.commitment", c.commitment)?;
+        in_range("tsdf.resolution", self.tsdf.resolution, 2, 2048)?;
+        positive(
+            "tsdf.truncation_voxels",
+            self.tsdf.truncation_voxels,
+            "voxels",
+        )?;
         let r = &self.rendering;
         if !(r.near.is_finite() && r.near >= 0.0) {
             return Err(OutOfRange::new(

@@ -393,3 +393,23 @@ fn config_opens_its_dataset() {
     assert_eq!(d.format(), Format::Scannet);
     assert_eq!(d.intrinsics().width, 64);
 }
+
+/// The preset a command picks for a folder (no `--preset`, no `-c`) must open
+/// that folder: each preset fixes the layout it reads.
+#[test]
+fn the_default_preset_of_every_fixture_layout_opens_it() {
+    for name in [
+        "synthetic-tum",
+        "synthetic-replica",
+        "synthetic-scannet",
+        "synthetic-7scenes",
+        "icl-nuim-livingroom-5",
+    ] {
+        let root = common::fixture(name);
+        let preset = qqslam::commands::default_preset(&root, None).unwrap();
+        let cfg = qqslam::config::Config::preset(preset).unwrap();
+        let ds = qqslam::dataset::open(&root, cfg.load_options())
+            .unwrap_or_else(|e| panic!("{name} with preset `{preset}`: {e}"));
+        assert!(!ds.is_empty(), "{name}");
+    }
+}

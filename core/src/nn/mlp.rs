@@ -9,6 +9,8 @@ use crate::error::{check_len, ArenaError, ShapeError};
 
 /// Most layers an [`MlpSpec`] can hold (fixed at compile time).
 pub const MAX_LAYERS: usize = 8;
+/// Widest layer input or output an [`MlpSpec`] accepts.
+pub const MAX_WIDTH: usize = 4096;
 
 /// One dense layer: `out = act(W in (+ b))`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -63,8 +65,11 @@ impl MlpSpec {
         if widths.contains(&0) {
             return Err(ShapeError::Zero);
         }
-        if let Some(&w) = widths.iter().find(|&&w| w > 4096) {
-            return Err(ShapeError::TooLarge { got: w, max: 4096 });
+        if let Some(&w) = widths.iter().find(|&&w| w > MAX_WIDTH) {
+            return Err(ShapeError::TooLarge {
+                got: w,
+                max: MAX_WIDTH,
+            });
         }
         let blank = LayerSpec {
             in_dim: 1,
