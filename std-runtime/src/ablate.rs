@@ -69,6 +69,9 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
     if with_losses {
         variants.extend_from_slice(LOSS_VARIANTS);
     }
+    // Every variant's configuration and output folder is checked before the
+    // first one runs, not when its turn comes hours later.
+    let mut planned = Vec::with_capacity(variants.len());
     for (name, overrides) in variants {
         let mut source = a.source.clone();
         if source.preset.is_none() && source.config.is_none() {
@@ -87,6 +90,14 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
         // cameras and depth, below), so each variant delivers its whole mesh.
         cfg.mesh.cull = false;
         let dir = out_root.join(slug(name));
+        if !a.force {
+            if let Some(existing) = pipeline::existing_run_output(&dir)? {
+                return Err(crate::Error::Exists { path: existing }.into());
+            }
+        }
+        planned.push((name, overrides, cfg, dir));
+    }
+    for (name, overrides, cfg, dir) in planned {
         let opts = RunOptions {
             out: dir.clone(),
             threads: a.threads,

@@ -263,6 +263,17 @@ fn config_rejects_bad_values_naming_key_value_range_and_origin() {
         ("mapping.rays=0", "mapping.rays", "0"),
         ("mapping.lr=-1", "mapping.lr", "-1"),
         ("rendering.truncation=0", "rendering.truncation", "0"),
+        ("network.sdf_hidden=0", "network.sdf_hidden", "0"),
+        (
+            "network.color_hidden=100000",
+            "network.color_hidden",
+            "100000",
+        ),
+        ("tsdf.resolution=0", "tsdf.resolution", "0"),
+        ("tsdf.truncation_voxels=-2", "tsdf.truncation_voxels", "-2"),
+        ("codebook.size=0", "codebook.size", "0"),
+        ("codebook.size=5000", "codebook.size", "5000"),
+        ("codebook.commitment=-1", "codebook.commitment", "-1"),
     ] {
         let o = qqslam(&["config", "--set", set]);
         assert_error(&o, &[key, value, "--set", "must"]);
@@ -577,4 +588,206 @@ fn a_run_names_the_frames_that_had_no_valid_depth() {
         metrics.contains("\"frames_without_depth\": [\n    2,\n    3,\n    4\n  ]"),
         "{metrics}"
     );
+}
+
+/// A small map of the synthetic room (4 frames, reconstructed at the
+/// ground-truth poses), built once for the tests that need one.
+fn room_map() -> &'static Path {
+    static MAP: std::sync::OnceLock<(tempfile::TempDir, std::path::PathBuf)> =
+        std::sync::OnceLock::new();
+    let (_, map) = MAP.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("room");
+        let o = qqslam_within(
+            &[
+                "reconstruct",
+                "-q",
+                s(&common::fixture("synthetic-tum")),
+                "-o",
+                s(&out),
+                "--max-frames",
+                "4",
+                "--no-mesh",
+                "--set",
+                "mapping.first_iterations=30",
+            ],
+            Duration::from_secs(300),
+        );
+        assert_eq!(o.code, Some(0), "{}", o.stderr);
+        let map = out.join("map.qqm");
+        (dir, map)
+    });
+    map
+}
+
+#[cfg(target_os = "linux")]
+#[test]
+fn an_output_folder_that_cannot_be_written_is_refused_before_any_work() {
+    // /proc refuses new entries even to root, who may write anywhere else.
+    let start = Instant::now();
+    let o = qqslam(&[
+        "run",
+        "-q",
+        s(&common::fixture("synthetic-tum")),
+        "-o",
+        "/proc",
+    ]);
+    assert_error(&o, &["/proc", "not writable"]);
+    assert!(
+        start.elapsed() < Duration::from_secs(20),
+        "refused only after {:?}: after the work",
+        start.elapsed()
+    );
+}
+
+#[test]
+fn track_check_poses_out_is_refused_up_front_and_replaced_with_force() {
+    let map = room_map();
+    let dir = tempfile::tempdir().unwrap();
+    let poses = dir.path().join("tracked.txt");
+    std::fs::write(&poses, "mine").unwrap();
+    let args = |force: bool| {
+        let mut a = vec![
+            "track-check".to_string(),
+            s(map).into(),
+            s(&common::fixture("synthetic-tum")).into(),
+            "--frames".into(),
+            "2".into(),
+            "--iterations".into(),
+            "2".into(),
+            "--poses-out".into(),
+            s(&poses).into(),
+        ];
+        if force {
+            a.push("--force".into());
+        }
+        a
+    };
+    let refuse = args(false);
+    let refuse: Vec<&str> = refuse.iter().map(String::as_str).collect();
+    let o = qqslam(&refuse);
+    assert_error(&o, &["tracked.txt", "already exists", "--force"]);
+    assert!(o.stdout.is_empty(), "refused after tracking:\n{}", o.stdout);
+    assert_eq!(std::fs::read_to_string(&poses).unwrap(), "mine");
+    let force = args(true);
+    let force: Vec<&str> = force.iter().map(String::as_str).collect();
+    let o = qqslam(&force);
+    assert_eq!(o.code, Some(0), "{}", o.stderr);
+    assert_eq!(
+        std::fs::read_to_string(&poses)
+            .unwrap()
+            .lines()
+            .filter(|l| !l.starts_with('#'))
+            .count(),
+        2,
+        "one pose per checked frame"
+    );
+}
+
+#[test]
+fn track_check_warns_when_the_map_is_of_another_scene() {
+    let map = room_map();
+    let check = |dataset: &Path, extra: &[&str]| {
+        let mut a = vec![
+            "track-check",
+            s(map),
+            s(dataset),
+            "--frames",
+            "2",
+            "--iterations",
+            "1",
+        ];
+        a.extend_from_slice(extra);
+        let o = qqslam(&a);
+        assert_eq!(o.code, Some(0), "{}", o.stderr);
+        o.stderr
+    };
+    let same = check(&common::fixture("synthetic-tum"), &[]);
+    assert!(!same.contains("warning"), "{same}");
+    // The real ICL-NUIM living room, with the synthetic room's map.
+    let other = check(&common::fixture("icl-nuim-livingroom-5"), &[]);
+    assert!(
+        other.contains("warning") && other.contains("does not look like a map of"),
+        "{other}"
+    );
+}
+
+#[test]
+fn a_failed_fixed_eval_leaves_no_partial_outputs() {
+    let map = room_map();
+    let (dir, root) = fixture_copy("synthetic-tum");
+    // Read only after the fixed-point mesh is extracted and culled.
+    std::fs::write(root.join("gt_mesh.ply"), "ply\nformat nonsense\n").unwrap();
+    let out = dir.path().join("fixed");
+    let o = qqslam(&[
+        "fixed-eval",
+        s(map),
+        s(&root),
+        "-o",
+        s(&out),
+        "--points",
+        "2000",
+        "--views",
+        "1",
+        "--voxel",
+        "0.1",
+    ]);
+    assert_error(&o, &["gt_mesh.ply"]);
+    assert!(!out.exists(), "{out:?} was left behind");
+}
+
+#[cfg(unix)]
+#[test]
+fn output_into_a_closed_pipe_ends_quietly_not_in_a_panic() {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_qqslam"))
+        .args(["budget", "--all-presets"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The reader goes away before the table is printed (like `| head -0`).
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert_ne!(out.status.code(), Some(101), "{err}");
+}
+
+#[test]
+fn a_stride_of_zero_is_blamed_on_the_flag() {
+    let o = qqslam(&["run", s(&common::fixture("synthetic-tum")), "--stride", "0"]);
+    assert_eq!(o.code, Some(2), "a usage error\n{}", o.stderr);
+    assert!(
+        o.stderr.contains("--stride") && o.stderr.contains("at least 1"),
+        "{}",
+        o.stderr
+    );
+    assert!(!o.stderr.contains("dataset.stride"), "{}", o.stderr);
+}
+
+#[test]
+fn ablate_refuses_a_later_variants_existing_outputs_before_the_first_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ablate");
+    let later = out.join("w_o_codebook");
+    std::fs::create_dir_all(&later).unwrap();
+    std::fs::write(later.join("trajectory.txt"), "keep").unwrap();
+    let o = qqslam_within(
+        &[
+            "ablate",
+            s(&common::fixture("synthetic-tum")),
+            "-o",
+            s(&out),
+            "--max-frames",
+            "2",
+        ],
+        Duration::from_secs(120),
+    );
+    assert_error(&o, &["w_o_codebook", "trajectory.txt", "--force"]);
+    assert!(
+        !o.stderr.contains("ablation: full model"),
+        "the first variant ran before the refusal:\n{}",
+        o.stderr
+    );
+    assert!(!out.join("full_model").exists());
 }
