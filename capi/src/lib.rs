@@ -39,13 +39,27 @@ use qqslam_core::{Arena, ArenaPlan, Budget};
 /// with an illegal-instruction trap (SIGILL on Unix) rather than spin: a hang
 /// inside a C program's call is far harder to diagnose than a crash, and no
 /// C library `abort` may exist on a bare-metal target.
-#[cfg(not(test))]
+#[cfg(all(not(test), not(feature = "panic-check")))]
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
     trap()
 }
 
+/// The check build (`capi/check_no_panic.sh`): the handler calls a symbol no
+/// library defines, so linking the archive with unused sections removed fails
+/// exactly when a panic is reachable from an exported function.
+#[cfg(all(not(test), feature = "panic-check"))]
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
+    extern "C" {
+        fn qqslam_capi_reachable_panic() -> !;
+    }
+    // SAFETY: never defined; this build is only linked to prove it unused.
+    unsafe { qqslam_capi_reachable_panic() }
+}
+
 #[cfg(all(not(test), any(target_arch = "x86", target_arch = "x86_64")))]
+#[cfg_attr(feature = "panic-check", allow(dead_code))]
 fn trap() -> ! {
     // SAFETY: `ud2` is the architecture's defined undefined instruction: it
     // raises an invalid-opcode exception and never returns; it touches no
@@ -54,6 +68,7 @@ fn trap() -> ! {
 }
 
 #[cfg(all(not(test), target_arch = "aarch64"))]
+#[cfg_attr(feature = "panic-check", allow(dead_code))]
 fn trap() -> ! {
     // SAFETY: `udf #0` is permanently undefined: it raises an exception and
     // never returns; it touches no memory, stack or register.
@@ -61,6 +76,7 @@ fn trap() -> ! {
 }
 
 #[cfg(all(not(test), target_arch = "arm"))]
+#[cfg_attr(feature = "panic-check", allow(dead_code))]
 fn trap() -> ! {
     // SAFETY: `udf #0` is permanently undefined in both ARM and Thumb state:
     // it raises an undefined-instruction exception and never returns.
@@ -68,6 +84,7 @@ fn trap() -> ! {
 }
 
 #[cfg(all(not(test), target_arch = "wasm32"))]
+#[cfg_attr(feature = "panic-check", allow(dead_code))]
 fn trap() -> ! {
     core::arch::wasm32::unreachable()
 }
@@ -83,6 +100,7 @@ fn trap() -> ! {
     ))
 ))]
 #[allow(clippy::empty_loop)]
+#[cfg_attr(feature = "panic-check", allow(dead_code))]
 fn trap() -> ! {
     // No trap instruction is known for this architecture: stop here.
     loop {}
