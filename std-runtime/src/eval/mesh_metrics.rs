@@ -12,12 +12,18 @@ use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use serde::Serialize;
 
 /// Distance from every point of `from` to its nearest neighbour in `to`, metres.
+/// A non-finite point is nobody's neighbour, and its own distance is infinite
+/// (it counts as missed by every threshold); the k-d tree is never given one.
 #[must_use]
 pub fn nearest_distances(from: &[Vec3], to: &[Vec3]) -> Vec<f64> {
-    if to.is_empty() {
+    let pts: Vec<[f64; 3]> = to
+        .iter()
+        .filter(|p| p.is_finite())
+        .map(|p| p.as_dvec3().to_array())
+        .collect();
+    if pts.is_empty() {
         return vec![f64::INFINITY; from.len()];
     }
-    let pts: Vec<[f64; 3]> = to.iter().map(|p| p.as_dvec3().to_array()).collect();
     let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&pts);
     let mut out = vec![0.0; from.len()];
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -27,6 +33,10 @@ pub fn nearest_distances(from: &[Vec3], to: &[Vec3]) -> Vec<f64> {
             let tree = &tree;
             s.spawn(move || {
                 for (p, d) in f.iter().zip(o) {
+                    if !p.is_finite() {
+                        *d = f64::INFINITY;
+                        continue;
+                    }
                     *d = tree
                         .nearest_one::<SquaredEuclidean>(&p.as_dvec3().to_array())
                         .distance
@@ -94,6 +104,19 @@ pub fn mesh_metrics(reconstruction: &[Vec3], ground_truth: &[Vec3], threshold: f
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn non_finite_points_are_missed_not_a_panic() {
+        let gt: Vec<Vec3> = (0..100).map(|i| Vec3::new(i as f32 * 0.01, 0.0, 0.0)).collect();
+        let mut rec = gt.clone();
+        rec[3] = Vec3::new(f32::NAN, 0.0, 0.0);
+        rec[7] = Vec3::splat(f32::INFINITY);
+        let m = mesh_metrics(&rec, &gt, 0.005);
+        assert!((m.precision_ratio - 0.98).abs() < 1e-12, "{m:?}");
+        assert!(m.completion_ratio >= 0.98 && m.completion_ratio < 1.0, "{m:?}");
+        let d = nearest_distances(&gt, &[Vec3::splat(f32::NAN)]);
+        assert!(d.iter().all(|d| d.is_infinite()));
+    }
 
     #[test]
     fn shifted_cloud_has_the_shift_as_error() {
