@@ -237,6 +237,36 @@ struct Corners {
     frac: [f32x8; 3],
 }
 
+/// `a * b + c` with one rounding in every lane, as the scalar path's
+/// [`crate::math::fma`]: the grid position decides the cell, and a second
+/// rounding moves points across cell boundaries at the fine levels. `wide`
+/// fuses only where the target has the instruction (x86 FMA, AArch64 NEON);
+/// elsewhere each lane goes through the scalar fused operation.
+#[inline(always)]
+fn fused_mul_add(a: f32x8, b: f32x8, c: f32x8) -> f32x8 {
+    #[cfg(any(
+        all(
+            any(target_arch = "x86", target_arch = "x86_64"),
+            target_feature = "fma"
+        ),
+        all(target_arch = "aarch64", target_feature = "neon")
+    ))]
+    {
+        a.mul_add(b, c)
+    }
+    #[cfg(not(any(
+        all(
+            any(target_arch = "x86", target_arch = "x86_64"),
+            target_feature = "fma"
+        ),
+        all(target_arch = "aarch64", target_feature = "neon")
+    )))]
+    {
+        let (a, b, c) = (a.to_array(), b.to_array(), c.to_array());
+        f32x8::new(core::array::from_fn(|i| crate::math::fma(a[i], b[i], c[i])))
+    }
+}
+
 #[inline(always)]
 fn corners(level: &Level, u: [f32x8; 3], out: &mut Corners) {
     let s = f32x8::splat(level.scale);
@@ -244,7 +274,7 @@ fn corners(level: &Level, u: [f32x8; 3], out: &mut Corners) {
     let mut frac = [f32x8::ZERO; 3];
     let mut base = [u32x8::ZERO; 3];
     for d in 0..3 {
-        let p = u[d].mul_add(s, half);
+        let p = fused_mul_add(u[d], s, half);
         let f = p.floor();
         frac[d] = p - f;
         // tiny-cuda-nn: (uint32_t)(int)floorf(pos).
