@@ -13,9 +13,8 @@
 //! configuration; errors are integer codes (`QQSLAM_OK` = 0) with static
 //! messages (`qqslam_error_message`); nothing unwinds (`panic = "abort"`).
 //!
-//! Map serialisation slots in as `qqslam_map_bytes` / `qqslam_save_map` /
-//! `qqslam_load_map` over [`SlamSystem::model`] once the core has it; they are
-//! deliberately not exported before then.
+//! Maps: `qqslam_map_bytes` / `qqslam_save_map` / `qqslam_load_map` write and
+//! read the same checksummed `map.qqm` format as `qqslam run`.
 #![cfg_attr(not(test), no_std)]
 #![allow(non_camel_case_types)]
 #![deny(missing_docs)]

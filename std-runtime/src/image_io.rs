@@ -2,7 +2,6 @@
 //! errors name the file.
 
 use crate::error::{Error, Result};
-use crate::io::{write_bytes, Overwrite};
 use image::{ImageBuffer, ImageEncoder, Luma};
 use std::path::Path;
 
@@ -93,9 +92,4 @@ pub fn encode_depth_png(w: u32, h: u32, depth: &[f32], scale: f32) -> Vec<u8> {
         )
         .expect("in-memory PNG encoding");
     out
-}
-
-/// Writes bytes atomically (helper for image outputs).
-pub fn write_image_bytes(path: &Path, bytes: &[u8], overwrite: Overwrite) -> Result<()> {
-    write_bytes(path, overwrite, bytes)
 }

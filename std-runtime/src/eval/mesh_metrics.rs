@@ -107,13 +107,18 @@ mod tests {
 
     #[test]
     fn non_finite_points_are_missed_not_a_panic() {
-        let gt: Vec<Vec3> = (0..100).map(|i| Vec3::new(i as f32 * 0.01, 0.0, 0.0)).collect();
+        let gt: Vec<Vec3> = (0..100)
+            .map(|i| Vec3::new(i as f32 * 0.01, 0.0, 0.0))
+            .collect();
         let mut rec = gt.clone();
         rec[3] = Vec3::new(f32::NAN, 0.0, 0.0);
         rec[7] = Vec3::splat(f32::INFINITY);
         let m = mesh_metrics(&rec, &gt, 0.005);
         assert!((m.precision_ratio - 0.98).abs() < 1e-12, "{m:?}");
-        assert!(m.completion_ratio >= 0.98 && m.completion_ratio < 1.0, "{m:?}");
+        assert!(
+            m.completion_ratio >= 0.98 && m.completion_ratio < 1.0,
+            "{m:?}"
+        );
         let d = nearest_distances(&gt, &[Vec3::splat(f32::NAN)]);
         assert!(d.iter().all(|d| d.is_infinite()));
     }

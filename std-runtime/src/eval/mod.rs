@@ -1,7 +1,7 @@
 //! Evaluation: trajectory error ([`ate`]), mesh accuracy / completion /
 //! precision ([`mesh_metrics`]) after culling to the observed region
-//! ([`crate::mesh::cull`]), and depth L1 ([`depth`]).
+//! ([`crate::mesh::cull`]). Held-out depth errors are computed by the run
+//! itself ([`crate::pipeline`]).
 
 pub mod ate;
-pub mod depth;
 pub mod mesh_metrics;
