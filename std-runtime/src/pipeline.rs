@@ -1605,28 +1605,53 @@ fn surface_depths(
     far: f32,
     steps: usize,
 ) -> Result<Vec<Option<f32>>> {
+    // The first + -> - crossing of `steps` samples, searched a segment of
+    // samples at a time: a ray leaves the search at its crossing, so most of
+    // the samples behind the surfaces are never queried.
+    const SEGMENT: usize = 32;
     let z: Vec<f32> = (0..steps)
         .map(|k| near + (far - near) * (k as f32 + 0.5) / steps as f32)
         .collect();
-    let mut out = Vec::with_capacity(rays.len());
+    let mut out = vec![None; rays.len()];
     let mut pts = Vec::new();
     let mut sdf = Vec::new();
-    for batch in rays.chunks(256) {
-        pts.clear();
-        for r in batch {
-            let (o, d) = (Vec3::from(r.origin), Vec3::from(r.dir));
-            pts.extend(z.iter().map(|&zk| o + d * zk));
-        }
-        sdf.resize(pts.len(), 0.0);
-        workers.query(model, &pts, &mut sdf, None)?;
-        for s in sdf.chunks(steps) {
-            let hit = (0..steps - 1)
-                .find(|&k| s[k] > 0.0 && s[k + 1] <= 0.0)
-                .map(|k| {
-                    let t = s[k] / (s[k] - s[k + 1]);
-                    z[k] + (z[k + 1] - z[k]) * t
-                });
-            out.push(hit);
+    for (b, batch) in rays.chunks(256).enumerate() {
+        let base = b * 256;
+        // Rays still searching, with the SDF of their last sample.
+        let mut pending: Vec<(usize, Option<f32>)> = (0..batch.len()).map(|i| (i, None)).collect();
+        for start in (0..steps).step_by(SEGMENT) {
+            if pending.is_empty() {
+                break;
+            }
+            let seg = &z[start..(start + SEGMENT).min(steps)];
+            pts.clear();
+            for &(i, _) in &pending {
+                let (o, d) = (Vec3::from(batch[i].origin), Vec3::from(batch[i].dir));
+                pts.extend(seg.iter().map(|&zk| o + d * zk));
+            }
+            sdf.resize(pts.len(), 0.0);
+            workers.query(model, &pts, &mut sdf, None)?;
+            let mut still = Vec::with_capacity(pending.len());
+            for (&(i, last), s) in pending.iter().zip(sdf.chunks(seg.len())) {
+                let mut prev = last;
+                let mut hit = None;
+                for (j, &cur) in s.iter().enumerate() {
+                    if let Some(p) = prev {
+                        if p > 0.0 && cur <= 0.0 {
+                            let k = start + j - 1;
+                            let t = p / (p - cur);
+                            hit = Some(z[k] + (z[k + 1] - z[k]) * t);
+                            break;
+                        }
+                    }
+                    prev = Some(cur);
+                }
+                match hit {
+                    Some(d) => out[base + i] = Some(d),
+                    None => still.push((i, prev)),
+                }
+            }
+            pending = still;
         }
     }
     Ok(out)
