@@ -144,7 +144,7 @@ impl<'a> ThreadedEvaluator<'a> {
                 }
             })
             .collect();
-        let results = run_jobs(jobs, || Err(SceneError::BadConfig));
+        let results = run_jobs(jobs);
         results.into_iter().collect::<Result<(), _>>()?;
         let mut terms = LossTerms::default();
         let o = out.first_mut().ok_or(SceneError::BadConfig)?;
@@ -270,7 +270,7 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
                 }
             })
             .collect();
-        let results = run_jobs(jobs, || Err(SceneError::BadConfig));
+        let results = run_jobs(jobs);
         let mut terms = LossTerms::default();
         for r in results {
             terms.add(&r?);
@@ -349,7 +349,7 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
                     .collect();
                 let mut out = vec![first.map_or(Ok(()), |(((p, g), m), v)| step.apply(p, g, m, v))];
                 for h in handles {
-                    out.push(h.join().unwrap_or(Err(ShapeError::Zero)));
+                    out.push(join(h));
                 }
                 out
             });
@@ -373,21 +373,24 @@ fn thread_span(t: usize, per_thread: usize, len: usize) -> core::ops::Range<usiz
 }
 
 /// Runs `jobs` on scoped threads, the first on the calling thread, and returns
-/// their results in job order (`on_panic()` for a job that panicked).
-fn run_jobs<R: Send, F: FnOnce() -> R + Send>(jobs: Vec<F>, on_panic: impl Fn() -> R) -> Vec<R> {
+/// their results in job order.
+fn run_jobs<R: Send, F: FnOnce() -> R + Send>(jobs: Vec<F>) -> Vec<R> {
     std::thread::scope(|s| {
         let mut jobs = jobs.into_iter();
         let first = jobs.next();
         let handles: Vec<_> = jobs.map(|j| s.spawn(j)).collect();
         let mut out = Vec::with_capacity(handles.len() + 1);
         out.extend(first.map(|j| j()));
-        out.extend(
-            handles
-                .into_iter()
-                .map(|h| h.join().unwrap_or_else(|_| on_panic())),
-        );
+        out.extend(handles.into_iter().map(join));
         out
     })
+}
+
+/// A worker's result; a worker's panic (a bug, never bad input) continues on
+/// the calling thread rather than passing for an error of the input.
+fn join<R>(h: std::thread::ScopedJoinHandle<'_, R>) -> R {
+    h.join()
+        .unwrap_or_else(|payload| std::panic::resume_unwind(payload))
 }
 
 /// Below this many floats a split is not worth a thread spawn.
@@ -418,4 +421,21 @@ fn for_each_part(data: &mut [f32], threads: usize, f: impl Fn(usize, &mut [f32])
             f(0, p);
         }
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    type Job = Box<dyn FnOnce() -> Result<(), SceneError> + Send>;
+
+    #[test]
+    fn a_workers_panic_continues_on_the_calling_thread() {
+        let jobs: Vec<Job> = vec![Box::new(|| Ok(())), Box::new(|| panic!("worker bug"))];
+        let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_jobs(jobs)));
+        let payload = caught.expect_err("a worker's panic must not pass for a result");
+        assert_eq!(payload.downcast_ref::<&str>(), Some(&"worker bug"));
+        let jobs: Vec<Job> = vec![Box::new(|| Ok(())), Box::new(|| Err(SceneError::BadConfig))];
+        assert_eq!(run_jobs(jobs), [Ok(()), Err(SceneError::BadConfig)]);
+    }
 }
