@@ -92,6 +92,11 @@ pub struct FrameRecord {
     pub ms: f64,
     #[serde(skip)]
     reference: usize,
+    /// Frame index of the keyframe in slot `reference` when this frame was
+    /// tracked: a long run reuses the slots of retired keyframes, and then the
+    /// slot holds another keyframe's pose.
+    #[serde(skip)]
+    reference_frame: Option<u32>,
     #[serde(skip)]
     relative: Pose,
     #[serde(skip)]
@@ -125,6 +130,7 @@ impl FrameRecord {
             no_valid_depth: !frame.has_valid_depth(),
             ms,
             reference: report.reference_keyframe,
+            reference_frame: None,
             relative: report.relative,
             pose_at_time: report.pose,
             gt: frame.gt_pose,
@@ -607,6 +613,7 @@ fn run_frames(
         let loop_seconds = loop_start.elapsed().as_secs_f64();
         // References were keyframe frame indices; now that mapping is done, slots.
         for r in &mut records {
+            r.reference_frame = Some(r.reference as u32);
             r.reference = *slots
                 .get(&(r.reference as u32))
                 .context("a frame's keyframe was never mapped")?;
@@ -668,7 +675,9 @@ fn run_frames(
                 }
             };
             let ms = t.elapsed().as_secs_f64() * 1e3;
-            records.push(FrameRecord::new(i, &frame, &report, ms));
+            let mut record = FrameRecord::new(i, &frame, &report, ms);
+            record.reference_frame = system.keyframes().frame_index(report.reference_keyframe);
+            records.push(record);
             if records.len() == 2 {
                 first_tracked = Some(loop_start.elapsed().as_secs_f64());
             }
@@ -1069,6 +1078,10 @@ fn write_plots(
 
 fn final_pose(r: &FrameRecord, store: &KeyframeStore<'_>, mode: Mode) -> Pose {
     if mode == Mode::Reconstruct {
+        return r.pose_at_time;
+    }
+    // A slot since given to a later keyframe: the pose tracked at the time.
+    if r.reference_frame != store.frame_index(r.reference) {
         return r.pose_at_time;
     }
     match store.pose(r.reference) {
