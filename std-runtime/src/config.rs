@@ -653,18 +653,28 @@ impl Config {
         file: Option<&Path>,
         overrides: &[String],
     ) -> Result<Self> {
+        let text = file.map(crate::io::read_text).transpose()?;
+        Self::resolve_text(preset, file.zip(text.as_deref()), overrides)
+    }
+
+    /// [`Self::resolve`] with the configuration file given as `(path, text)`.
+    pub fn resolve_text(
+        preset: Option<&str>,
+        file: Option<(&Path, &str)>,
+        overrides: &[String],
+    ) -> Result<Self> {
         let cmdline = PathBuf::from("<command line>");
-        let file_table = match file {
-            Some(path) => {
-                let text = crate::io::read_text(path)?;
+        let (file, file_text) = (file.map(|f| f.0), file.map(|f| f.1));
+        let file_table = match file.zip(file_text) {
+            Some((path, text)) => {
                 let cfg_err = |e: toml::de::Error| Error::Config {
                     path: path.to_path_buf(),
                     msg: e.to_string(),
                 };
                 // Strict pass over the file alone: unknown keys and bad types are
                 // reported with this file's line numbers.
-                let _: Config = toml::from_str(&text).map_err(cfg_err)?;
-                Some((path, toml::from_str::<toml::Table>(&text).map_err(cfg_err)?))
+                let _: Config = toml::from_str(text).map_err(cfg_err)?;
+                Some((path, toml::from_str::<toml::Table>(text).map_err(cfg_err)?))
             }
             None => None,
         };

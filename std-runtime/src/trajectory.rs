@@ -173,9 +173,13 @@ impl Trajectory {
     /// Reads a NICE-SLAM Replica `traj.txt` (16 floats per line, row-major c2w);
     /// pose `i` gets timestamp `i / fps`.
     pub fn read_replica(path: &Path, fps: f64) -> Result<Self> {
-        let text = crate::io::read_text(path)?;
+        Self::parse_replica(&crate::io::read_text(path)?, path, fps)
+    }
+
+    /// Parses Replica `traj.txt` text (as [`Self::read_replica`]); `path` names errors.
+    pub fn parse_replica(text: &str, path: &Path, fps: f64) -> Result<Self> {
         let mut poses = Vec::new();
-        for (line_no, line) in content_lines(&text) {
+        for (line_no, line) in content_lines(text) {
             let v = parse_floats(path, line_no, line, 16)?;
             let m = Matrix4::from_row_slice(&v);
             let p = pose_from_matrix(&m)
@@ -194,15 +198,19 @@ impl Trajectory {
     /// Reads a trajectory, guessing the format from the first data line
     /// (8 numbers: TUM; 16 numbers: Replica `traj.txt` at `fps`).
     pub fn read_any(path: &Path, fps: f64) -> Result<Self> {
-        let text = crate::io::read_text(path)?;
-        let n = content_lines(&text)
+        Self::parse_any(&crate::io::read_text(path)?, path, fps)
+    }
+
+    /// Parses trajectory text in either format (as [`Self::read_any`]); `path` names errors.
+    pub fn parse_any(text: &str, path: &Path, fps: f64) -> Result<Self> {
+        let n = content_lines(text)
             .next()
             .map(|(_, l)| l.split_whitespace().count())
             .unwrap_or(0);
         if n == 16 {
-            Self::read_replica(path, fps)
+            Self::parse_replica(text, path, fps)
         } else {
-            Self::parse_tum(&text, path)
+            Self::parse_tum(text, path)
         }
     }
 

@@ -35,9 +35,14 @@ pub fn icl_to_opencv(r: Mat3, t: Vec3) -> Pose {
 
 /// The poses of `pose.txt`, converted; errors name the file and line.
 fn read_poses(pose_path: &Path) -> Result<Vec<Pose>> {
-    let text = crate::io::read_text(pose_path)?;
+    parse_poses(&crate::io::read_text(pose_path)?, pose_path)
+}
+
+/// The poses of the text of the `pose.txt` at `pose_path`, converted; errors
+/// name that file and the line.
+pub fn parse_poses(text: &str, pose_path: &Path) -> Result<Vec<Pose>> {
     let mut poses = Vec::new();
-    for (line_no, line) in content_lines(&text) {
+    for (line_no, line) in content_lines(text) {
         let v: Vec<f32> = line
             .split_whitespace()
             .map(|s| {

@@ -443,18 +443,29 @@ pub fn open(root: &Path, options: LoadOptions) -> Result<Box<dyn Dataset>> {
 /// Parses a whitespace-separated matrix of `rows x cols` numbers from a text
 /// file (blank lines and `#` comments ignored); errors name the file and line.
 pub(crate) fn read_matrix(path: &Path, rows: usize, cols: usize) -> Result<Vec<f64>> {
-    Ok(read_matrix_lines(path, rows, cols)?
+    parse_matrix(&crate::io::read_text(path)?, path, rows, cols)
+}
+
+/// A whitespace-separated `rows x cols` matrix from the text of the file
+/// `path` (7-Scenes `camera-intrinsics.txt`, ScanNet `intrinsic_depth.txt`),
+/// row-major; errors name `path` and the line.
+pub fn parse_matrix(text: &str, path: &Path, rows: usize, cols: usize) -> Result<Vec<f64>> {
+    Ok(parse_matrix_lines(text, path, rows, cols)?
         .into_iter()
         .map(|(_, v)| v)
         .collect())
 }
 
-/// [`read_matrix`], every number with its 1-based line.
-fn read_matrix_lines(path: &Path, rows: usize, cols: usize) -> Result<Vec<(usize, f64)>> {
-    let text = crate::io::read_text(path)?;
+/// [`parse_matrix`], every number with its 1-based line.
+fn parse_matrix_lines(
+    text: &str,
+    path: &Path,
+    rows: usize,
+    cols: usize,
+) -> Result<Vec<(usize, f64)>> {
     let mut vals = Vec::with_capacity(rows * cols);
     let mut last_line = 1;
-    for (line_no, line) in crate::trajectory::content_lines(&text) {
+    for (line_no, line) in crate::trajectory::content_lines(text) {
         last_line = line_no;
         for tok in line.split_whitespace() {
             let v: f64 = tok
@@ -482,7 +493,13 @@ fn read_matrix_lines(path: &Path, rows: usize, cols: usize) -> Result<Vec<(usize
 /// matrix with infinite entries is `Ok(None)`; any other non-finite value
 /// (NaN, or infinity elsewhere) is an error naming its line.
 pub(crate) fn read_pose_file(path: &Path, infinite_marks_lost: bool) -> Result<Option<Pose>> {
-    let v = read_matrix_lines(path, 4, 4)?;
+    parse_pose_file(&crate::io::read_text(path)?, path, infinite_marks_lost)
+}
+
+/// [`read_pose_file`] of the text of the pose file `path` (7-Scenes
+/// `frame-*.pose.txt`, ScanNet `pose/N.txt`).
+pub fn parse_pose_file(text: &str, path: &Path, infinite_marks_lost: bool) -> Result<Option<Pose>> {
+    let v = parse_matrix_lines(text, path, 4, 4)?;
     let nan = v.iter().find(|(_, x)| x.is_nan());
     let inf = v.iter().find(|(_, x)| x.is_infinite());
     match (nan, inf) {
@@ -535,7 +552,7 @@ pub(crate) fn read_pose_files(
 }
 
 /// Intrinsics from numbers, naming `path` on failure.
-pub(crate) fn make_intrinsics(
+pub fn make_intrinsics(
     path: &Path,
     fx: f64,
     fy: f64,

@@ -13,6 +13,30 @@ use crate::error::{Error, Result};
 use crate::trajectory::Trajectory;
 use std::path::Path;
 
+/// `(w, h, fx, fy, cx, cy, scale)` of the text of the `cam_params.json` at
+/// `path`; errors name it and the missing key.
+pub fn parse_cam_params(text: &str, path: &Path) -> Result<(u32, u32, f64, f64, f64, f64, f64)> {
+    let j: serde_json::Value = serde_json::from_str(text).map_err(|e| Error::Parse {
+        path: path.to_path_buf(),
+        line: e.line(),
+        msg: e.to_string(),
+    })?;
+    let c = &j["camera"];
+    let num = |k: &str| {
+        c[k].as_f64()
+            .ok_or_else(|| Error::dataset(path, format!("missing number camera.{k}")))
+    };
+    Ok((
+        num("w")? as u32,
+        num("h")? as u32,
+        num("fx")?,
+        num("fy")?,
+        num("cx")?,
+        num("cy")?,
+        num("scale")?,
+    ))
+}
+
 /// Opens a NICE-SLAM Replica sequence.
 pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
     let results = root.join("results");
@@ -53,26 +77,7 @@ pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
     for dir in [root.to_path_buf(), root.join("..")] {
         let f = dir.join("cam_params.json");
         if f.exists() {
-            let text = crate::io::read_text(&f)?;
-            let j: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::Parse {
-                path: f.clone(),
-                line: e.line(),
-                msg: e.to_string(),
-            })?;
-            let c = &j["camera"];
-            let num = |k: &str| {
-                c[k].as_f64()
-                    .ok_or_else(|| Error::dataset(&f, format!("missing number camera.{k}")))
-            };
-            params = (
-                num("w")? as u32,
-                num("h")? as u32,
-                num("fx")?,
-                num("fy")?,
-                num("cx")?,
-                num("cy")?,
-                num("scale")?,
-            );
+            params = parse_cam_params(&crate::io::read_text(&f)?, &f)?;
             kpath = f;
             break;
         }

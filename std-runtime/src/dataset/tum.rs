@@ -25,10 +25,15 @@ pub const FREIBURG: [(f64, f64, f64, f64); 3] = [
 
 /// `(line, timestamp, file)` entries of a TUM list file.
 fn read_list(path: &Path) -> Result<Vec<(usize, f64, PathBuf)>> {
-    let text = crate::io::read_text(path)?;
+    parse_list(&crate::io::read_text(path)?, path)
+}
+
+/// `(line, timestamp, file)` entries of the text of the TUM list file `path`
+/// (`rgb.txt`, `depth.txt`); files are relative to its folder, errors name it.
+pub fn parse_list(text: &str, path: &Path) -> Result<Vec<(usize, f64, PathBuf)>> {
     let dir = path.parent().unwrap_or(Path::new("."));
     let mut out = Vec::new();
-    for (line_no, line) in content_lines(&text) {
+    for (line_no, line) in content_lines(text) {
         let mut it = line.split_whitespace();
         let (Some(t), Some(f), None) = (it.next(), it.next(), it.next()) else {
             return Err(Error::parse(path, line_no, "expected `timestamp filename`"));
@@ -68,33 +73,44 @@ fn nearest(stamps: &[f64], t: f64) -> Option<(usize, f64)> {
         .min_by(|a, b| a.1.total_cmp(&b.1))
 }
 
+/// Intrinsics from the text of `intrinsics.txt` at `path` (`fx fy cx cy
+/// [width height]`; without a size, the images' `w` x `h`); errors name `path`.
+pub fn parse_intrinsics(
+    text: &str,
+    path: &Path,
+    w: u32,
+    h: u32,
+) -> Result<qqslam_core::camera::Intrinsics> {
+    let f = path;
+    let (line_no, line) = content_lines(text)
+        .next()
+        .ok_or_else(|| Error::parse(f, 1, "empty intrinsics file"))?;
+    let v: Vec<f64> = line
+        .split_whitespace()
+        .map(|s| {
+            s.parse()
+                .map_err(|_| Error::parse(f, line_no, format!("`{s}` is not a number")))
+        })
+        .collect::<Result<_>>()?;
+    if v.len() != 4 && v.len() != 6 {
+        return Err(Error::parse(
+            f,
+            line_no,
+            "expected `fx fy cx cy [width height]`",
+        ));
+    }
+    let (w, h) = if v.len() == 6 {
+        (v[4] as u32, v[5] as u32)
+    } else {
+        (w, h)
+    };
+    make_intrinsics(f, v[0], v[1], v[2], v[3], w, h)
+}
+
 fn intrinsics(root: &Path, w: u32, h: u32) -> Result<qqslam_core::camera::Intrinsics> {
     let f = root.join("intrinsics.txt");
     if f.exists() {
-        let text = crate::io::read_text(&f)?;
-        let (line_no, line) = content_lines(&text)
-            .next()
-            .ok_or_else(|| Error::parse(&f, 1, "empty intrinsics file"))?;
-        let v: Vec<f64> = line
-            .split_whitespace()
-            .map(|s| {
-                s.parse()
-                    .map_err(|_| Error::parse(&f, line_no, format!("`{s}` is not a number")))
-            })
-            .collect::<Result<_>>()?;
-        if v.len() != 4 && v.len() != 6 {
-            return Err(Error::parse(
-                &f,
-                line_no,
-                "expected `fx fy cx cy [width height]`",
-            ));
-        }
-        let (w, h) = if v.len() == 6 {
-            (v[4] as u32, v[5] as u32)
-        } else {
-            (w, h)
-        };
-        return make_intrinsics(&f, v[0], v[1], v[2], v[3], w, h);
+        return parse_intrinsics(&crate::io::read_text(&f)?, &f, w, h);
     }
     let name = root
         .canonicalize()

@@ -98,10 +98,16 @@ pub fn write_points(
 
 /// Reads a PLY mesh or point cloud.
 pub fn read_ply(path: &Path) -> Result<Mesh> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    parse_ply(&bytes, path)
+}
+
+/// A PLY mesh or point cloud from the bytes of the file `path` (as [`read_ply`]);
+/// errors name `path`.
+pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<Mesh> {
     use ply_rs_bw::parser::Parser;
     use ply_rs_bw::ply::{DefaultElement, Property};
-    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-    let mut r = std::io::BufReader::new(file);
+    let mut r = bytes;
     let ply = Parser::<DefaultElement>::new()
         .read_ply(&mut r)
         .map_err(|e| Error::dataset(path, format!("not a readable PLY file: {e}")))?;
