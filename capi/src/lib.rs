@@ -39,13 +39,16 @@ use qqslam_core::{Arena, ArenaPlan, Budget};
 /// with an illegal-instruction trap (SIGILL on Unix) rather than spin: a hang
 /// inside a C program's call is far harder to diagnose than a crash, and no
 /// C library `abort` may exist on a bare-metal target.
-#[cfg(not(test))]
+#[cfg(not(any(test, feature = "host")))]
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
     trap()
 }
 
-#[cfg(all(not(test), any(target_arch = "x86", target_arch = "x86_64")))]
+#[cfg(all(
+    not(any(test, feature = "host")),
+    any(target_arch = "x86", target_arch = "x86_64")
+))]
 fn trap() -> ! {
     // SAFETY: `ud2` is the architecture's defined undefined instruction: it
     // raises an invalid-opcode exception and never returns; it touches no
@@ -53,27 +56,27 @@ fn trap() -> ! {
     unsafe { core::arch::asm!("ud2", options(noreturn, nomem, nostack)) }
 }
 
-#[cfg(all(not(test), target_arch = "aarch64"))]
+#[cfg(all(not(any(test, feature = "host")), target_arch = "aarch64"))]
 fn trap() -> ! {
     // SAFETY: `udf #0` is permanently undefined: it raises an exception and
     // never returns; it touches no memory, stack or register.
     unsafe { core::arch::asm!("udf #0", options(noreturn, nomem, nostack)) }
 }
 
-#[cfg(all(not(test), target_arch = "arm"))]
+#[cfg(all(not(any(test, feature = "host")), target_arch = "arm"))]
 fn trap() -> ! {
     // SAFETY: `udf #0` is permanently undefined in both ARM and Thumb state:
     // it raises an undefined-instruction exception and never returns.
     unsafe { core::arch::asm!("udf #0", options(noreturn, nomem, nostack)) }
 }
 
-#[cfg(all(not(test), target_arch = "wasm32"))]
+#[cfg(all(not(any(test, feature = "host")), target_arch = "wasm32"))]
 fn trap() -> ! {
     core::arch::wasm32::unreachable()
 }
 
 #[cfg(all(
-    not(test),
+    not(any(test, feature = "host")),
     not(any(
         target_arch = "x86",
         target_arch = "x86_64",
@@ -91,7 +94,7 @@ fn trap() -> ! {
 /// The precompiled `core` carries unwind tables that name this symbol; with
 /// `panic = "abort"` nothing ever unwinds, so it is never called. Defining it
 /// lets C programs link the static library without `-Wl,--gc-sections`.
-#[cfg(not(test))]
+#[cfg(not(any(test, feature = "host")))]
 #[no_mangle]
 extern "C" fn rust_eh_personality() {}
 
