@@ -4,8 +4,8 @@
 use qqslam_core::camera::{DepthView, Intrinsics, Pose};
 use qqslam_core::encoding::{HashGridConfig, QueryConfig, SceneBound};
 use qqslam_core::fixed_map::FixedSceneMap;
-use qqslam_core::persist;
 use qqslam_core::glam::Vec3;
+use qqslam_core::persist;
 use qqslam_core::scene::{SceneConfig, SceneModel};
 use qqslam_core::tsdf::{TsdfConfig, TsdfStorage};
 use qqslam_core::Arena;

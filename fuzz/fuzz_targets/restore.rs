@@ -1,20 +1,8 @@
-//! Arbitrary bytes into `persist::restore` / `restore_fixed` / `read_config`:
-//! must return, never panic.
+//! Arbitrary bytes into map restoration: must return, never panic.
+//! The code is in restore_body.rs, shared with the stable corpus replay.
 #![no_main]
 
-use libfuzzer_sys::fuzz_target;
-use qqslam_core::persist;
-use qqslam_core::tsdf::TsdfStorage;
-
 mod common;
+mod restore_body;
 
-fuzz_target!(|data: &[u8]| {
-    let _ = persist::inspect(data);
-    let _ = persist::read_config(data);
-    for storage in [TsdfStorage::Fixed, TsdfStorage::F32] {
-        common::with_targets(storage, false, |model, fixed| {
-            let _ = persist::restore(data, model);
-            let _ = persist::restore_fixed(data, fixed);
-        });
-    }
-});
+libfuzzer_sys::fuzz_target!(|data: &[u8]| restore_body::run(data));
