@@ -150,13 +150,12 @@ impl Trajectory {
                 return Err(Error::parse(path, line_no, "non-finite value"));
             }
             let q = nalgebra::Quaternion::new(v[7], v[4], v[5], v[6]);
-            if q.norm() < 1e-9 {
-                return Err(Error::parse(path, line_no, "zero quaternion"));
-            }
+            let rotation =
+                unit_quaternion(q).ok_or_else(|| Error::parse(path, line_no, "zero quaternion"))?;
             poses.push(StampedPose {
                 timestamp: v[0],
                 translation: Vector3::new(v[1], v[2], v[3]),
-                rotation: UnitQuaternion::from_quaternion(q),
+                rotation,
             });
         }
         if poses.is_empty() {
@@ -274,14 +273,23 @@ fn pose_from_values(v: &[f64]) -> std::result::Result<StampedPose, String> {
         return Err(format!("non-finite value `{x}`"));
     }
     let q = nalgebra::Quaternion::new(v[6], v[3], v[4], v[5]);
-    if q.norm() < 1e-9 {
-        return Err("the quaternion `qx qy qz qw` is zero and cannot be normalised".into());
-    }
+    let rotation = unit_quaternion(q)
+        .ok_or("the quaternion `qx qy qz qw` is zero and cannot be normalised")?;
     Ok(StampedPose {
         timestamp: 0.0,
         translation: Vector3::new(v[0], v[1], v[2]),
-        rotation: UnitQuaternion::from_quaternion(q),
+        rotation,
     })
+}
+
+/// `q` (finite) normalised, or `None` when it is (nearly) zero. Divided by its
+/// largest component first: the norm of components beyond about 1e154
+/// overflows to infinity, and dividing by that gives a zero "unit" quaternion.
+fn unit_quaternion(q: nalgebra::Quaternion<f64>) -> Option<UnitQuaternion<f64>> {
+    if q.norm() < 1e-9 {
+        return None;
+    }
+    Some(UnitQuaternion::from_quaternion(q / q.coords.amax()))
 }
 
 /// Parses a camera-to-world pose given as text (`qqslam run --first-pose`):
@@ -394,6 +402,22 @@ mod tests {
         let r = Trajectory::read_replica(&f, 1.0).unwrap();
         assert!(r.poses[1].rotation.angle_to(&t.poses[1].rotation) < 1e-7);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Found by the `dataset_text` fuzz target: a component too large to
+    /// square made the stored rotation a zero quaternion.
+    #[test]
+    fn huge_quaternion_components_normalise() {
+        let text = "1.0 0 0 0 0.6 0.6 -0.3 -3.9e299\n2.0 0 0 0 1e300 1e300 1e300 1e300\n";
+        let t = Trajectory::parse_tum(text, Path::new("gt.txt")).unwrap();
+        for (p, w) in t.poses.iter().zip([-1.0, 0.5]) {
+            assert!((p.rotation.norm() - 1.0).abs() < 1e-12, "{p:?}");
+            assert!((p.rotation.w - w).abs() < 1e-12, "{p:?}");
+        }
+        let p = parse_pose_arg("0 0 0 1e300 0 0 1e300").unwrap();
+        assert!((p.rotation.i - 0.5f64.sqrt()).abs() < 1e-12, "{p:?}");
+        let back = Trajectory::parse_tum(&t.to_tum_string(), Path::new("again.txt")).unwrap();
+        assert_eq!(back.len(), 2);
     }
 
     #[test]

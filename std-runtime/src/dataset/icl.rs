@@ -64,8 +64,11 @@ pub fn parse_poses(text: &str, pose_path: &Path) -> Result<Vec<Pose>> {
         if q.length() < 1e-6 {
             return Err(Error::parse(pose_path, line_no, "zero quaternion"));
         }
+        // Divided by the largest component first: beyond about 1e19 the
+        // squares overflow and `normalize` would give a zero quaternion.
+        let largest = glam::Vec4::from(q).abs().max_element();
         poses.push(icl_to_opencv(
-            Mat3::from_quat(q.normalize()),
+            Mat3::from_quat((q / largest).normalize()),
             Vec3::new(v[0], v[1], v[2]),
         ));
     }
@@ -110,4 +113,18 @@ pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
     let (fx, fy, cx, cy) = ICL_INTRINSICS;
     let k = make_intrinsics(root, fx, -fy, cx, cy, w, h)?;
     Sequence::new(Format::Icl, root, k, sources, 5000.0, vec![], false, o)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Found by the `dataset_text` fuzz target: a component too large to
+    /// square (in f32) made the rotation all zeros.
+    #[test]
+    fn huge_quaternion_components_normalise() {
+        let poses = parse_poses("0 0 0 0 0 3e30 3e30\n", Path::new("pose.txt")).unwrap();
+        let r = poses[0].rotation;
+        assert!((r.determinant() - 1.0).abs() < 1e-5, "{r:?}");
+    }
 }
