@@ -509,6 +509,18 @@ pub fn parse_pose_file(text: &str, path: &Path, infinite_marks_lost: bool) -> Re
         }
         (None, None) => {}
     }
+    // Poses are delivered in f32, where a larger translation would be infinite.
+    if let Some(&(line, x)) = [3, 7, 11]
+        .map(|i| &v[i])
+        .into_iter()
+        .find(|(_, x)| x.abs() > f64::from(f32::MAX))
+    {
+        return Err(Error::parse(
+            path,
+            line,
+            format!("translation `{x:e}` is beyond the range of a 32-bit float"),
+        ));
+    }
     let flat: Vec<f64> = v.iter().map(|&(_, x)| x).collect();
     let m = nalgebra::Matrix4::from_row_slice(&flat);
     let p = crate::trajectory::pose_from_matrix(&m)
@@ -607,6 +619,22 @@ pub(crate) fn numbered_files(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found by the `dataset_text` fuzz target: a translation finite in f64
+    /// became infinite in the delivered f32 pose.
+    #[test]
+    fn pose_file_translation_beyond_f32_is_an_error_naming_line_and_value() {
+        let text = "1 0 0 0\n0 1 0 4.8e302\n0 0 1 0\n0 0 0 1\n";
+        let e = parse_pose_file(text, Path::new("pose/0.txt"), true).unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("pose/0.txt") && msg.contains('2'), "{msg}");
+        assert!(
+            msg.contains("4.8e302") && msg.contains("32-bit float"),
+            "{msg}"
+        );
+        let ok = parse_pose_file(&text.replace("4.8e302", "3e38"), Path::new("p"), true);
+        assert!(ok.unwrap().unwrap().translation.is_finite());
+    }
 
     #[test]
     fn downscale_does_not_invent_depth_across_edges_and_crop_cuts_borders() {
