@@ -107,8 +107,27 @@ pub fn read_ply(path: &Path) -> Result<Mesh> {
 pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<Mesh> {
     use ply_rs_bw::parser::Parser;
     use ply_rs_bw::ply::{DefaultElement, Property};
+    let parser = Parser::<DefaultElement>::new();
+    // The parser reads records of an element without properties without
+    // consuming a byte, so a huge declared count would grow memory until it
+    // runs out. (A header it cannot read fails below with its own message.)
+    if let Ok(header) = parser.read_ply_header(&mut &bytes[..]) {
+        if let Some(e) = header
+            .elements
+            .values()
+            .find(|e| e.properties.is_empty() && e.count > 0)
+        {
+            return Err(Error::dataset(
+                path,
+                format!(
+                    "not a readable PLY file: element `{}` declares {} records but no properties",
+                    e.name, e.count
+                ),
+            ));
+        }
+    }
     let mut r = bytes;
-    let ply = Parser::<DefaultElement>::new()
+    let ply = parser
         .read_ply(&mut r)
         .map_err(|e| Error::dataset(path, format!("not a readable PLY file: {e}")))?;
     let num = |p: Option<&Property>| -> Option<f32> {
@@ -192,4 +211,26 @@ pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<Mesh> {
         }
     }
     Ok(mesh)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Found by the `ply` fuzz target: the third-party parser ran out of memory
+    /// on this header.
+    #[test]
+    fn element_without_properties_is_refused_at_once() {
+        let bytes = b"ply\nformat binary_little_endian 1.0\nelement vTertex 5555555555555558\nend_header\n\0\x02";
+        let e = parse_ply(bytes, Path::new("m.ply"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("m.ply") && e.contains("`vTertex`"), "{e}");
+        assert!(
+            e.contains("5555555555555558 records but no properties"),
+            "{e}"
+        );
+        let empty = b"ply\nformat ascii 1.0\nelement vertex 0\nelement other 0\nend_header\n";
+        assert!(parse_ply(empty, Path::new("e.ply")).is_ok());
+    }
 }
