@@ -113,7 +113,11 @@ impl OneBlob {
             // Saturating cast; far outside [0, 1] every bin is 0 anyway (and a
             // NaN compares false).
             let upper_half = i64::from(t - f >= 0.5);
-            *s = (f as i64 - 2 + upper_half).rem_euclid(nb) as u8;
+            // Saturating: `f` of -inf (or below -2^63) casts to i64::MIN.
+            *s = (f as i64)
+                .saturating_sub(2)
+                .saturating_add(upper_half)
+                .rem_euclid(nb) as u8;
         }
         Ok(())
     }
@@ -445,5 +449,16 @@ mod tests {
                 d_u[j]
             );
         }
+    }
+
+    /// Found by the `capi` fuzz target: a coordinate of -inf (a point far
+    /// outside the bound) overflowed the window arithmetic.
+    #[test]
+    fn windows_of_extreme_coordinates_are_in_range() {
+        let ob = OneBlob::new(16).unwrap();
+        let u = [f32::NEG_INFINITY, -1e30, f32::NAN, 1e30, f32::INFINITY, 0.5];
+        let mut starts = [99u8; 6];
+        ob.windows(&u, 2, &mut starts).unwrap();
+        assert!(starts.iter().all(|&s| s < 16), "{starts:?}");
     }
 }
