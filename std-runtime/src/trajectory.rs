@@ -346,7 +346,8 @@ pub fn pose_from_matrix(m: &Matrix4<f64>) -> Option<StampedPose> {
     let svd = r.svd(true, true);
     let (u, vt) = (svd.u?, svd.v_t?);
     let rot = u * vt;
-    if rot.determinant() <= 0.5 || svd.singular_values.min() < 1e-6 {
+    // Written so that NaN fails: the SVD of entries near f64::MAX gives NaNs.
+    if !(rot.determinant() > 0.5 && svd.singular_values.min() >= 1e-6) {
         return None;
     }
     Some(StampedPose {
@@ -418,6 +419,31 @@ mod tests {
         assert!((p.rotation.i - 0.5f64.sqrt()).abs() < 1e-12, "{p:?}");
         let back = Trajectory::parse_tum(&t.to_tum_string(), Path::new("again.txt")).unwrap();
         assert_eq!(back.len(), 2);
+    }
+
+    /// Found by the `dataset_text` fuzz target: a matrix entry near f64::MAX
+    /// gave a NaN rotation that the rigidity checks let through.
+    #[test]
+    fn matrix_with_an_entry_near_the_f64_limit_is_not_rigid() {
+        let m = Matrix4::new(
+            0.538,
+            0.336,
+            -0.785,
+            0.024,
+            0.853,
+            -204668.0,
+            4.77557e302,
+            -4.0,
+            -0.0,
+            -0.919,
+            -0.394,
+            1.22,
+            0.0,
+            0.0,
+            0.0,
+            10000.0,
+        );
+        assert!(pose_from_matrix(&m).is_none());
     }
 
     #[test]
