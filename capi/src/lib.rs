@@ -971,10 +971,46 @@ pub extern "C" fn qqslam_error_message(code: c_int) -> *const c_char {
     m.as_ptr()
 }
 
+/// The fuzz target's body reaches this crate by its name, as it does in fuzz/.
+#[cfg(test)]
+extern crate self as qqslam_capi;
+
+/// The C ABI fuzz target's code, replayed over its kept corpus by a test below.
+#[cfg(test)]
+#[path = "../../fuzz/fuzz_targets/capi_body.rs"]
+mod fuzz_capi_body;
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::path::Path;
+
+    /// Every file of fuzz/corpus/capi/ through the fuzz target's code (see
+    /// fuzz/README.md); fails naming the files that panic.
+    #[test]
+    fn fuzz_corpus_replays() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fuzz/corpus/capi");
+        let mut files: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+            .map(|e| e.unwrap().path())
+            .collect();
+        files.sort();
+        assert!(!files.is_empty(), "{}: no corpus files", dir.display());
+        let failed: Vec<String> = files
+            .iter()
+            .filter(|f| {
+                let data = std::fs::read(f).unwrap();
+                std::panic::catch_unwind(|| super::fuzz_capi_body::run(&data)).is_err()
+            })
+            .map(|f| f.display().to_string())
+            .collect();
+        assert!(
+            failed.is_empty(),
+            "{} of {} corpus files of `capi` panic: {failed:#?}",
+            failed.len(),
+            files.len()
+        );
+    }
 
     fn small() -> qqslam_config {
         let mut c = default_config();
