@@ -38,7 +38,7 @@ use qqslam_core::{Arena, ArenaPlan, Budget};
 /// with an illegal-instruction trap (SIGILL on Unix) rather than spin: a hang
 /// inside a C program's call is far harder to diagnose than a crash, and no
 /// C library `abort` may exist on a bare-metal target.
-#[cfg(all(not(test), not(feature = "panic-check")))]
+#[cfg(not(any(test, feature = "host", feature = "panic-check")))]
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
     trap()
@@ -47,7 +47,7 @@ fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
 /// The check build (`capi/check_no_panic.sh`): the handler calls a symbol no
 /// library defines, so linking the archive with unused sections removed fails
 /// exactly when a panic is reachable from an exported function.
-#[cfg(all(not(test), feature = "panic-check"))]
+#[cfg(all(not(any(test, feature = "host")), feature = "panic-check"))]
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
     extern "C" {
@@ -57,7 +57,10 @@ fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
     unsafe { qqslam_capi_reachable_panic() }
 }
 
-#[cfg(all(not(test), any(target_arch = "x86", target_arch = "x86_64")))]
+#[cfg(all(
+    not(any(test, feature = "host")),
+    any(target_arch = "x86", target_arch = "x86_64")
+))]
 #[cfg_attr(feature = "panic-check", allow(dead_code))]
 fn trap() -> ! {
     // SAFETY: `ud2` is the architecture's defined undefined instruction: it
@@ -66,7 +69,7 @@ fn trap() -> ! {
     unsafe { core::arch::asm!("ud2", options(noreturn, nomem, nostack)) }
 }
 
-#[cfg(all(not(test), target_arch = "aarch64"))]
+#[cfg(all(not(any(test, feature = "host")), target_arch = "aarch64"))]
 #[cfg_attr(feature = "panic-check", allow(dead_code))]
 fn trap() -> ! {
     // SAFETY: `udf #0` is permanently undefined: it raises an exception and
@@ -74,7 +77,7 @@ fn trap() -> ! {
     unsafe { core::arch::asm!("udf #0", options(noreturn, nomem, nostack)) }
 }
 
-#[cfg(all(not(test), target_arch = "arm"))]
+#[cfg(all(not(any(test, feature = "host")), target_arch = "arm"))]
 #[cfg_attr(feature = "panic-check", allow(dead_code))]
 fn trap() -> ! {
     // SAFETY: `udf #0` is permanently undefined in both ARM and Thumb state:
@@ -82,14 +85,14 @@ fn trap() -> ! {
     unsafe { core::arch::asm!("udf #0", options(noreturn, nomem, nostack)) }
 }
 
-#[cfg(all(not(test), target_arch = "wasm32"))]
+#[cfg(all(not(any(test, feature = "host")), target_arch = "wasm32"))]
 #[cfg_attr(feature = "panic-check", allow(dead_code))]
 fn trap() -> ! {
     core::arch::wasm32::unreachable()
 }
 
 #[cfg(all(
-    not(test),
+    not(any(test, feature = "host")),
     not(any(
         target_arch = "x86",
         target_arch = "x86_64",
@@ -108,7 +111,7 @@ fn trap() -> ! {
 /// The precompiled `core` carries unwind tables that name this symbol; with
 /// `panic = "abort"` nothing ever unwinds, so it is never called. Defining it
 /// lets C programs link the static library without `-Wl,--gc-sections`.
-#[cfg(not(test))]
+#[cfg(not(any(test, feature = "host")))]
 #[no_mangle]
 extern "C" fn rust_eh_personality() {}
 
@@ -985,10 +988,46 @@ pub extern "C" fn qqslam_error_message(code: c_int) -> *const c_char {
     m.as_ptr()
 }
 
+/// The fuzz target's body reaches this crate by its name, as it does in fuzz/.
+#[cfg(test)]
+extern crate self as qqslam_capi;
+
+/// The C ABI fuzz target's code, replayed over its kept corpus by a test below.
+#[cfg(test)]
+#[path = "../../fuzz/fuzz_targets/capi_body.rs"]
+mod fuzz_capi_body;
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::path::Path;
+
+    /// Every file of fuzz/corpus/capi/ through the fuzz target's code (see
+    /// fuzz/README.md); fails naming the files that panic.
+    #[test]
+    fn fuzz_corpus_replays() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fuzz/corpus/capi");
+        let mut files: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+            .map(|e| e.unwrap().path())
+            .collect();
+        files.sort();
+        assert!(!files.is_empty(), "{}: no corpus files", dir.display());
+        let failed: Vec<String> = files
+            .iter()
+            .filter(|f| {
+                let data = std::fs::read(f).unwrap();
+                std::panic::catch_unwind(|| super::fuzz_capi_body::run(&data)).is_err()
+            })
+            .map(|f| f.display().to_string())
+            .collect();
+        assert!(
+            failed.is_empty(),
+            "{} of {} corpus files of `capi` panic: {failed:#?}",
+            failed.len(),
+            files.len()
+        );
+    }
 
     fn small() -> qqslam_config {
         let mut c = default_config();

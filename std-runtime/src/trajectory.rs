@@ -150,13 +150,12 @@ impl Trajectory {
                 return Err(Error::parse(path, line_no, "non-finite value"));
             }
             let q = nalgebra::Quaternion::new(v[7], v[4], v[5], v[6]);
-            if q.norm() < 1e-9 {
-                return Err(Error::parse(path, line_no, "zero quaternion"));
-            }
+            let rotation =
+                unit_quaternion(q).ok_or_else(|| Error::parse(path, line_no, "zero quaternion"))?;
             poses.push(StampedPose {
                 timestamp: v[0],
                 translation: Vector3::new(v[1], v[2], v[3]),
-                rotation: UnitQuaternion::from_quaternion(q),
+                rotation,
             });
         }
         if poses.is_empty() {
@@ -173,9 +172,13 @@ impl Trajectory {
     /// Reads a NICE-SLAM Replica `traj.txt` (16 floats per line, row-major c2w);
     /// pose `i` gets timestamp `i / fps`.
     pub fn read_replica(path: &Path, fps: f64) -> Result<Self> {
-        let text = crate::io::read_text(path)?;
+        Self::parse_replica(&crate::io::read_text(path)?, path, fps)
+    }
+
+    /// Parses Replica `traj.txt` text (as [`Self::read_replica`]); `path` names errors.
+    pub fn parse_replica(text: &str, path: &Path, fps: f64) -> Result<Self> {
         let mut poses = Vec::new();
-        for (line_no, line) in content_lines(&text) {
+        for (line_no, line) in content_lines(text) {
             let v = parse_floats(path, line_no, line, 16)?;
             let m = Matrix4::from_row_slice(&v);
             let p = pose_from_matrix(&m)
@@ -194,15 +197,19 @@ impl Trajectory {
     /// Reads a trajectory, guessing the format from the first data line
     /// (8 numbers: TUM; 16 numbers: Replica `traj.txt` at `fps`).
     pub fn read_any(path: &Path, fps: f64) -> Result<Self> {
-        let text = crate::io::read_text(path)?;
-        let n = content_lines(&text)
+        Self::parse_any(&crate::io::read_text(path)?, path, fps)
+    }
+
+    /// Parses trajectory text in either format (as [`Self::read_any`]); `path` names errors.
+    pub fn parse_any(text: &str, path: &Path, fps: f64) -> Result<Self> {
+        let n = content_lines(text)
             .next()
             .map(|(_, l)| l.split_whitespace().count())
             .unwrap_or(0);
         if n == 16 {
-            Self::read_replica(path, fps)
+            Self::parse_replica(text, path, fps)
         } else {
-            Self::parse_tum(&text, path)
+            Self::parse_tum(text, path)
         }
     }
 
@@ -266,14 +273,23 @@ fn pose_from_values(v: &[f64]) -> std::result::Result<StampedPose, String> {
         return Err(format!("non-finite value `{x}`"));
     }
     let q = nalgebra::Quaternion::new(v[6], v[3], v[4], v[5]);
-    if q.norm() < 1e-9 {
-        return Err("the quaternion `qx qy qz qw` is zero and cannot be normalised".into());
-    }
+    let rotation = unit_quaternion(q)
+        .ok_or("the quaternion `qx qy qz qw` is zero and cannot be normalised")?;
     Ok(StampedPose {
         timestamp: 0.0,
         translation: Vector3::new(v[0], v[1], v[2]),
-        rotation: UnitQuaternion::from_quaternion(q),
+        rotation,
     })
+}
+
+/// `q` (finite) normalised, or `None` when it is (nearly) zero. Divided by its
+/// largest component first: the norm of components beyond about 1e154
+/// overflows to infinity, and dividing by that gives a zero "unit" quaternion.
+fn unit_quaternion(q: nalgebra::Quaternion<f64>) -> Option<UnitQuaternion<f64>> {
+    if q.norm() < 1e-9 {
+        return None;
+    }
+    Some(UnitQuaternion::from_quaternion(q / q.coords.amax()))
 }
 
 /// Parses a camera-to-world pose given as text (`qqslam run --first-pose`):
@@ -330,7 +346,8 @@ pub fn pose_from_matrix(m: &Matrix4<f64>) -> Option<StampedPose> {
     let svd = r.svd(true, true);
     let (u, vt) = (svd.u?, svd.v_t?);
     let rot = u * vt;
-    if rot.determinant() <= 0.5 || svd.singular_values.min() < 1e-6 {
+    // Written so that NaN fails: the SVD of entries near f64::MAX gives NaNs.
+    if !(rot.determinant() > 0.5 && svd.singular_values.min() >= 1e-6) {
         return None;
     }
     Some(StampedPose {
@@ -386,6 +403,47 @@ mod tests {
         let r = Trajectory::read_replica(&f, 1.0).unwrap();
         assert!(r.poses[1].rotation.angle_to(&t.poses[1].rotation) < 1e-7);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Found by the `dataset_text` fuzz target: a component too large to
+    /// square made the stored rotation a zero quaternion.
+    #[test]
+    fn huge_quaternion_components_normalise() {
+        let text = "1.0 0 0 0 0.6 0.6 -0.3 -3.9e299\n2.0 0 0 0 1e300 1e300 1e300 1e300\n";
+        let t = Trajectory::parse_tum(text, Path::new("gt.txt")).unwrap();
+        for (p, w) in t.poses.iter().zip([-1.0, 0.5]) {
+            assert!((p.rotation.norm() - 1.0).abs() < 1e-12, "{p:?}");
+            assert!((p.rotation.w - w).abs() < 1e-12, "{p:?}");
+        }
+        let p = parse_pose_arg("0 0 0 1e300 0 0 1e300").unwrap();
+        assert!((p.rotation.i - 0.5f64.sqrt()).abs() < 1e-12, "{p:?}");
+        let back = Trajectory::parse_tum(&t.to_tum_string(), Path::new("again.txt")).unwrap();
+        assert_eq!(back.len(), 2);
+    }
+
+    /// Found by the `dataset_text` fuzz target: a matrix entry near f64::MAX
+    /// gave a NaN rotation that the rigidity checks let through.
+    #[test]
+    fn matrix_with_an_entry_near_the_f64_limit_is_not_rigid() {
+        let m = Matrix4::new(
+            0.538,
+            0.336,
+            -0.785,
+            0.024,
+            0.853,
+            -204668.0,
+            4.77557e302,
+            -4.0,
+            -0.0,
+            -0.919,
+            -0.394,
+            1.22,
+            0.0,
+            0.0,
+            0.0,
+            10000.0,
+        );
+        assert!(pose_from_matrix(&m).is_none());
     }
 
     #[test]

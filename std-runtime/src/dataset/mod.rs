@@ -443,18 +443,29 @@ pub fn open(root: &Path, options: LoadOptions) -> Result<Box<dyn Dataset>> {
 /// Parses a whitespace-separated matrix of `rows x cols` numbers from a text
 /// file (blank lines and `#` comments ignored); errors name the file and line.
 pub(crate) fn read_matrix(path: &Path, rows: usize, cols: usize) -> Result<Vec<f64>> {
-    Ok(read_matrix_lines(path, rows, cols)?
+    parse_matrix(&crate::io::read_text(path)?, path, rows, cols)
+}
+
+/// A whitespace-separated `rows x cols` matrix from the text of the file
+/// `path` (7-Scenes `camera-intrinsics.txt`, ScanNet `intrinsic_depth.txt`),
+/// row-major; errors name `path` and the line.
+pub fn parse_matrix(text: &str, path: &Path, rows: usize, cols: usize) -> Result<Vec<f64>> {
+    Ok(parse_matrix_lines(text, path, rows, cols)?
         .into_iter()
         .map(|(_, v)| v)
         .collect())
 }
 
-/// [`read_matrix`], every number with its 1-based line.
-fn read_matrix_lines(path: &Path, rows: usize, cols: usize) -> Result<Vec<(usize, f64)>> {
-    let text = crate::io::read_text(path)?;
+/// [`parse_matrix`], every number with its 1-based line.
+fn parse_matrix_lines(
+    text: &str,
+    path: &Path,
+    rows: usize,
+    cols: usize,
+) -> Result<Vec<(usize, f64)>> {
     let mut vals = Vec::with_capacity(rows * cols);
     let mut last_line = 1;
-    for (line_no, line) in crate::trajectory::content_lines(&text) {
+    for (line_no, line) in crate::trajectory::content_lines(text) {
         last_line = line_no;
         for tok in line.split_whitespace() {
             let v: f64 = tok
@@ -482,7 +493,13 @@ fn read_matrix_lines(path: &Path, rows: usize, cols: usize) -> Result<Vec<(usize
 /// matrix with infinite entries is `Ok(None)`; any other non-finite value
 /// (NaN, or infinity elsewhere) is an error naming its line.
 pub(crate) fn read_pose_file(path: &Path, infinite_marks_lost: bool) -> Result<Option<Pose>> {
-    let v = read_matrix_lines(path, 4, 4)?;
+    parse_pose_file(&crate::io::read_text(path)?, path, infinite_marks_lost)
+}
+
+/// [`read_pose_file`] of the text of the pose file `path` (7-Scenes
+/// `frame-*.pose.txt`, ScanNet `pose/N.txt`).
+pub fn parse_pose_file(text: &str, path: &Path, infinite_marks_lost: bool) -> Result<Option<Pose>> {
+    let v = parse_matrix_lines(text, path, 4, 4)?;
     let nan = v.iter().find(|(_, x)| x.is_nan());
     let inf = v.iter().find(|(_, x)| x.is_infinite());
     match (nan, inf) {
@@ -491,6 +508,18 @@ pub(crate) fn read_pose_file(path: &Path, infinite_marks_lost: bool) -> Result<O
             return Err(Error::parse(path, line, format!("non-finite value `{x}`")));
         }
         (None, None) => {}
+    }
+    // Poses are delivered in f32, where a larger translation would be infinite.
+    if let Some(&(line, x)) = [3, 7, 11]
+        .map(|i| &v[i])
+        .into_iter()
+        .find(|(_, x)| x.abs() > f64::from(f32::MAX))
+    {
+        return Err(Error::parse(
+            path,
+            line,
+            format!("translation `{x:e}` is beyond the range of a 32-bit float"),
+        ));
     }
     let flat: Vec<f64> = v.iter().map(|&(_, x)| x).collect();
     let m = nalgebra::Matrix4::from_row_slice(&flat);
@@ -535,7 +564,7 @@ pub(crate) fn read_pose_files(
 }
 
 /// Intrinsics from numbers, naming `path` on failure.
-pub(crate) fn make_intrinsics(
+pub fn make_intrinsics(
     path: &Path,
     fx: f64,
     fy: f64,
@@ -590,6 +619,22 @@ pub(crate) fn numbered_files(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found by the `dataset_text` fuzz target: a translation finite in f64
+    /// became infinite in the delivered f32 pose.
+    #[test]
+    fn pose_file_translation_beyond_f32_is_an_error_naming_line_and_value() {
+        let text = "1 0 0 0\n0 1 0 4.8e302\n0 0 1 0\n0 0 0 1\n";
+        let e = parse_pose_file(text, Path::new("pose/0.txt"), true).unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("pose/0.txt") && msg.contains('2'), "{msg}");
+        assert!(
+            msg.contains("4.8e302") && msg.contains("32-bit float"),
+            "{msg}"
+        );
+        let ok = parse_pose_file(&text.replace("4.8e302", "3e38"), Path::new("p"), true);
+        assert!(ok.unwrap().unwrap().translation.is_finite());
+    }
 
     #[test]
     fn downscale_does_not_invent_depth_across_edges_and_crop_cuts_borders() {
