@@ -1,11 +1,11 @@
 //! Ctrl-C (SIGINT) and SIGTERM.
 //!
 //! A command that polls [`requested`] (the frame loops, inside a
-//! [`Cooperative`] scope) stops at the next frame on the first signal; a second
+//! [`cooperative`] scope) stops at the next frame on the first signal; a second
 //! signal, or a signal while no such command runs, stops the process at once.
 //! Either way every path registered with [`Cleanup`] (temporary files, staging
 //! folders) is removed first, so an interrupt never leaves a partial output.
-//! While outputs are renamed into place ([`Committing`]) signals are only
+//! While outputs are renamed into place ([`committing`]) signals are only
 //! recorded: the renames take milliseconds and must not be cut in half.
 
 use std::path::{Path, PathBuf};
@@ -92,40 +92,31 @@ pub(crate) fn remove_path(p: &Path) {
     };
 }
 
-/// While alive, a signal only sets [`requested`]: the caller polls it.
+/// A scope counted in one of the counters above; it ends when dropped.
 #[must_use = "the scope ends when the guard is dropped"]
-pub struct Cooperative(());
+pub struct Scope(&'static AtomicUsize);
 
-impl Cooperative {
-    /// Enters the scope.
-    pub fn enter() -> Self {
-        COOPERATIVE.fetch_add(1, Ordering::SeqCst);
-        Cooperative(())
+impl Scope {
+    fn enter(counter: &'static AtomicUsize) -> Self {
+        counter.fetch_add(1, Ordering::SeqCst);
+        Scope(counter)
     }
 }
 
-impl Drop for Cooperative {
+impl Drop for Scope {
     fn drop(&mut self) {
-        COOPERATIVE.fetch_sub(1, Ordering::SeqCst);
+        self.0.fetch_sub(1, Ordering::SeqCst);
     }
 }
 
-/// While alive, signals are recorded but do not stop the process.
-#[must_use = "the scope ends when the guard is dropped"]
-pub struct Committing(());
-
-impl Committing {
-    /// Enters the scope.
-    pub fn enter() -> Self {
-        COMMITTING.fetch_add(1, Ordering::SeqCst);
-        Committing(())
-    }
+/// While the scope lives, a signal only sets [`requested`]: the caller polls it.
+pub fn cooperative() -> Scope {
+    Scope::enter(&COOPERATIVE)
 }
 
-impl Drop for Committing {
-    fn drop(&mut self) {
-        COMMITTING.fetch_sub(1, Ordering::SeqCst);
-    }
+/// While the scope lives, signals are recorded but do not stop the process.
+pub fn committing() -> Scope {
+    Scope::enter(&COMMITTING)
 }
 
 /// A path removed if a signal stops the process while the guard is alive.

@@ -143,7 +143,7 @@ impl Staging {
         last: &str,
         before: impl FnOnce() -> crate::Result<()>,
     ) -> crate::Result<Vec<String>> {
-        let _committing = crate::interrupt::Committing::enter();
+        let _committing = crate::interrupt::committing();
         before()?;
         let mut names: Vec<String> = fs::read_dir(&self.dir)
             .map_err(|e| Error::io(&self.dir, e))?

@@ -384,7 +384,7 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
     // when the run is complete, so an error or an interrupt leaves it as it was.
     let out_existed = opts.out.exists();
     let staging = crate::io::Staging::new(&opts.out)?;
-    let _cooperative = crate::interrupt::Cooperative::enter();
+    let _cooperative = crate::interrupt::cooperative();
     // Without ground truth SLAM starts at the identity: the world frame is the
     // first camera's, and the scene bound is estimated around it.
     let first_pose = match opts.first_pose {
@@ -429,7 +429,7 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
     let summary = match result {
         Ok(_) if crate::interrupt::requested() => {
             return Err(crate::Error::Interrupted {
-                at: "while the outputs were written".into(),
+                at: WRITING_OUTPUTS.into(),
                 kept: kept(),
             }
             .into())
@@ -454,6 +454,9 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
     })?;
     Ok(summary)
 }
+
+/// Where a run was when a signal arrived after its frame loop.
+const WRITING_OUTPUTS: &str = "while the outputs were written";
 
 /// Stops a run at a point where nothing is half done, if SIGINT or SIGTERM
 /// arrived; [`run`] discards the staged outputs and says so.
@@ -491,38 +494,39 @@ fn is_run_output(name: &str) -> bool {
     RUN_FILES.contains(&name) || matches!(name, "mesh_raw.ply" | "map.qqm") || preview
 }
 
-/// The first file in `out` (in name order) that a run writes, if any.
-pub fn existing_run_output(out: &Path) -> crate::Result<Option<PathBuf>> {
+/// The entries of `out` named as files some run writes (name and path, in
+/// name order);
+/// none when `out` does not exist.
+fn run_outputs_in(out: &Path) -> crate::Result<Vec<(String, PathBuf)>> {
     let entries = match std::fs::read_dir(out) {
         Ok(e) => e,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
         Err(e) => return Err(crate::Error::io(out, e)),
     };
     let mut found = Vec::new();
     for e in entries {
         let e = e.map_err(|e| crate::Error::io(out, e))?;
-        if is_run_output(&e.file_name().to_string_lossy()) {
-            found.push(e.path());
+        let name = e.file_name().to_string_lossy().into_owned();
+        if is_run_output(&name) {
+            found.push((name, e.path()));
         }
     }
     found.sort();
-    Ok(found.into_iter().next())
+    Ok(found)
+}
+
+/// The first file in `out` (in name order) that a run writes, if any.
+pub fn existing_run_output(out: &Path) -> crate::Result<Option<PathBuf>> {
+    Ok(run_outputs_in(out)?.into_iter().next().map(|(_, p)| p))
 }
 
 /// Removes the outputs of an earlier run in `out` that this run (writing
 /// `keep`) will not replace, so that a forced run never leaves a stale map,
 /// mesh or preview beside its own results; other files stay.
 fn remove_stale_outputs(out: &Path, keep: &[String]) -> crate::Result<()> {
-    let entries = match std::fs::read_dir(out) {
-        Ok(e) => e,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
-        Err(e) => return Err(crate::Error::io(out, e)),
-    };
-    for e in entries {
-        let e = e.map_err(|e| crate::Error::io(out, e))?;
-        let name = e.file_name().to_string_lossy().into_owned();
-        if is_run_output(&name) && !keep.contains(&name) && e.path().is_file() {
-            std::fs::remove_file(e.path()).map_err(|err| crate::Error::io(e.path(), err))?;
+    for (name, path) in run_outputs_in(out)? {
+        if !keep.contains(&name) && path.is_file() {
+            std::fs::remove_file(&path).map_err(|e| crate::Error::io(&path, e))?;
         }
     }
     Ok(())
@@ -795,7 +799,7 @@ fn finish_run(
             .map(|r| f64::from(r.losses[r.best_iteration]) / f64::from(r.losses[0]).max(1e-30)),
     );
 
-    stop_if_interrupted(|| "while the outputs were written".into())?;
+    stop_if_interrupted(|| WRITING_OUTPUTS.into())?;
     // Depth L1 at held-out views, previews at three of them.
     let depth_views = depth_view_picks(records.len(), cfg.mapping.keyframe_every as usize);
     // Decoded once for the volume, zero-crossing and mesh depth errors.
@@ -816,7 +820,7 @@ fn finish_run(
     )?;
     output_seconds.depth_evaluation = lap();
 
-    stop_if_interrupted(|| "while the outputs were written".into())?;
+    stop_if_interrupted(|| WRITING_OUTPUTS.into())?;
     let mesh = if opts.no_mesh {
         None
     } else {
@@ -898,7 +902,7 @@ fn finish_run(
         None => (None, None, None),
     };
 
-    stop_if_interrupted(|| "while the outputs were written".into())?;
+    stop_if_interrupted(|| WRITING_OUTPUTS.into())?;
     // The trained map (float + fixed point), for `qqslam fixed-eval` and the C ABI.
     if !opts.no_map {
         lap();
@@ -1123,12 +1127,12 @@ fn live_ate(records: &[FrameRecord], store: &KeyframeStore<'_>) -> Option<f64> {
 }
 
 /// Per-thread memory for model queries.
-struct QueryWorkers {
+pub(crate) struct QueryWorkers {
     memory: Vec<Vec<u8>>,
 }
 
 impl QueryWorkers {
-    fn new(config: &SceneConfig, threads: usize) -> Result<Self> {
+    pub(crate) fn new(config: &SceneConfig, threads: usize) -> Result<Self> {
         let bytes = ChunkScratch::plan(config)?.bytes();
         Ok(Self {
             memory: (0..threads.max(1))
@@ -1138,7 +1142,7 @@ impl QueryWorkers {
     }
 
     /// SDF (and colour when `rgb`) at `points`, split over the threads.
-    fn query(
+    pub(crate) fn query(
         &mut self,
         model: &SceneModel<'_>,
         points: &[Vec3],

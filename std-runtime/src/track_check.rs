@@ -17,7 +17,7 @@ use qqslam_core::glam::Vec3;
 use qqslam_core::persist;
 use qqslam_core::render::LossNormalizers;
 use qqslam_core::rng::SplitMix64;
-use qqslam_core::scene::{sample_batch, ChunkScratch, Ray, SceneModel};
+use qqslam_core::scene::{sample_batch, Ray, SceneModel};
 use qqslam_core::slam::{
     recast_rays, sample_frame_rays, GradientRequest, PoseGroups, RayEvaluator, Tracker,
 };
@@ -78,6 +78,7 @@ fn map_mismatch(
     model: &SceneModel<'_>,
     ds: &dyn dataset::Dataset,
     frames: &[usize],
+    threads: usize,
 ) -> Result<Option<String>> {
     const PER_FRAME: usize = 256;
     let k = ds.intrinsics();
@@ -111,22 +112,10 @@ fn map_mismatch(
             b.max
         )));
     }
-    let scene = *model.config();
-    let mut scratch_mem = crate::memory::arena_buffer(ChunkScratch::plan(&scene)?.bytes());
-    let mut scratch = ChunkScratch::new(&scene, &mut Arena::new(&mut scratch_mem))?;
-    let cap = scene.chunk_points();
-    let mut sdf_abs = Vec::with_capacity(points.len());
-    let (mut soa, mut sdf) = (vec![0.0f32; 3 * cap], vec![0.0f32; cap]);
-    for batch in points.chunks(cap) {
-        let n = batch.len();
-        for (i, p) in batch.iter().enumerate() {
-            for d in 0..3 {
-                soa[d * n + i] = p[d];
-            }
-        }
-        model.query(&soa[..3 * n], n, &mut scratch, &mut sdf[..n], None)?;
-        sdf_abs.extend(sdf[..n].iter().map(|s| s.abs()));
-    }
+    let mut sdf = vec![0.0f32; points.len()];
+    crate::pipeline::QueryWorkers::new(model.config(), threads)?
+        .query(model, &points, &mut sdf, None)?;
+    let mut sdf_abs: Vec<f32> = sdf.iter().map(|s| s.abs()).collect();
     sdf_abs.sort_by(f32::total_cmp);
     let median = sdf_abs[sdf_abs.len() / 2];
     // The surface of this scene sits at |SDF| ~ 0; a map of another scene
@@ -317,7 +306,7 @@ pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
 
     let step = frames.len().div_ceil(a.frames).max(1);
     let checked: Vec<usize> = frames.iter().copied().step_by(step).collect();
-    if let Some(why) = map_mismatch(&model, ds.as_ref(), &checked)? {
+    if let Some(why) = map_mismatch(&model, ds.as_ref(), &checked, a.threads.max(1))? {
         eprintln!(
             "warning: {} does not look like a map of {}: {why}; the figures below mean little",
             a.map.display(),
