@@ -11,7 +11,15 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 strict=0
-[ "${1:-}" = "--strict" ] && strict=1
+proof=
+while [ $# -gt 0 ]; do
+    case "$1" in
+        --strict) strict=1 ;;
+        --proof) proof="$2"; shift ;;
+        *) echo "usage: $0 [--strict] [--proof docs/PANICS.md]" >&2; exit 2 ;;
+    esac
+    shift
+done
 target=target/capi-panic
 cargo build --release --quiet --features panic-check --manifest-path capi/Cargo.toml --target-dir "$target"
 lib="$target/release/libqqslam_capi.a"
@@ -36,6 +44,7 @@ fi
 echo 'void qqslam_capi_reachable_panic(void) { for (;;) {} } int main(void) { return 0; }' > "$work/stub.c"
 cc -no-pie -o "$work/check" "$work/stub.c" "${keep[@]}" -Wl,--gc-sections -Wl,--print-gc-sections "$lib" -lm 2> "$work/gc"
 readelf -rW "$lib" > "$work/rel" 2>/dev/null
+# One line per (function, panicking callee) reference of a surviving section.
 awk -v gc="$work/gc" '
     BEGIN {
         while ((getline l < gc) > 0)
@@ -48,17 +57,56 @@ awk -v gc="$work/gc" '
     /^Relocation section / { s = $3; gsub(/'"'"'/, "", s); sub(/^\.rela/, "", s); next }
     s ~ /^\.text/ && !((f SUBSEP s) in removed) && NF >= 5 &&
         $5 ~ /panicking|slice_index_fail|len_mismatch_fail|unwrap_failed|expect_failed|str_index_overflow_fail|slice_error_fail/ {
-        fn = s; sub(/^\.text\.(unlikely\.)?/, "", fn); hit[fn] = 1
+        fn = s; sub(/^\.text\.(unlikely\.)?/, "", fn)
+        t = $5; sub(/^\.text\.(unlikely\.)?/, "", t)
+        print fn "\t" t
     }
-    END { for (h in hit) print h }
-' "$work/rel" | c++filt | sed -E 's/::h[0-9a-f]{16}$//' |
+' "$work/rel" | c++filt | sed -E 's/::h[0-9a-f]{16}//g; s/\[[0-9a-f]+\]//g; s/^<//; s/>::([^<>]*\t)/::\1/' |
     # The panicking functions themselves are not sites.
-    grep -vE '^core(\[[0-9a-f]+\])?::(panicking::|slice::index::slice_index_fail|slice::copy_from_slice_impl::len_mismatch_fail)' |
-    sort -u > "$work/sites"
+    grep -vE '^core::(panicking::|slice::index::slice_index_fail|slice::copy_from_slice_impl::len_mismatch_fail)' |
+    awk -F'\t' '{
+        k = $2
+        if (k ~ /panic_bounds_check/) k = "index"
+        else if (k ~ /slice_index_fail|slice_error_fail/) k = "range"
+        else if (k ~ /len_mismatch_fail/) k = "length"
+        else if (k ~ /div_by_zero|rem_by_zero/) k = "div0"
+        else if (k ~ /overflow/) k = "overflow"
+        else if (k ~ /unwrap_failed|expect_failed/) k = "unwrap"
+        else k = "assert"
+        n[$1 SUBSEP k]++; fns[$1] = 1
+    }
+    END {
+        for (f in fns) {
+            line = f "\t"
+            split("index range length div0 overflow unwrap assert", ks, " ")
+            for (i = 1; i <= 7; i++) if ((f SUBSEP ks[i]) in n) line = line (line ~ /\t$/ ? "" : " ") n[f SUBSEP ks[i]] " " ks[i]
+            print line
+        }
+    }' | sort > "$work/sites"
+cut -f1 "$work/sites" > "$work/names"
 n=$(wc -l < "$work/sites")
 echo "panic check: panics remain reachable from the exported functions, in $n functions; per module:"
-sed -E 's/^<//; s/^(core)\[[0-9a-f]+\]/\1/' "$work/sites" | awk -F'::' '{ print "  " $1 "::" $2 (NF > 3 ? "::" $3 : "") }' | sort | uniq -c | sort -rn
-echo "the functions:"
-sed 's/^/  /' "$work/sites"
+awk -F'::' '{ print "  " $1 "::" $2 (NF > 3 ? "::" $3 : "") }' "$work/names" | sort | uniq -c | sort -rn
+echo "the functions, with their panic sites (index: a[i]; range: a[i..j]; length: copy_from_slice;"
+echo "div0: integer / or %; assert: assert!, unwrap with a message, explicit panic):"
+awk -F'\t' '{ printf "  %-72s %s\n", $1, $2 }' "$work/sites"
+
+# Every remaining function must be examined in the proof document, and the
+# document must not keep functions that no longer have a panic path.
+if [ -n "$proof" ]; then
+    grep -oE '^\| `[^`]+`' "$proof" | sed -E 's/^\| `//; s/`$//' | sort -u > "$work/documented"
+    missing=$(comm -23 "$work/names" "$work/documented")
+    stale=$(comm -13 "$work/names" "$work/documented")
+    if [ -n "$stale" ]; then
+        echo "panic check: $proof lists functions that no longer have a panic path:"
+        echo "$stale" | sed 's/^/  /'
+    fi
+    if [ -n "$missing" ]; then
+        echo "panic check: these functions have a panic path that $proof does not examine:" >&2
+        echo "$missing" | sed 's/^/  /' >&2
+        exit 1
+    fi
+    echo "panic check: every remaining panic path is examined in $proof"
+fi
 [ "$strict" = 1 ] && exit 1
 exit 0
