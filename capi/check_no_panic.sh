@@ -40,22 +40,28 @@ if ! grep -q qqslam_capi_reachable_panic "$work/link.err"; then
     exit 2
 fi
 
-# Which sections reference panics and survive the collection.
+# Which sections reference panics and are kept in the link: the link map's
+# input sections (duplicate COMDAT copies and collected sections are not in it).
 echo 'void qqslam_capi_reachable_panic(void) { for (;;) {} } int main(void) { return 0; }' > "$work/stub.c"
-cc -no-pie -o "$work/check" "$work/stub.c" "${keep[@]}" -Wl,--gc-sections -Wl,--print-gc-sections "$lib" -lm 2> "$work/gc"
+cc -no-pie -o "$work/check" "$work/stub.c" "${keep[@]}" -Wl,--gc-sections -Wl,-Map="$work/map" "$lib" -lm
+awk '
+    /^Linker script and memory map/ { on = 1; next }
+    !on { next }
+    pending != "" { f = $3; sub(/^[^(]*\(/, "", f); sub(/\)$/, "", f); print f "\t" pending; pending = ""; next }
+    /^ \.text/ {
+        if (NF >= 4) { f = $4; sub(/^[^(]*\(/, "", f); sub(/\)$/, "", f); print f "\t" $1 }
+        else pending = $1
+    }
+' "$work/map" > "$work/kept"
 readelf -rW "$lib" > "$work/rel" 2>/dev/null
 # One line per (function, panicking callee) reference of a surviving section.
-awk -v gc="$work/gc" '
+awk -v kept="$work/kept" '
     BEGIN {
-        while ((getline l < gc) > 0)
-            if (match(l, /removing unused section .[^ ]+. in file .[^(]*\(/)) {
-                split(l, q, "'"'"'"); f = q[4]; sub(/^[^(]*\(/, "", f); sub(/\)$/, "", f)
-                removed[f SUBSEP q[2]] = 1
-            }
+        while ((getline l < kept) > 0) { split(l, q, "\t"); live[q[1] SUBSEP q[2]] = 1 }
     }
     /^File: / { f = $2; sub(/^[^(]*\(/, "", f); sub(/\):?$/, "", f); next }
     /^Relocation section / { s = $3; gsub(/'"'"'/, "", s); sub(/^\.rela/, "", s); next }
-    s ~ /^\.text/ && !((f SUBSEP s) in removed) && NF >= 5 &&
+    ((f SUBSEP s) in live) && NF >= 5 &&
         $5 ~ /panicking|slice_index_fail|len_mismatch_fail|unwrap_failed|expect_failed|str_index_overflow_fail|slice_error_fail/ {
         fn = s; sub(/^\.text\.(unlikely\.)?/, "", fn)
         t = $5; sub(/^\.text\.(unlikely\.)?/, "", t)
