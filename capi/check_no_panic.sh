@@ -11,12 +11,14 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 strict=0
+sites=0
 proof=
 while [ $# -gt 0 ]; do
     case "$1" in
         --strict) strict=1 ;;
+        --sites) sites=1 ;;
         --proof) proof="$2"; shift ;;
-        *) echo "usage: $0 [--strict] [--proof docs/PANICS.md]" >&2; exit 2 ;;
+        *) echo "usage: $0 [--strict] [--sites] [--proof docs/PANICS.md]" >&2; exit 2 ;;
     esac
     shift
 done
@@ -47,17 +49,22 @@ cc -no-pie -o "$work/check" "$work/stub.c" "${keep[@]}" -Wl,--gc-sections -Wl,-M
 awk '
     /^Linker script and memory map/ { on = 1; next }
     !on { next }
-    pending != "" { f = $3; sub(/^[^(]*\(/, "", f); sub(/\)$/, "", f); print f "\t" pending; pending = ""; next }
+    pending != "" { f = $3; sub(/^[^(]*\(/, "", f); sub(/\)$/, "", f); print f "\t" pending "\t" $1; pending = ""; next }
     /^ \.text/ {
-        if (NF >= 4) { f = $4; sub(/^[^(]*\(/, "", f); sub(/\)$/, "", f); print f "\t" $1 }
+        if (NF >= 4) { f = $4; sub(/^[^(]*\(/, "", f); sub(/\)$/, "", f); print f "\t" $1 "\t" $2 }
         else pending = $1
     }
 ' "$work/map" > "$work/kept"
 readelf -rW "$lib" > "$work/rel" 2>/dev/null
 # One line per (function, panicking callee) reference of a surviving section.
 awk -v kept="$work/kept" '
+    function hex(h,    i, v) {
+        sub(/^0x/, "", h); v = 0
+        for (i = 1; i <= length(h); i++) v = v * 16 + index("0123456789abcdef", substr(tolower(h), i, 1)) - 1
+        return v
+    }
     BEGIN {
-        while ((getline l < kept) > 0) { split(l, q, "\t"); live[q[1] SUBSEP q[2]] = 1 }
+        while ((getline l < kept) > 0) { split(l, q, "\t"); live[q[1] SUBSEP q[2]] = q[3] }
     }
     /^File: / { f = $2; sub(/^[^(]*\(/, "", f); sub(/\):?$/, "", f); next }
     /^Relocation section / { s = $3; gsub(/'"'"'/, "", s); sub(/^\.rela/, "", s); next }
@@ -66,8 +73,9 @@ awk -v kept="$work/kept" '
         fn = s; sub(/^\.text\.(unlikely\.)?/, "", fn)
         t = $5; sub(/^\.text\.(unlikely\.)?/, "", t)
         print fn "\t" t
+        printf "0x%x\t%s\t%s\n", hex(live[f SUBSEP s]) + hex($1), fn, t > (work "/addrs")
     }
-' "$work/rel" | c++filt | sed -E 's/::h[0-9a-f]{16}//g; s/\[[0-9a-f]+\]//g; s/^<//; s/>::([^<>]*\t)/::\1/' |
+' work="$work" "$work/rel" | c++filt | sed -E 's/::h[0-9a-f]{16}//g; s/\[[0-9a-f]+\]//g; s/^<//; s/>::([^<>]*\t)/::\1/' |
     # The panicking functions themselves are not sites.
     grep -vE '^core::(panicking::|slice::index::slice_index_fail|slice::copy_from_slice_impl::len_mismatch_fail)' |
     awk -F'\t' '{
@@ -96,6 +104,36 @@ awk -F'::' '{ print "  " $1 "::" $2 (NF > 3 ? "::" $3 : "") }' "$work/names" | s
 echo "the functions, with their panic sites (index: a[i]; range: a[i..j]; length: copy_from_slice;"
 echo "div0: integer / or %; assert: assert!, unwrap with a message, explicit panic):"
 awk -F'\t' '{ printf "  %-72s %s\n", $1, $2 }' "$work/sites"
+
+# --sites: the source line of every panic site, innermost frame in this
+# repository (the inlined standard-library frames are skipped).
+if [ "$sites" = 1 ]; then
+    echo "the panic sites, per function (source line in this repository, kind):"
+    cut -f1 "$work/addrs" | addr2line -e "$work/check" -a -i -C > "$work/lines"
+    awk -F'\t' -v root="$PWD/" -v lines="$work/lines" '
+        { fn[NR] = $2; kind[NR] = $3 }
+        END {
+            b = 0
+            while ((getline l < lines) > 0) {
+                if (l ~ /^0x[0-9a-f]+$/) { b++; continue }
+                if (!(b in lib) && l ~ /\/library\//) { sub(/^.*\/library\//, "", l); sub(/ \(discriminator [0-9]+\)/, "", l); lib[b] = "standard library " l; continue }
+                if (!(b in at) && index(l, root) == 1) { sub(/ \(discriminator [0-9]+\)/, "", l); at[b] = substr(l, length(root) + 1) }
+            }
+            for (i = 1; i <= NR; i++) {
+                k = kind[i]
+                if (k ~ /panic_bounds_check/) k = "index"
+                else if (k ~ /slice_index_fail|slice_error_fail/) k = "range"
+                else if (k ~ /len_mismatch_fail/) k = "length"
+                else if (k ~ /div_by_zero|rem_by_zero/) k = "div0"
+                else if (k ~ /overflow/) k = "overflow"
+                else if (k ~ /unwrap_failed|expect_failed/) k = "unwrap"
+                else k = "assert"
+                print fn[i] "\t" ((i in at) ? at[i] : (i in lib) ? lib[i] : "?") " " k
+            }
+        }' "$work/addrs" | c++filt | sed -E 's/::h[0-9a-f]{16}//g; s/\[[0-9a-f]+\]//g; s/^<//; s/>::([^<>]*\t)/::\1/' |
+        grep -vE '^core::(panicking::|slice::index::slice_index_fail|slice::copy_from_slice_impl::len_mismatch_fail)' |
+        sort -u | awk -F'\t' '$1 != last { print "  " $1; last = $1 } { print "      " $2 }'
+fi
 
 # Every remaining function must be examined in the proof document, and the
 # document must not keep functions that no longer have a panic path.
