@@ -846,33 +846,48 @@ impl qqslam {
             .enumerate()
         {
             let m = sd.len();
-            for (i, p) in pts.chunks_exact(3).enumerate() {
-                for d in 0..3 {
-                    soa[d * m + i] = p[d];
+            // Checked slicing (`m <= block <= QUERY_BLOCK` by the chunking) keeps
+            // the C library free of panic paths.
+            let soa = soa.get_mut(..3 * m).ok_or(QQSLAM_ERR_SIZE)?;
+            let (xs, yz) = soa.split_at_mut_checked(m).ok_or(QQSLAM_ERR_SIZE)?;
+            let (ys, zs) = yz.split_at_mut_checked(m).ok_or(QQSLAM_ERR_SIZE)?;
+            for (((x, y), z), p) in xs
+                .iter_mut()
+                .zip(ys.iter_mut())
+                .zip(zs.iter_mut())
+                .zip(pts.chunks_exact(3))
+            {
+                if let [px, py, pz] = *p {
+                    (*x, *y, *z) = (px, py, pz);
                 }
             }
+            let colour = c_out.get_mut(..3 * m).ok_or(QQSLAM_ERR_SIZE)?;
+            let s_out = s_out.get_mut(..m).ok_or(QQSLAM_ERR_SIZE)?;
             let want_rgb = rgb.is_some();
-            let colour = want_rgb.then_some(&mut c_out[..3 * m]);
             self.slam
                 .model()
                 .query(
-                    &soa[..3 * m],
+                    soa,
                     m,
                     self.eval.scratch(),
-                    &mut s_out[..m],
-                    colour,
+                    s_out,
+                    want_rgb.then_some(&mut *colour),
                 )
                 .map_err(processing)?;
-            sd.copy_from_slice(&s_out[..m]);
+            for (dst, &src) in sd.iter_mut().zip(s_out.iter()) {
+                *dst = src;
+            }
             if let Some(out) = rgb.as_deref_mut() {
                 let dst = out.get_mut(3 * b * block..3 * (b * block + m));
-                for (i, px) in dst
+                let (rs, gb) = colour.split_at_checked(m).ok_or(QQSLAM_ERR_SIZE)?;
+                let (gs, bs) = gb.split_at_checked(m).ok_or(QQSLAM_ERR_SIZE)?;
+                for (px, ((r, g), b)) in dst
                     .into_iter()
                     .flat_map(|d| d.chunks_exact_mut(3))
-                    .enumerate()
+                    .zip(rs.iter().zip(gs).zip(bs))
                 {
-                    for d in 0..3 {
-                        px[d] = c_out[d * m + i];
+                    if let [pr, pg, pb] = px {
+                        (*pr, *pg, *pb) = (*r, *g, *b);
                     }
                 }
             }
@@ -1097,6 +1112,62 @@ mod tests {
                 assert_eq!(qqslam_create(&c, mem, need - 1, &mut h2), QQSLAM_ERR_MEMORY);
                 assert!(h2.is_null());
             }
+        }
+    }
+
+    /// `qqslam_query` transposes blocks of points to the core's axis-major
+    /// layout and back: over several blocks and a partial one, it must give
+    /// what the core gives point by point.
+    #[test]
+    fn query_matches_the_core_point_by_point() {
+        let c = small();
+        let n = 2 * QUERY_BLOCK + 5;
+        let mut rng = 0x9e37_79b9_u32;
+        let mut next = || {
+            rng ^= rng << 13;
+            rng ^= rng >> 17;
+            rng ^= rng << 5;
+            (rng as f32 / u32::MAX as f32) * 3.0 - 1.5
+        };
+        let points: Vec<f32> = (0..3 * n).map(|_| next()).collect();
+        let (mut sdf, mut rgb) = (vec![0.0f32; n], vec![0.0f32; 3 * n]);
+        // SAFETY: valid pointers to locals; `h` is live until the end.
+        unsafe {
+            let need = qqslam_required_bytes(&c);
+            let mut storage = vec![0u8; need];
+            let mut h = ptr::null_mut();
+            assert_eq!(
+                qqslam_create(&c, storage.as_mut_ptr().cast(), need, &mut h),
+                QQSLAM_OK
+            );
+            let r = qqslam_query(h, points.as_ptr(), n, sdf.as_mut_ptr(), rgb.as_mut_ptr());
+            assert_eq!(r, QQSLAM_OK);
+            let s = &mut *h;
+            let mut spread = 0.0f32;
+            for (i, p) in points.chunks_exact(3).enumerate() {
+                let (mut one_sdf, mut one_rgb) = ([0.0f32], [0.0f32; 3]);
+                s.slam
+                    .model()
+                    .query(p, 1, s.eval.scratch(), &mut one_sdf, Some(&mut one_rgb))
+                    .unwrap();
+                let tol = 1e-5 * (1.0 + one_sdf[0].abs());
+                assert!(
+                    (sdf[i] - one_sdf[0]).abs() <= tol,
+                    "point {i}: {} vs {}",
+                    sdf[i],
+                    one_sdf[0]
+                );
+                for d in 0..3 {
+                    let (got, want) = (rgb[3 * i + d], one_rgb[d]);
+                    assert!(
+                        (got - want).abs() <= 1e-5,
+                        "point {i} colour {d}: {got} vs {want}"
+                    );
+                }
+                spread = spread.max((sdf[i] - sdf[0]).abs());
+            }
+            // The comparison can tell points apart.
+            assert!(spread > 1e-4, "all {n} SDF values equal: {}", sdf[0]);
         }
     }
 

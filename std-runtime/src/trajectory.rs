@@ -116,6 +116,18 @@ fn parse_floats(path: &Path, line_no: usize, line: &str, n: usize) -> Result<Vec
         .collect()
 }
 
+/// Poses reach the core in f32, where a larger translation would be infinite.
+pub(crate) fn check_f32_translation(path: &Path, line_no: usize, t: &[f64]) -> Result<()> {
+    match t.iter().find(|x| x.abs() > f64::from(f32::MAX)) {
+        Some(x) => Err(Error::parse(
+            path,
+            line_no,
+            format!("translation `{x:e}` is beyond the range of a 32-bit float"),
+        )),
+        None => Ok(()),
+    }
+}
+
 /// Lines of a text file without comments (`#`) and blank lines, with 1-based numbers.
 pub(crate) fn content_lines(text: &str) -> impl Iterator<Item = (usize, &str)> {
     // Windows editors start UTF-8 files with a byte-order mark, which is not
@@ -149,6 +161,7 @@ impl Trajectory {
             if v.iter().any(|x| !x.is_finite()) {
                 return Err(Error::parse(path, line_no, "non-finite value"));
             }
+            check_f32_translation(path, line_no, &[v[1], v[2], v[3]])?;
             let q = nalgebra::Quaternion::new(v[7], v[4], v[5], v[6]);
             let rotation =
                 unit_quaternion(q).ok_or_else(|| Error::parse(path, line_no, "zero quaternion"))?;
@@ -180,6 +193,7 @@ impl Trajectory {
         let mut poses = Vec::new();
         for (line_no, line) in content_lines(text) {
             let v = parse_floats(path, line_no, line, 16)?;
+            check_f32_translation(path, line_no, &[v[3], v[7], v[11]])?;
             let m = Matrix4::from_row_slice(&v);
             let p = pose_from_matrix(&m)
                 .ok_or_else(|| Error::parse(path, line_no, "not a rigid transform"))?;
@@ -452,6 +466,30 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.starts_with("gt.txt:2:"), "{e}");
+    }
+
+    /// Poses go to the core in f32: a translation an f32 cannot hold is an
+    /// error naming the file, the line and the value, in both formats.
+    #[test]
+    fn translation_beyond_f32_names_file_line_and_value() {
+        let e = Trajectory::parse_tum("1 0 0 0 0 0 0 1\n2 0 4e38 0 0 0 0 1\n", Path::new("gt.txt"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("gt.txt:2:") && e.contains("4e38"), "{e}");
+        let row = "1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1";
+        let far = "1 0 0 0 0 1 0 0 0 0 1 -1e39 0 0 0 1";
+        let e = Trajectory::parse_replica(
+            &format!("{row}\n{row}\n{far}\n"),
+            Path::new("traj.txt"),
+            30.0,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.starts_with("traj.txt:3:") && e.contains("-1e39"), "{e}");
+        // The largest f32 itself is accepted.
+        let edge = format!("1 {:e} 0 0 0 0 0 1\n", f64::from(f32::MAX));
+        let t = Trajectory::parse_tum(&edge, Path::new("gt.txt")).unwrap();
+        assert!(t.poses[0].to_pose().translation.is_finite());
     }
 
     #[test]

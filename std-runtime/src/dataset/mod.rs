@@ -509,17 +509,8 @@ pub fn parse_pose_file(text: &str, path: &Path, infinite_marks_lost: bool) -> Re
         }
         (None, None) => {}
     }
-    // Poses are delivered in f32, where a larger translation would be infinite.
-    if let Some(&(line, x)) = [3, 7, 11]
-        .map(|i| &v[i])
-        .into_iter()
-        .find(|(_, x)| x.abs() > f64::from(f32::MAX))
-    {
-        return Err(Error::parse(
-            path,
-            line,
-            format!("translation `{x:e}` is beyond the range of a 32-bit float"),
-        ));
+    for &(line, x) in [3, 7, 11].map(|i| &v[i]) {
+        crate::trajectory::check_f32_translation(path, line, &[x])?;
     }
     let flat: Vec<f64> = v.iter().map(|&(_, x)| x).collect();
     let m = nalgebra::Matrix4::from_row_slice(&flat);
