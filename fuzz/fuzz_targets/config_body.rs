@@ -21,7 +21,7 @@ pub fn run(data: &[u8]) {
         assert!(cfg.check().is_ok(), "a resolved configuration passes check");
         let _ = cfg.to_toml();
         let bound = qqslam_core::encoding::SceneBound::new(cfg.bound.min, cfg.bound.max);
-        if let Ok(slam) = qqslam::slam_config::slam_config(&cfg, bound) {
+        if let Ok(slam) = qqslam::config::slam::slam_config(&cfg, bound) {
             let _ = qqslam_core::Budget::for_config(&slam);
         }
     }

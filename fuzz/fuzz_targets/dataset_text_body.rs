@@ -3,9 +3,9 @@
 //! rest is the file's text. Parsed values go on into what the loaders do next
 //! (intrinsics, poses, ATE, writing and re-reading): errors, never panics.
 
+use qqslam::dataset::trajectory::{parse_pose_arg, Trajectory};
 use qqslam::dataset::{icl, make_intrinsics, parse_matrix, parse_pose_file, replica, tum};
 use qqslam::eval::ate::ate;
-use qqslam::trajectory::{parse_pose_arg, Trajectory};
 use std::path::Path;
 
 /// Number of parsers the first byte chooses from.

@@ -7,27 +7,19 @@
 //! camera-to-world. Every loader converts into it explicitly.
 #![deny(missing_docs)]
 
-pub mod ablate;
-pub mod bench;
-pub mod cli;
-pub mod commands;
-pub mod concurrent;
+// Layers, top to bottom; a module imports only from the layers below it
+// (tests/layers.rs holds this): app; engine; report; eval; config, synth;
+// dataset, mesh; io; error, rng.
+pub mod app;
 pub mod config;
 pub mod dataset;
+pub mod engine;
 pub mod error;
 pub mod eval;
-pub mod fixed_eval;
-pub mod image_io;
-pub mod interrupt;
 pub mod io;
-pub mod memory;
 pub mod mesh;
-pub mod parallel;
-pub mod pipeline;
-pub mod plot;
-pub mod slam_config;
+pub mod report;
+pub mod rng;
 pub mod synth;
-pub mod track_check;
-pub mod trajectory;
 
 pub use error::{Error, Result};

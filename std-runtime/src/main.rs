@@ -3,8 +3,8 @@ use clap::Parser;
 
 fn main() -> std::process::ExitCode {
     restore_default_sigpipe();
-    qqslam::interrupt::install();
-    match qqslam::cli::run(qqslam::cli::Cli::parse()) {
+    qqslam::io::interrupt::install();
+    match qqslam::app::cli::run(qqslam::app::cli::Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {}", qqslam::error::report(e.as_ref()));
@@ -12,7 +12,7 @@ fn main() -> std::process::ExitCode {
                 .chain()
                 .any(|c| matches!(c.downcast_ref(), Some(qqslam::Error::Interrupted { .. })));
             if interrupted {
-                std::process::ExitCode::from(qqslam::interrupt::EXIT_CODE)
+                std::process::ExitCode::from(qqslam::io::interrupt::EXIT_CODE)
             } else {
                 std::process::ExitCode::FAILURE
             }

@@ -1,7 +1,7 @@
 //! ATE on real TUM trajectory pairs matches evo (`evo_ape tum GT EST -a`).
 
+use qqslam::dataset::trajectory::Trajectory;
 use qqslam::eval::ate::{ate, EVO_MAX_DT};
-use qqslam::trajectory::Trajectory;
 use std::path::PathBuf;
 
 fn fixture(name: &str) -> PathBuf {

@@ -2,9 +2,9 @@
 //! system runs in exactly the arena size `Budget` reports (and is refused with
 //! an arena error one 64-byte block less).
 
+use qqslam::config::slam::slam_config;
 use qqslam::config::Config;
 use qqslam::dataset::{open, Dataset, LoadOptions};
-use qqslam::slam_config::slam_config;
 use qqslam_core::arena::ARENA_ALIGN;
 use qqslam_core::encoding::SceneBound;
 use qqslam_core::error::ArenaError;

@@ -293,7 +293,8 @@ fn run_without_ground_truth_writes_everything_but_ate() {
     assert_eq!(stdout.matches(&note).count(), 1, "{stdout}");
     assert!(!stdout.contains("ATE RMSE"), "{stdout}");
     let traj =
-        qqslam::trajectory::Trajectory::read_tum(&out.path().join("trajectory.txt")).unwrap();
+        qqslam::dataset::trajectory::Trajectory::read_tum(&out.path().join("trajectory.txt"))
+            .unwrap();
     assert_eq!(traj.len(), 4);
     assert!(traj
         .poses
@@ -326,7 +327,7 @@ fn run_without_ground_truth_writes_everything_but_ate() {
         .to_rgb8();
     let has = |c: [u8; 3]| plot.pixels().any(|p| p.0 == c);
     let rgb = |c: plotters::style::RGBColor| [c.0, c.1, c.2];
-    assert!(has(rgb(qqslam::plot::EST)) && !has(rgb(qqslam::plot::GT)));
+    assert!(has(rgb(qqslam::report::plot::EST)) && !has(rgb(qqslam::report::plot::GT)));
 }
 
 #[test]

@@ -406,7 +406,7 @@ fn the_default_preset_of_every_fixture_layout_opens_it() {
         "icl-nuim-livingroom-5",
     ] {
         let root = common::fixture(name);
-        let preset = qqslam::commands::default_preset(&root, None).unwrap();
+        let preset = qqslam::app::commands::default_preset(&root, None).unwrap();
         let cfg = qqslam::config::Config::preset(preset).unwrap();
         let ds = qqslam::dataset::open(&root, cfg.load_options())
             .unwrap_or_else(|e| panic!("{name} with preset `{preset}`: {e}"));

@@ -4,11 +4,11 @@
 
 use glam::Vec3;
 use qqslam::dataset::{open, LoadOptions};
+use qqslam::engine::pipeline::cull_to_observed;
 use qqslam::eval::mesh_metrics::{mesh_metrics, nearest_distances};
 use qqslam::mesh::cull::{cull_points, CullParams, DepthRule, View};
 use qqslam::mesh::ply::read_ply;
 use qqslam::mesh::Mesh;
-use qqslam::pipeline::cull_to_observed;
 use qqslam_core::camera::{DepthView, Pose};
 use qqslam_core::encoding::SceneBound;
 use qqslam_core::tsdf::{TsdfConfig, TsdfVolume};

@@ -1,6 +1,6 @@
 //! The threaded evaluator computes the same loss and gradients as the serial one.
 
-use qqslam::parallel::{ThreadedEvaluator, WorkerMemory};
+use qqslam::engine::parallel::{ThreadedEvaluator, WorkerMemory};
 use qqslam_core::camera::Pose;
 use qqslam_core::encoding::{QueryConfig, SceneBound};
 use qqslam_core::glam::Vec3;

@@ -8,7 +8,7 @@
 //! `QQSLAM_SHARED_DATA` to the folder holding `7scenes-redkitchen-600-799`).
 
 use qqslam::config::Config;
-use qqslam::pipeline::{run, Mode, RunOptions};
+use qqslam::engine::pipeline::{run, Mode, RunOptions};
 use std::path::{Path, PathBuf};
 
 const SEGMENT: &str = "7scenes-redkitchen-600-799";

@@ -3,9 +3,9 @@
 //! under both schedules (ray-parallel and concurrent tracking/mapping).
 
 use qqslam::config::{Config, Schedule};
+use qqslam::dataset::trajectory::Trajectory;
+use qqslam::engine::pipeline::{run, Mode, RunOptions};
 use qqslam::mesh::ply::read_ply;
-use qqslam::pipeline::{run, Mode, RunOptions};
-use qqslam::trajectory::Trajectory;
 use std::path::{Path, PathBuf};
 
 fn fixture() -> PathBuf {
@@ -182,7 +182,7 @@ fn track_check_pulls_an_offset_pose_back_on_a_ground_truth_map() {
         "tracking.lr_rotation=2e-3",
         "tracking.lr_translation=2e-3",
     ];
-    let args = qqslam::track_check::TrackCheckArgs {
+    let args = qqslam::app::track_check::TrackCheckArgs {
         map: out.join("map.qqm"),
         force: false,
         dataset: fixture(),
@@ -195,13 +195,13 @@ fn track_check_pulls_an_offset_pose_back_on_a_ground_truth_map() {
         seed: 0,
         gradient_check: false,
         poses_out: Some(dir.path().join("tracked.txt")),
-        source: qqslam::cli::ConfigSource {
+        source: qqslam::app::cli::ConfigSource {
             preset: Some("synthetic".into()),
             config: None,
             set: set.iter().map(|s| s.to_string()).collect(),
         },
     };
-    let r = qqslam::track_check::check(&args, false).unwrap();
+    let r = qqslam::app::track_check::check(&args, false).unwrap();
     eprintln!("{r:?}");
     assert_eq!(r.frames, 4);
     assert!(r.from_offset_cm < 1.5, "{r:?}");
@@ -222,5 +222,5 @@ fn track_check_pulls_an_offset_pose_back_on_a_ground_truth_map() {
         a.mean * 100.0
     );
     // A second run does not overwrite them.
-    assert!(qqslam::track_check::check(&args, false).is_err());
+    assert!(qqslam::app::track_check::check(&args, false).is_err());
 }

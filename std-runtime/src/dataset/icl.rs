@@ -14,8 +14,8 @@
 use super::{
     make_intrinsics, numbered_files, Format, FrameSource, LoadOptions, Sequence, NOMINAL_FPS,
 };
+use crate::dataset::trajectory::content_lines;
 use crate::error::{Error, Result};
-use crate::trajectory::content_lines;
 use glam::{Mat3, Quat, Vec3};
 use qqslam_core::camera::Pose;
 use std::path::Path;

@@ -30,11 +30,12 @@ pub mod icl;
 pub mod replica;
 pub mod scannet;
 pub mod sevenscenes;
+pub mod trajectory;
 pub mod tum;
 
+use crate::dataset::trajectory::{StampedPose, Trajectory};
 use crate::error::{Error, Result};
-use crate::image_io::{depth_to_metres, read_depth_u16, read_rgb};
-use crate::trajectory::{StampedPose, Trajectory};
+use crate::io::image::{depth_to_metres, read_depth_u16, read_rgb};
 use qqslam_core::camera::{CameraError, DepthView, FrameView, Intrinsics, Pose, RgbView};
 use std::path::{Path, PathBuf};
 
@@ -465,7 +466,7 @@ fn parse_matrix_lines(
 ) -> Result<Vec<(usize, f64)>> {
     let mut vals = Vec::with_capacity(rows * cols);
     let mut last_line = 1;
-    for (line_no, line) in crate::trajectory::content_lines(text) {
+    for (line_no, line) in crate::dataset::trajectory::content_lines(text) {
         last_line = line_no;
         for tok in line.split_whitespace() {
             let v: f64 = tok
@@ -510,11 +511,11 @@ pub fn parse_pose_file(text: &str, path: &Path, infinite_marks_lost: bool) -> Re
         (None, None) => {}
     }
     for &(line, x) in [3, 7, 11].map(|i| &v[i]) {
-        crate::trajectory::check_f32_translation(path, line, &[x])?;
+        crate::dataset::trajectory::check_f32_translation(path, line, &[x])?;
     }
     let flat: Vec<f64> = v.iter().map(|&(_, x)| x).collect();
     let m = nalgebra::Matrix4::from_row_slice(&flat);
-    let p = crate::trajectory::pose_from_matrix(&m)
+    let p = crate::dataset::trajectory::pose_from_matrix(&m)
         .ok_or_else(|| Error::parse(path, 1, "not a rigid transform"))?;
     Ok(Some(p.to_pose()))
 }

@@ -9,8 +9,8 @@
 use super::{
     make_intrinsics, numbered_files, Format, FrameSource, LoadOptions, Sequence, NOMINAL_FPS,
 };
+use crate::dataset::trajectory::Trajectory;
 use crate::error::{Error, Result};
-use crate::trajectory::Trajectory;
 use std::path::Path;
 
 /// `(w, h, fx, fy, cx, cy, scale)` of the text of the `cam_params.json` at

@@ -12,8 +12,8 @@
 //! the real sequences is not modelled.
 
 use super::{make_intrinsics, Format, FrameSource, LoadOptions, Sequence};
+use crate::dataset::trajectory::{content_lines, Trajectory};
 use crate::error::{Error, Result};
-use crate::trajectory::{content_lines, Trajectory};
 use std::path::{Path, PathBuf};
 
 /// Published TUM intrinsics `(fx, fy, cx, cy)` of freiburg 1, 2 and 3.

@@ -2,8 +2,8 @@
 //! alignment of the estimated translations onto the reference (no scale), RMSE of
 //! the translation residuals. All in f64.
 
+use crate::dataset::trajectory::Trajectory;
 use crate::error::{Error, Result};
-use crate::trajectory::Trajectory;
 use nalgebra::{Matrix3, Vector3};
 use serde::Serialize;
 
@@ -249,7 +249,7 @@ mod tests {
             poses: v
                 .iter()
                 .enumerate()
-                .map(|(i, p)| crate::trajectory::StampedPose {
+                .map(|(i, p)| crate::dataset::trajectory::StampedPose {
                     timestamp: i as f64 / 30.0,
                     translation: *p,
                     rotation: UnitQuaternion::identity(),

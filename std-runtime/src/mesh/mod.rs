@@ -53,7 +53,7 @@ impl Mesh {
         if self.faces.is_empty() || acc <= 0.0 {
             return Vec::new();
         }
-        let mut rng = crate::synth::rng::Rng::new(seed);
+        let mut rng = crate::rng::Rng::new(seed);
         (0..n)
             .map(|_| {
                 let x = rng.uniform_f64() * acc;

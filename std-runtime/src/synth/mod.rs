@@ -7,7 +7,6 @@
 //! the timestamps the loaders assign) and `scene.json` (generator settings).
 
 pub mod render;
-pub mod rng;
 pub mod scene;
 pub mod write;
 

@@ -1,7 +1,7 @@
 //! Sphere-tracing the analytic scene into RGB-D frames, and the depth noise model.
 
-use super::rng::Rng;
 use super::scene::Scene;
+use crate::rng::Rng;
 use glam::Vec3;
 use qqslam_core::camera::{Intrinsics, Pose};
 

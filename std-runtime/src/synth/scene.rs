@@ -2,7 +2,7 @@
 //! spheres, given as an exact signed distance function (positive in free space)
 //! with procedural, view-independent colours, plus exact surface samples.
 
-use super::rng::Rng;
+use crate::rng::Rng;
 use glam::{Mat3, Vec3};
 
 /// One solid primitive.

@@ -1,15 +1,15 @@
 //! Writing a generated sequence in one of the dataset layouts.
 
 use super::render::{corrupt_depth, render};
-use super::rng::Rng;
 use super::scene::Scene;
 use super::{intrinsics, trajectory, SynthParams};
+use crate::dataset::trajectory::{StampedPose, Trajectory};
 use crate::error::{Error, Result};
-use crate::image_io::{encode_depth_png, encode_jpeg, encode_png_rgb};
+use crate::io::image::{encode_depth_png, encode_jpeg, encode_png_rgb};
 use crate::io::{write_bytes, Overwrite};
 use crate::mesh::marching_cubes::{marching_cubes_par, McParams};
 use crate::mesh::ply::{write_ply, write_points, PlyFormat};
-use crate::trajectory::{StampedPose, Trajectory};
+use crate::rng::Rng;
 use glam::Vec3;
 use qqslam_core::camera::Pose;
 use std::path::Path;

@@ -21,30 +21,6 @@ use qqslam_core::Arena;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
-/// Exports the fixed-point map of `model` (when its configuration allows) and
-/// writes both into `path`.
-pub fn save_map(model: &SceneModel<'_>, path: &Path, overwrite: Overwrite) -> Result<()> {
-    let cfg = *model.config();
-    let mut mem =
-        crate::memory::arena_buffer(FixedSceneMap::plan(&cfg).map(|p| p.bytes()).unwrap_or(0));
-    let fixed = FixedSceneMap::new(cfg, &mut Arena::new(&mut mem)).and_then(|mut f| {
-        f.export(model)?;
-        Ok(f)
-    });
-    let fixed = match fixed {
-        Ok(f) => Some(f),
-        Err(e) => {
-            eprintln!("note: map.qqm without a fixed-point section ({e})");
-            None
-        }
-    };
-    let mut buf = vec![0u8; persist::serialized_len(model, fixed.as_ref())];
-    let n = persist::serialize(model, fixed.as_ref(), &mut buf)
-        .map_err(|e| anyhow::anyhow!("serialising the map: {e}"))?;
-    write_bytes(path, overwrite, &buf[..n])?;
-    Ok(())
-}
-
 /// `qqslam fixed-eval` arguments.
 #[derive(Debug, clap::Args)]
 pub struct FixedEvalArgs {
@@ -168,11 +144,11 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
     // Both outputs appear together or not at all (a failure or an interrupt
     // leaves the folder as it was); this also proves it writable up front.
     let staging = crate::io::Staging::new(&out_dir)?;
-    let mut mmem = crate::memory::arena_buffer(SceneModel::plan(&cfg)?.bytes());
+    let mut mmem = crate::engine::memory::arena_buffer(SceneModel::plan(&cfg)?.bytes());
     let mut model = SceneModel::new(cfg, &mut Arena::new(&mut mmem))?;
     persist::restore(&bytes, &mut model)
         .map_err(|e| anyhow::anyhow!("{}: {e}", a.map.display()))?;
-    let mut fmem = crate::memory::arena_buffer(FixedSceneMap::plan(&cfg)?.bytes());
+    let mut fmem = crate::engine::memory::arena_buffer(FixedSceneMap::plan(&cfg)?.bytes());
     let mut fixed = FixedSceneMap::new(cfg, &mut Arena::new(&mut fmem))?;
     if persist::inspect(&bytes).is_ok_and(|i| i.has_fixed) {
         persist::restore_fixed(&bytes, &mut fixed)
@@ -237,8 +213,8 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
         threads,
         || {
             Ok((
-                crate::memory::arena_buffer(cb),
-                crate::memory::arena_buffer(xb),
+                crate::engine::memory::arena_buffer(cb),
+                crate::engine::memory::arena_buffer(xb),
             ))
         },
         |(cm, xm), _, part| {
@@ -316,8 +292,8 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
             threads,
             || {
                 Ok((
-                    crate::memory::arena_buffer(cb),
-                    crate::memory::arena_buffer(xb),
+                    crate::engine::memory::arena_buffer(cb),
+                    crate::engine::memory::arena_buffer(xb),
                 ))
             },
             |(cm, xm), start, part| {
@@ -387,7 +363,7 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
         par_chunks(
             &mut items,
             threads,
-            || Ok(crate::memory::arena_buffer(xb)),
+            || Ok(crate::engine::memory::arena_buffer(xb)),
             |xm, _, part| {
                 let mut xa = Arena::new(xm);
                 let mut xs = FixedScratch::new(&cfg, cap, &mut xa)?;
@@ -422,8 +398,8 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
         Ok(())
     };
     let (mut mesh, rgb) =
-        crate::pipeline::mesh_from_query(query_fixed, &params, "fixed mesh", quiet)?;
-    mesh.colors = Some(crate::pipeline::rgb8(&rgb));
+        crate::engine::pipeline::mesh_from_query(query_fixed, &params, "fixed mesh", quiet)?;
+    mesh.colors = Some(crate::engine::pipeline::rgb8(&rgb));
     let mut culled_faces = None;
     if !a.no_cull {
         let defaults = crate::config::MeshConfig::default();
@@ -442,7 +418,14 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
         };
         let tsdf = (cfg.query.tsdf != TsdfMode::Off).then(|| model.tsdf());
         let total = mesh.faces.len();
-        mesh = crate::pipeline::cull_to_observed(&mesh, tsdf, ds.as_ref(), &views, &c, threads)?;
+        mesh = crate::engine::pipeline::cull_to_observed(
+            &mesh,
+            tsdf,
+            ds.as_ref(),
+            &views,
+            &c,
+            threads,
+        )?;
         culled_faces = Some((mesh.faces.len(), total));
     }
     let mesh_path = staging.dir().join("mesh_fixed.ply");
@@ -452,7 +435,7 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
         if !gt_mesh.is_file() || !mesh.is_file() {
             return Ok(None);
         }
-        let args = crate::cli::EvalArgs {
+        let args = crate::app::cli::EvalArgs {
             dataset: None,
             format: None,
             gt: None,
@@ -471,7 +454,7 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
             json: None,
             force: false,
         };
-        Ok(crate::commands::evaluate(&args, true)?.mesh)
+        Ok(crate::app::commands::evaluate(&args, true)?.mesh)
     };
     let float_mesh = a
         .map

@@ -4,7 +4,7 @@
 //! [-6, 6]^3, finest hash resolution 400, 2^16 entries per level, 256^3 TSDF,
 //! 128 codes, 43 samples per ray, synthetic rays with 5% invalid depth).
 
-use crate::parallel::{ThreadedEvaluator, WorkerMemory};
+use crate::engine::parallel::{ThreadedEvaluator, WorkerMemory};
 use anyhow::Result;
 use qqslam_core::camera::Pose;
 use qqslam_core::encoding::{QueryConfig, SceneBound};
@@ -71,7 +71,7 @@ pub fn step_times(threads: usize, iters: usize) -> Result<StepTimes> {
     let plan = SceneModel::plan(&cfg)?
         .then(MapOptimizer::plan(&cfg)?)
         .then(ModelGrads::plan(&cfg)?);
-    let mut buf = crate::memory::arena_buffer(plan.bytes());
+    let mut buf = crate::engine::memory::arena_buffer(plan.bytes());
     let mut arena = Arena::new(&mut buf);
     let mut model = SceneModel::new(cfg, &mut arena)?;
     let mut opt = MapOptimizer::new(&cfg, MapLearningRates::default(), &mut arena)?;

@@ -1,5 +1,5 @@
 //! The `qqslam` command line: the clap definitions. Each subcommand's work lives
-//! in [`crate::commands`]; add new subcommands (`run`, `reconstruct`, `bench`)
+//! in [`crate::app::commands`]; add new subcommands (`run`, `reconstruct`, `bench`)
 //! to [`Command`] and dispatch them in [`run`].
 
 use crate::dataset::Format;
@@ -41,9 +41,9 @@ pub enum Command {
     /// The paper's ablations as one table (tracking by default, --reconstruct for mapping).
     Ablate(AblateArgs),
     /// Compare the fixed-point (FPU-free) map in a map.qqm with its f32 map.
-    FixedEval(crate::fixed_eval::FixedEvalArgs),
+    FixedEval(crate::app::fixed_eval::FixedEvalArgs),
     /// How precisely the tracker finds ground-truth poses on a saved map.
-    TrackCheck(crate::track_check::TrackCheckArgs),
+    TrackCheck(crate::app::track_check::TrackCheckArgs),
 }
 
 /// `qqslam ablate`.
@@ -307,29 +307,31 @@ pub struct InfoArgs {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     let q = cli.quiet;
     match cli.command {
-        Command::Synth(a) => crate::commands::synth(&a, q),
-        Command::Eval(a) => crate::commands::eval(&a, q),
-        Command::Config(a) => crate::commands::config(&a),
-        Command::Budget(a) => crate::commands::budget(&a),
-        Command::Info(a) => crate::commands::info(&a),
-        Command::Run(a) => crate::commands::run(&a, q, crate::pipeline::Mode::Slam),
-        Command::Reconstruct(a) => crate::commands::run(&a, q, crate::pipeline::Mode::Reconstruct),
+        Command::Synth(a) => crate::app::commands::synth(&a, q),
+        Command::Eval(a) => crate::app::commands::eval(&a, q),
+        Command::Config(a) => crate::app::commands::config(&a),
+        Command::Budget(a) => crate::app::commands::budget(&a),
+        Command::Info(a) => crate::app::commands::info(&a),
+        Command::Run(a) => crate::app::commands::run(&a, q, crate::engine::pipeline::Mode::Slam),
+        Command::Reconstruct(a) => {
+            crate::app::commands::run(&a, q, crate::engine::pipeline::Mode::Reconstruct)
+        }
         Command::Ablate(a) => {
             let mode = if a.reconstruct {
-                crate::pipeline::Mode::Reconstruct
+                crate::engine::pipeline::Mode::Reconstruct
             } else {
-                crate::pipeline::Mode::Slam
+                crate::engine::pipeline::Mode::Slam
             };
-            crate::ablate::run(&a.run, mode, a.losses, q).map(|_| ())
+            crate::app::ablate::run(&a.run, mode, a.losses, q).map(|_| ())
         }
-        Command::FixedEval(a) => crate::fixed_eval::run(&a, q),
-        Command::TrackCheck(a) => crate::track_check::run(&a),
+        Command::FixedEval(a) => crate::app::fixed_eval::run(&a, q),
+        Command::TrackCheck(a) => crate::app::track_check::run(&a),
         Command::Bench(a) => {
             // Refused before the measurements, not after them.
             if let Some(p) = &a.json {
                 crate::io::check_writable(p, crate::io::Overwrite(a.force))?;
             }
-            let r = crate::bench::run(
+            let r = crate::app::bench::run(
                 &a.threads,
                 a.iters.max(1),
                 a.torch_tracking_ms,

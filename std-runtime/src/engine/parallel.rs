@@ -28,7 +28,7 @@ impl WorkerMemory {
     pub fn new(config: &SceneConfig) -> Result<Self, SceneError> {
         let plan = ChunkScratch::plan(config)?.then(ModelGrads::plan(config)?);
         Ok(Self {
-            bytes: crate::memory::arena_buffer(plan.bytes()),
+            bytes: crate::engine::memory::arena_buffer(plan.bytes()),
         })
     }
 }

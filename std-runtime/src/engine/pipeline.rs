@@ -1,20 +1,20 @@
 //! `qqslam run` (SLAM) and `qqslam reconstruct` (known poses): load a dataset,
 //! drive the core's [`SlamSystem`] with a ray-parallel evaluator (or its two
-//! halves on two threads, [`crate::concurrent`]), and write the trajectory, mesh,
+//! halves on two threads, [`crate::engine::concurrent`]), and write the trajectory, mesh,
 //! previews and metrics.
 
-use crate::concurrent::{ConcurrentStats, TimedEvaluator};
+use crate::config::slam::slam_config;
 use crate::config::{Config, Schedule};
+use crate::dataset::trajectory::{StampedPose, Trajectory};
 use crate::dataset::{Dataset, Frame};
+use crate::engine::concurrent::{ConcurrentStats, TimedEvaluator};
+use crate::engine::parallel::{ThreadedEvaluator, WorkerMemory};
 use crate::eval::ate::{ate, AteResult};
 use crate::io::{write_bytes, Overwrite};
 use crate::mesh::cull::{keep_faces, observed_streaming, CullParams, DepthRule};
 use crate::mesh::marching_cubes::{marching_cubes_batched, McParams};
 use crate::mesh::ply::{write_ply, PlyFormat};
 use crate::mesh::Mesh;
-use crate::parallel::{ThreadedEvaluator, WorkerMemory};
-use crate::slam_config::slam_config;
-use crate::trajectory::{StampedPose, Trajectory};
 use anyhow::{bail, Context, Result};
 use glam::Vec3;
 use qqslam_core::camera::{Intrinsics, Pose};
@@ -384,7 +384,7 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
     // when the run is complete, so an error or an interrupt leaves it as it was.
     let out_existed = opts.out.exists();
     let staging = crate::io::Staging::new(&opts.out)?;
-    let _cooperative = crate::interrupt::cooperative();
+    let _cooperative = crate::io::interrupt::cooperative();
     // Without ground truth SLAM starts at the identity: the world frame is the
     // first camera's, and the scene bound is estimated around it.
     let first_pose = match opts.first_pose {
@@ -427,7 +427,7 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
         }
     };
     let summary = match result {
-        Ok(_) if crate::interrupt::requested() => {
+        Ok(_) if crate::io::interrupt::requested() => {
             return Err(crate::Error::Interrupted {
                 at: WRITING_OUTPUTS.into(),
                 kept: kept(),
@@ -461,7 +461,7 @@ const WRITING_OUTPUTS: &str = "while the outputs were written";
 /// Stops a run at a point where nothing is half done, if SIGINT or SIGTERM
 /// arrived; [`run`] discards the staged outputs and says so.
 fn stop_if_interrupted(at: impl FnOnce() -> String) -> Result<()> {
-    if crate::interrupt::requested() {
+    if crate::io::interrupt::requested() {
         return Err(crate::Error::Interrupted {
             at: at(),
             kept: String::new(),
@@ -546,7 +546,7 @@ fn run_frames(
 ) -> Result<RunSummary> {
     let k = dataset.intrinsics();
     let threads = opts.threads.max(1);
-    let pb = crate::commands::progress_bar(
+    let pb = crate::report::progress::progress_bar(
         indices.len() as u64,
         if mode == Mode::Slam {
             "run"
@@ -575,13 +575,13 @@ fn run_frames(
     };
     if schedule == Schedule::Concurrent {
         let plan = Mapper::plan(slam_cfg)?;
-        let mut memory = crate::memory::arena_buffer(plan.bytes());
+        let mut memory = crate::engine::memory::arena_buffer(plan.bytes());
         let mut arena = Arena::new(&mut memory);
         let mut mapper = Mapper::new(*slam_cfg, &mut arena)?;
         let (slots, stats) = std::thread::scope(|s| {
             s.spawn(move || loader(tx));
             let tracking_threads = cfg.runtime.tracking_threads;
-            crate::concurrent::run(
+            crate::engine::concurrent::run(
                 slam_cfg,
                 &mut mapper,
                 rx,
@@ -648,7 +648,7 @@ fn run_frames(
     }
 
     let plan = SlamSystem::plan(slam_cfg)?;
-    let mut memory = crate::memory::arena_buffer(plan.bytes());
+    let mut memory = crate::engine::memory::arena_buffer(plan.bytes());
     let mut arena = Arena::new(&mut memory);
     let mut system = SlamSystem::new(*slam_cfg, &mut arena)?;
     let mut worker_memory: Vec<WorkerMemory> = (0..threads)
@@ -906,7 +906,7 @@ fn finish_run(
     // The trained map (float + fixed point), for `qqslam fixed-eval` and the C ABI.
     if !opts.no_map {
         lap();
-        crate::fixed_eval::save_map(model, &opts.out.join("map.qqm"), overwrite)?;
+        super::map_file::save_map(model, &opts.out.join("map.qqm"), overwrite)?;
         output_seconds.map = lap();
     }
     output_seconds.total = outputs_start.elapsed().as_secs_f64();
@@ -977,7 +977,7 @@ fn png(img: image::RgbImage, path: &Path, overwrite: Overwrite) -> Result<()> {
     Ok(())
 }
 
-/// `trajectory.png`, `losses.png` and `convergence.png` (see [`crate::plot`]).
+/// `trajectory.png`, `losses.png` and `convergence.png` (see [`crate::report::plot`]).
 fn write_plots(
     records: &[FrameRecord],
     est: &Trajectory,
@@ -986,7 +986,7 @@ fn write_plots(
     out: &Path,
     overwrite: Overwrite,
 ) -> Result<()> {
-    use crate::plot::{
+    use crate::report::plot::{
         convergence_plot, losses_plot, trajectory_plot, ConvergencePlot, TrajectoryPlot,
     };
     let align = |p: &StampedPose| {
@@ -1136,7 +1136,7 @@ impl QueryWorkers {
         let bytes = ChunkScratch::plan(config)?.bytes();
         Ok(Self {
             memory: (0..threads.max(1))
-                .map(|_| crate::memory::arena_buffer(bytes))
+                .map(|_| crate::engine::memory::arena_buffer(bytes))
                 .collect(),
         })
     }
@@ -1217,7 +1217,7 @@ pub fn mesh_from_query(
     label: &str,
     quiet: bool,
 ) -> Result<(Mesh, Vec<[f32; 3]>)> {
-    let pb = crate::commands::progress_bar(1, label, quiet);
+    let pb = crate::report::progress::progress_bar(1, label, quiet);
     let mut failure = None;
     let mesh = marching_cubes_batched(
         |pts, vals| {
@@ -1334,7 +1334,7 @@ pub fn extract_mesh(
 /// A colour per point from a hash of the code its query chose.
 fn code_colors(model: &SceneModel<'_>, points: &[Vec3]) -> Result<Vec<[f32; 3]>> {
     let cfg = *model.config();
-    let mut mem = crate::memory::arena_buffer(ChunkScratch::plan(&cfg)?.bytes());
+    let mut mem = crate::engine::memory::arena_buffer(ChunkScratch::plan(&cfg)?.bytes());
     let mut arena = Arena::new(&mut mem);
     let mut scratch = ChunkScratch::new(&cfg, &mut arena)?;
     let cap = cfg.chunk_points();
@@ -1477,7 +1477,9 @@ fn previews(
     let cfg = *model.config();
     let mut mem: Vec<Vec<u8>> = (0..threads.max(1))
         .map(|_| {
-            crate::memory::arena_buffer(ChunkScratch::plan(&cfg).map(|p| p.bytes()).unwrap_or(0))
+            crate::engine::memory::arena_buffer(
+                ChunkScratch::plan(&cfg).map(|p| p.bytes()).unwrap_or(0),
+            )
         })
         .collect();
     for (&r, frame) in views.iter().zip(frames) {

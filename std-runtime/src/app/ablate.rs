@@ -3,8 +3,8 @@
 //! ablations: ATE and convergence) or `qqslam reconstruct` (reconstruction
 //! ablations: mesh accuracy / completion and depth L1).
 
-use crate::cli::{EvalArgs, RunArgs};
-use crate::pipeline::{self, Mode, RunOptions, RunSummary};
+use crate::app::cli::{EvalArgs, RunArgs};
+use crate::engine::pipeline::{self, Mode, RunOptions, RunSummary};
 use anyhow::Result;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -60,7 +60,7 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("out").join("ablate"));
-    let first_pose = crate::commands::first_pose_arg(a, mode)?;
+    let first_pose = crate::app::commands::first_pose_arg(a, mode)?;
     // Refused before the first variant runs, not after all of them.
     let table = out_root.join("ablation.json");
     crate::io::check_writable(&table, crate::io::Overwrite(a.force))?;
@@ -76,7 +76,7 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
         let mut source = a.source.clone();
         if source.preset.is_none() && source.config.is_none() {
             source.preset =
-                Some(crate::commands::default_preset(&a.dataset, a.format)?.to_string());
+                Some(crate::app::commands::default_preset(&a.dataset, a.format)?.to_string());
         }
         source.set.extend(overrides.iter().map(|s| s.to_string()));
         let mut cfg = source.resolve()?;
@@ -128,7 +128,7 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
     print_table(&rows, mode);
     let no_ate = rows.iter().find(|r| r.summary.ate.is_none());
     if let (Mode::Slam, Some(r)) = (mode, no_ate) {
-        let note = crate::commands::no_ate_note(&a.dataset, r.summary.ground_truth_poses);
+        let note = crate::app::commands::no_ate_note(&a.dataset, r.summary.ground_truth_poses);
         println!("{note}");
     }
     let json = serde_json::to_string_pretty(&rows)?;
@@ -172,7 +172,7 @@ fn mesh_metrics(dataset: &Path, dir: &Path) -> Result<Option<(f64, f64, f64)>> {
         json: None,
         force: true,
     };
-    let r = crate::commands::evaluate(&args, true)?;
+    let r = crate::app::commands::evaluate(&args, true)?;
     Ok(r.mesh
         .map(|m| (m.accuracy, m.completion, m.completion_ratio * 100.0)))
 }

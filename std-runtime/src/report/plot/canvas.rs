@@ -13,7 +13,7 @@ use plotters_backend::{
 use std::sync::OnceLock;
 
 /// DejaVu Sans 2.37, unmodified (licence: `assets/fonts/LICENSE`).
-static FONT_DATA: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
+static FONT_DATA: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSans.ttf");
 
 /// The embedded font, parsed once; `None` if it does not parse.
 pub(super) fn font() -> Option<&'static FontRef<'static>> {

@@ -25,7 +25,7 @@
 //! schedule.
 
 use crate::dataset::Frame;
-use crate::parallel::{ThreadedEvaluator, WorkerMemory};
+use crate::engine::parallel::{ThreadedEvaluator, WorkerMemory};
 use anyhow::{anyhow, Context, Result};
 use qqslam_core::camera::{Intrinsics, Pose};
 use qqslam_core::render::{LossNormalizers, LossTerms};
@@ -179,7 +179,7 @@ pub fn run(
 ) -> Result<(HashMap<u32, usize>, ConcurrentStats)> {
     let ke = cfg.keyframe_every.max(1);
     let plan: ArenaPlan = SceneModel::plan(&cfg.scene)?.then(TrackingFrontEnd::plan(cfg));
-    let mut memory = crate::memory::arena_buffer(plan.bytes());
+    let mut memory = crate::engine::memory::arena_buffer(plan.bytes());
     let mut arena = Arena::new(&mut memory);
     let mut snapshot = SceneModel::new(cfg.scene, &mut arena)?;
     let mut front = TrackingFrontEnd::new(*cfg, &mut arena)?;

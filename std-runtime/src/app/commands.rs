@@ -1,33 +1,17 @@
-//! Implementations of the `qqslam` subcommands (argument types in [`crate::cli`]).
+//! Implementations of the `qqslam` subcommands (argument types in [`crate::app::cli`]).
 
-use crate::cli::{BudgetArgs, ConfigArgs, EvalArgs, InfoArgs, SynthArgs};
+use crate::app::cli::{BudgetArgs, ConfigArgs, EvalArgs, InfoArgs, SynthArgs};
+use crate::dataset::trajectory::Trajectory;
 use crate::dataset::{self, Dataset, LoadOptions, NOMINAL_FPS};
 use crate::eval::ate::{ate, AteResult};
 use crate::eval::mesh_metrics::{mesh_metrics, MeshMetrics};
 use crate::io::{write_bytes, Overwrite};
 use crate::mesh::cull::{cull_mesh, cull_points, CullParams, DepthRule, View};
 use crate::mesh::ply::read_ply;
+use crate::report::progress::progress_bar;
 use crate::synth::{generate, SynthParams};
-use crate::trajectory::Trajectory;
 use anyhow::{bail, Context};
 use glam::Vec3;
-use indicatif::{ProgressBar, ProgressStyle};
-
-/// A progress bar on stderr (hidden when `quiet` or stderr is not a terminal).
-#[must_use]
-pub fn progress_bar(len: u64, msg: &str, quiet: bool) -> ProgressBar {
-    if quiet {
-        return ProgressBar::hidden();
-    }
-    let pb = ProgressBar::new(len);
-    pb.set_style(
-        ProgressStyle::with_template("{msg:>12} [{bar:40}] {pos}/{len} ({eta})")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    pb.set_message(msg.to_string());
-    pb
-}
 
 /// `qqslam synth`.
 pub fn synth(a: &SynthArgs, quiet: bool) -> anyhow::Result<()> {
@@ -300,7 +284,7 @@ pub fn config(a: &ConfigArgs) -> anyhow::Result<()> {
 /// hash levels).
 pub fn config_budget(c: &crate::config::Config) -> anyhow::Result<qqslam_core::Budget> {
     let bound = qqslam_core::encoding::SceneBound::new(c.bound.min, c.bound.max);
-    let slam = crate::slam_config::slam_config(c, bound)?;
+    let slam = crate::config::slam::slam_config(c, bound)?;
     qqslam_core::Budget::for_config(&slam)
         .map_err(|e| anyhow::anyhow!("configuration rejected by the core: {e}"))
 }
@@ -430,16 +414,16 @@ pub fn default_preset(
 
 /// `--first-pose` of `a`, parsed and validated (SLAM only).
 pub fn first_pose_arg(
-    a: &crate::cli::RunArgs,
-    mode: crate::pipeline::Mode,
+    a: &crate::app::cli::RunArgs,
+    mode: crate::engine::pipeline::Mode,
 ) -> anyhow::Result<Option<qqslam_core::camera::Pose>> {
     let Some(text) = &a.first_pose else {
         return Ok(None);
     };
-    if mode != crate::pipeline::Mode::Slam {
+    if mode != crate::engine::pipeline::Mode::Slam {
         bail!("--first-pose is an option of `qqslam run` (reconstruction uses the ground-truth poses)");
     }
-    let p = crate::trajectory::parse_pose_arg(text).context("--first-pose")?;
+    let p = crate::dataset::trajectory::parse_pose_arg(text).context("--first-pose")?;
     Ok(Some(p.to_pose()))
 }
 
@@ -458,11 +442,11 @@ pub fn no_ate_note(dataset: &std::path::Path, ground_truth_poses: usize) -> Stri
 
 /// `qqslam run` / `qqslam reconstruct`.
 pub fn run(
-    a: &crate::cli::RunArgs,
+    a: &crate::app::cli::RunArgs,
     quiet: bool,
-    mode: crate::pipeline::Mode,
+    mode: crate::engine::pipeline::Mode,
 ) -> anyhow::Result<()> {
-    if a.gt_keyframes && mode != crate::pipeline::Mode::Slam {
+    if a.gt_keyframes && mode != crate::engine::pipeline::Mode::Slam {
         anyhow::bail!("--gt-keyframes is a diagnostic of `qqslam run`");
     }
     let first_pose = first_pose_arg(a, mode)?;
@@ -493,7 +477,7 @@ pub fn run(
         .out
         .clone()
         .unwrap_or_else(|| std::path::PathBuf::from("out").join(name));
-    let opts = crate::pipeline::RunOptions {
+    let opts = crate::engine::pipeline::RunOptions {
         out: out.clone(),
         threads: a.threads,
         force: a.force,
@@ -505,15 +489,15 @@ pub fn run(
         first_pose,
         gt_keyframes: a.gt_keyframes,
     };
-    let s = crate::pipeline::run(&cfg, &a.dataset, mode, &opts)?;
+    let s = crate::engine::pipeline::run(&cfg, &a.dataset, mode, &opts)?;
     println!(
         "{} frames in {:.1} s: {:.2} frames/s on {} threads",
         s.frames, s.loop_seconds, s.fps, s.threads
     );
     if let Some(t) = s.first_tracked_seconds {
         let what = match s.mode {
-            crate::pipeline::Mode::Slam => "first tracked frame",
-            crate::pipeline::Mode::Reconstruct => "second frame mapped",
+            crate::engine::pipeline::Mode::Slam => "first tracked frame",
+            crate::engine::pipeline::Mode::Reconstruct => "second frame mapped",
         };
         println!("  {what} {t:.1} s after the start");
     }

@@ -10,6 +10,8 @@
 //!
 //! Units: metres, seconds, pixels; learning rates are Adam step sizes.
 
+pub mod slam;
+
 use crate::dataset::Format;
 use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
@@ -1019,7 +1021,7 @@ impl Config {
         positive("eval.max_dt", self.eval.max_dt, "s")?;
         // Anything else the core refuses (hash grid and sampling sizes).
         let bound = qqslam_core::encoding::SceneBound::new(b.min, b.max);
-        crate::slam_config::slam_config(self, bound).map_err(|e| OutOfRange {
+        crate::config::slam::slam_config(self, bound).map_err(|e| OutOfRange {
             key: CORE_RULE,
             related: &[],
             value: String::new(),

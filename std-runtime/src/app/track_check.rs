@@ -6,11 +6,11 @@
 //! configured iterations pull it back). On a map reconstructed with
 //! ground-truth poses this separates tracking error from map drift in SLAM.
 
-use crate::cli::ConfigSource;
+use crate::app::cli::ConfigSource;
 use crate::dataset;
+use crate::dataset::trajectory::{StampedPose, Trajectory};
+use crate::engine::parallel::{ThreadedEvaluator, WorkerMemory};
 use crate::io::Overwrite;
-use crate::parallel::{ThreadedEvaluator, WorkerMemory};
-use crate::trajectory::{StampedPose, Trajectory};
 use anyhow::{bail, Context, Result};
 use qqslam_core::camera::Pose;
 use qqslam_core::glam::Vec3;
@@ -113,7 +113,7 @@ fn map_mismatch(
         )));
     }
     let mut sdf = vec![0.0f32; points.len()];
-    crate::pipeline::QueryWorkers::new(model.config(), threads)?
+    crate::engine::pipeline::QueryWorkers::new(model.config(), threads)?
         .query(model, &points, &mut sdf, None)?;
     let mut sdf_abs: Vec<f32> = sdf.iter().map(|s| s.abs()).collect();
     sdf_abs.sort_by(f32::total_cmp);
@@ -270,7 +270,7 @@ pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
     }
     let mut source = a.source.clone();
     if source.preset.is_none() && source.config.is_none() {
-        source.preset = Some(crate::commands::default_preset(&a.dataset, None)?.to_string());
+        source.preset = Some(crate::app::commands::default_preset(&a.dataset, None)?.to_string());
     }
     let cfg = source.resolve()?;
     let ds = dataset::open(&a.dataset, cfg.load_options())?;
@@ -299,7 +299,7 @@ pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
     let bytes = std::fs::read(&a.map).with_context(|| format!("reading {}", a.map.display()))?;
     let scene =
         persist::read_config(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", a.map.display()))?;
-    let mut mmem = crate::memory::arena_buffer(SceneModel::plan(&scene)?.bytes());
+    let mut mmem = crate::engine::memory::arena_buffer(SceneModel::plan(&scene)?.bytes());
     let mut model = SceneModel::new(scene, &mut Arena::new(&mut mmem))?;
     persist::restore(&bytes, &mut model)
         .map_err(|e| anyhow::anyhow!("{}: {e}", a.map.display()))?;
@@ -314,13 +314,13 @@ pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
         );
     }
 
-    let mut tracking = crate::slam_config::slam_config(&cfg, scene.query.bound)?.tracking;
+    let mut tracking = crate::config::slam::slam_config(&cfg, scene.query.bound)?.tracking;
     if let Some(i) = a.iterations {
         tracking.iterations = i;
         tracking.warmup_iterations = tracking.warmup_iterations.max(i);
     }
     let k = ds.intrinsics();
-    let mut tmem = crate::memory::arena_buffer(Tracker::plan(&tracking, &scene).bytes());
+    let mut tmem = crate::engine::memory::arena_buffer(Tracker::plan(&tracking, &scene).bytes());
     let mut tracker = Tracker::new(tracking, &scene, &mut Arena::new(&mut tmem))?;
     let mut workers = (0..a.threads.max(1))
         .map(|_| WorkerMemory::new(&scene))

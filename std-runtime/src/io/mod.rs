@@ -4,6 +4,9 @@
 //! writes them into a [`Staging`] folder and moves them into place together
 //! once all are written.
 
+pub mod image;
+pub mod interrupt;
+
 use crate::error::{Error, Result};
 use std::fs;
 use std::io::{BufWriter, Write};
@@ -40,12 +43,12 @@ where
     F: FnOnce(&mut dyn Write) -> std::io::Result<()>,
 {
     check_writable(path, overwrite)?;
-    let _permit = crate::interrupt::write_permit();
+    let _permit = crate::io::interrupt::write_permit();
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
     let tmp = temp_path(path);
-    let _cleanup = crate::interrupt::Cleanup::register(&tmp);
+    let _cleanup = crate::io::interrupt::Cleanup::register(&tmp);
     let result = (|| {
         let file = fs::File::create(&tmp)?;
         let mut w = BufWriter::new(file);
@@ -84,8 +87,8 @@ pub struct Staging {
     created_out: bool,
     committed: bool,
     // Field order: the staging folder is unregistered before the output folder.
-    _cleanup: crate::interrupt::Cleanup,
-    _out_cleanup: Option<crate::interrupt::Cleanup>,
+    _cleanup: crate::io::interrupt::Cleanup,
+    _out_cleanup: Option<crate::io::interrupt::Cleanup>,
 }
 
 impl Staging {
@@ -99,16 +102,17 @@ impl Staging {
                 out.display()
             )));
         }
-        let _permit = crate::interrupt::write_permit();
+        let _permit = crate::io::interrupt::write_permit();
         let created_out = !out.exists();
         fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-        let out_cleanup = created_out.then(|| crate::interrupt::Cleanup::register_if_empty(out));
+        let out_cleanup =
+            created_out.then(|| crate::io::interrupt::Cleanup::register_if_empty(out));
         remove_abandoned_staging(out);
         let dir = out.join(format!("{STAGING_PREFIX}{}", std::process::id()));
         if dir.exists() {
-            crate::interrupt::remove_path(&dir);
+            crate::io::interrupt::remove_path(&dir);
         }
-        let cleanup = crate::interrupt::Cleanup::register(&dir);
+        let cleanup = crate::io::interrupt::Cleanup::register(&dir);
         if let Err(e) = fs::create_dir(&dir) {
             if created_out {
                 let _ = fs::remove_dir(out);
@@ -143,7 +147,7 @@ impl Staging {
         last: &str,
         before: impl FnOnce() -> crate::Result<()>,
     ) -> crate::Result<Vec<String>> {
-        let _committing = crate::interrupt::committing();
+        let _committing = crate::io::interrupt::committing();
         before()?;
         let mut names: Vec<String> = fs::read_dir(&self.dir)
             .map_err(|e| Error::io(&self.dir, e))?
@@ -167,7 +171,7 @@ impl Drop for Staging {
         if self.committed {
             return;
         }
-        crate::interrupt::remove_path(&self.dir);
+        crate::io::interrupt::remove_path(&self.dir);
         if self.created_out {
             // Only if empty: `remove_dir` refuses a folder with contents.
             let _ = fs::remove_dir(&self.out);
@@ -211,7 +215,7 @@ fn remove_abandoned_staging(out: &Path) {
                 "note: removing {}, the unfinished output of a run that was killed",
                 e.path().display()
             );
-            crate::interrupt::remove_path(&e.path());
+            crate::io::interrupt::remove_path(&e.path());
         }
     }
 }

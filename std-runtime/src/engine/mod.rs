@@ -1,0 +1,10 @@
+//! Running SLAM and reconstruction over a dataset: run setup and the serial
+//! loop ([`pipeline`]), the concurrent tracking/mapping loop ([`concurrent`]),
+//! the threaded ray evaluator ([`parallel`]) and the arena memory behind them
+//! ([`memory`]), and the map file ([`map_file`]).
+
+pub mod concurrent;
+pub mod map_file;
+pub mod memory;
+pub mod parallel;
+pub mod pipeline;

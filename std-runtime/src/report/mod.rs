@@ -1,0 +1,4 @@
+//! What a run shows its user: progress bars ([`progress`]) and plots ([`plot`]).
+
+pub mod plot;
+pub mod progress;
