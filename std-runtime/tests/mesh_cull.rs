@@ -4,7 +4,7 @@
 
 use glam::Vec3;
 use qqslam::dataset::{open, LoadOptions};
-use qqslam::engine::pipeline::cull_to_observed;
+use qqslam::engine::extract::cull_to_observed;
 use qqslam::eval::mesh_metrics::{mesh_metrics, nearest_distances};
 use qqslam::mesh::cull::{cull_points, CullParams, DepthRule, View};
 use qqslam::mesh::ply::read_ply;

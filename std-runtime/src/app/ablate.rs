@@ -4,7 +4,9 @@
 //! ablations: mesh accuracy / completion and depth L1).
 
 use crate::app::cli::{EvalArgs, RunArgs};
-use crate::engine::pipeline::{self, Mode, RunOptions, RunSummary};
+use crate::engine::outputs::existing_run_output;
+use crate::engine::pipeline::{self, Mode, RunOptions};
+use crate::report::summary::RunSummary;
 use anyhow::Result;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -91,7 +93,7 @@ pub fn run(a: &RunArgs, mode: Mode, with_losses: bool, quiet: bool) -> Result<Ve
         cfg.mesh.cull = false;
         let dir = out_root.join(slug(name));
         if !a.force {
-            if let Some(existing) = pipeline::existing_run_output(&dir)? {
+            if let Some(existing) = existing_run_output(&dir)? {
                 return Err(crate::Error::Exists { path: existing }.into());
             }
         }

@@ -398,8 +398,8 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
         Ok(())
     };
     let (mut mesh, rgb) =
-        crate::engine::pipeline::mesh_from_query(query_fixed, &params, "fixed mesh", quiet)?;
-    mesh.colors = Some(crate::engine::pipeline::rgb8(&rgb));
+        crate::engine::extract::mesh_from_query(query_fixed, &params, "fixed mesh", quiet)?;
+    mesh.colors = Some(crate::engine::extract::rgb8(&rgb));
     let mut culled_faces = None;
     if !a.no_cull {
         let defaults = crate::config::MeshConfig::default();
@@ -418,7 +418,7 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
         };
         let tsdf = (cfg.query.tsdf != TsdfMode::Off).then(|| model.tsdf());
         let total = mesh.faces.len();
-        mesh = crate::engine::pipeline::cull_to_observed(
+        mesh = crate::engine::extract::cull_to_observed(
             &mesh,
             tsdf,
             ds.as_ref(),

@@ -113,7 +113,7 @@ fn map_mismatch(
         )));
     }
     let mut sdf = vec![0.0f32; points.len()];
-    crate::engine::pipeline::QueryWorkers::new(model.config(), threads)?
+    crate::engine::extract::QueryWorkers::new(model.config(), threads)?
         .query(model, &points, &mut sdf, None)?;
     let mut sdf_abs: Vec<f32> = sdf.iter().map(|s| s.abs()).collect();
     sdf_abs.sort_by(f32::total_cmp);

@@ -26,6 +26,7 @@
 
 use crate::dataset::Frame;
 use crate::engine::parallel::{ThreadedEvaluator, WorkerMemory};
+use crate::report::summary::ConcurrentStats;
 use anyhow::{anyhow, Context, Result};
 use qqslam_core::camera::{Intrinsics, Pose};
 use qqslam_core::render::{LossNormalizers, LossTerms};
@@ -36,39 +37,10 @@ use qqslam_core::slam::{
     TrackingFrontEnd,
 };
 use qqslam_core::{Arena, ArenaPlan};
-use serde::Serialize;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{mpsc, Mutex};
 use std::time::Instant;
-
-/// Where the time of a concurrent run went.
-#[derive(Clone, Copy, Debug, Default, Serialize)]
-pub struct ConcurrentStats {
-    /// First-frame map initialisation (on all threads, the tracker waiting), s.
-    pub init_seconds: f64,
-    /// Tracking thread busy tracking, s.
-    pub tracking_busy_seconds: f64,
-    /// Tracking thread waiting for a map after the initialisation, s.
-    pub tracking_wait_seconds: f64,
-    /// Tracking thread copying published maps into its snapshot, s.
-    pub copy_seconds: f64,
-    /// Snapshot copies (after the initialisation's).
-    pub copies: usize,
-    /// Mapping thread busy with keyframes after the initialisation, s.
-    pub mapping_busy_seconds: f64,
-    /// Seconds spent evaluating tracking batches.
-    pub tracking_eval_seconds: f64,
-    /// Tracking evaluations.
-    pub tracking_evaluations: usize,
-    /// Of those, how many kept to the tracker's own thread because the mapper
-    /// was busy (the rest also ran on the mapper's idle core).
-    pub tracking_single_thread_evaluations: usize,
-    /// Seconds spent evaluating mapping batches (initialisation included).
-    pub mapping_eval_seconds: f64,
-    /// Mapping evaluations (initialisation included).
-    pub mapping_evaluations: usize,
-}
 
 /// Keyframe `K(t)` whose map frame `t >= 1` is tracked against (see the module docs).
 #[must_use]

@@ -4,7 +4,10 @@
 //! ([`memory`]), and the map file ([`map_file`]).
 
 pub mod concurrent;
+pub mod depth_eval;
+pub mod extract;
 pub mod map_file;
 pub mod memory;
+pub mod outputs;
 pub mod parallel;
 pub mod pipeline;

@@ -2,3 +2,5 @@
 
 pub mod plot;
 pub mod progress;
+pub mod run_plots;
+pub mod summary;
