@@ -1,7 +1,9 @@
 //! Running SLAM and reconstruction over a dataset: run setup and the serial
 //! loop ([`pipeline`]), the concurrent tracking/mapping loop ([`concurrent`]),
 //! the threaded ray evaluator ([`parallel`]) and the arena memory behind them
-//! ([`memory`]), and the map file ([`map_file`]).
+//! ([`memory`]); what a run makes of the model afterwards: meshes
+//! ([`extract`]), held-out depth and previews ([`depth_eval`]), the map file
+//! ([`map_file`]); and its output folder ([`outputs`]).
 
 pub mod concurrent;
 pub mod depth_eval;

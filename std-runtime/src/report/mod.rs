@@ -1,4 +1,6 @@
-//! What a run shows its user: progress bars ([`progress`]) and plots ([`plot`]).
+//! What a run shows its user: per-frame records and the summary
+//! ([`summary`]), progress bars ([`progress`]), the plot canvas ([`plot`]) and
+//! the plots a run writes ([`run_plots`]).
 
 pub mod plot;
 pub mod progress;
