@@ -148,17 +148,18 @@ impl<'a> Arena<'a> {
         let addr = self.rest.as_ptr() as usize;
         let pad = (ARENA_ALIGN - addr % ARENA_ALIGN) % ARENA_ALIGN;
         let needed = pad.checked_add(rounded).ok_or(ArenaError::Overflow)?;
-        if needed > self.rest.len() {
-            return Err(ArenaError::TooSmall {
-                needed,
-                available: self.rest.len(),
-            });
+        let available = self.rest.len();
+        let too_small = ArenaError::TooSmall { needed, available };
+        if needed > available {
+            return Err(too_small);
         }
+        // Checked splits (`pad + bytes <= needed <= available`): the sizes are
+        // exact, but a miscount must be an error, never a panic.
         let rest = core::mem::take(&mut self.rest);
-        let (head, tail) = rest.split_at_mut(needed);
+        let (head, tail) = rest.split_at_mut_checked(needed).ok_or(too_small)?;
         self.rest = tail;
         self.used += needed;
-        let block = &mut head[pad..pad + bytes];
+        let block = head.get_mut(pad..pad + bytes).ok_or(too_small)?;
         block.fill(0);
         // Alignment and size are exact by construction, so the cast cannot fail;
         // map the impossible case to an error rather than a panic all the same.
