@@ -68,13 +68,10 @@ impl SparseRows<'_> {
                 });
             }
         }
-        if self.bins == 0
-            || self.bins > 255
-            || self.window == 0
-            || self.start + 3 * self.bins > in_dim
-        {
+        // `start` is the caller's: a sum that wrapped would pass as in range.
+        if self.bins == 0 || self.bins > 255 || self.window == 0 || self.end() > in_dim {
             return Err(ShapeError::TooLarge {
-                got: self.start + 3 * self.bins,
+                got: self.end(),
                 max: in_dim,
             });
         }
@@ -90,7 +87,7 @@ impl SparseRows<'_> {
     /// One past the block's last row.
     #[must_use]
     pub fn end(&self) -> usize {
-        self.start + 3 * self.bins
+        self.start.saturating_add(self.bins.saturating_mul(3))
     }
 
     /// The block rows of point `i` that may be non-zero, relative to `start`
@@ -570,5 +567,40 @@ fn weight_grad_block<const C: usize>(
                 dw[o * in_dim + f] += dwe[f * ps + o];
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn block_start_past_the_end_of_usize_is_an_error_not_a_panic() {
+        // `start + 3 * bins` wraps to 0: it must not pass as a block inside the input.
+        let (out_dim, in_dim, n, bins) = (4, 48, 2, 16);
+        let starts = [0u8; 6];
+        let blk = SparseRows {
+            start: 0usize.wrapping_sub(3 * bins),
+            bins,
+            window: 5,
+            starts: &starts,
+            codes: None,
+        };
+        let mut buf = [0f32; SparseRows::scratch_len(16, 4)];
+        let w = [0f32; 4 * 48];
+        let x = [0f32; 48 * 2];
+        let mut y = [0f32; 4 * 2];
+        let mut dx = [0f32; 48 * 2];
+        let mut dw = [0f32; 4 * 48];
+        let e = |r: Result<(), ShapeError>| matches!(r, Err(ShapeError::TooLarge { .. }));
+        assert!(e(forward(
+            &w, out_dim, in_dim, &x, &mut y, n, &blk, &mut buf
+        )));
+        assert!(e(backward_input(
+            &w, out_dim, in_dim, in_dim, &y, &mut dx, n, &blk, &mut buf
+        )));
+        assert!(e(weight_grad(
+            &y, &x, out_dim, in_dim, n, &mut dw, &blk, &mut buf
+        )));
     }
 }
