@@ -93,7 +93,9 @@ impl MlpSpec {
     #[inline]
     #[must_use]
     pub fn layers(&self) -> &[LayerSpec] {
-        &self.layers[..self.len]
+        // `len` is in `1..=MAX_LAYERS` by construction (`new`); the fallback
+        // only keeps the bound check from being a panic.
+        self.layers.get(..self.len).unwrap_or(&self.layers[..1])
     }
 
     /// Input width.
@@ -107,7 +109,7 @@ impl MlpSpec {
     #[inline]
     #[must_use]
     pub fn out_dim(&self) -> usize {
-        self.layers[self.len - 1].out_dim
+        self.layers().last().unwrap_or(&self.layers[0]).out_dim
     }
 
     /// Total parameter count (the length of the parameter and gradient slices).
@@ -154,7 +156,7 @@ impl MlpSpec {
         let mut off = 0;
         for l in self.layers() {
             let bound = 1.0 / crate::math::sqrt(l.in_dim as f32);
-            for p in &mut params[off..off + l.param_count()] {
+            for p in sub_mut(params, off..off + l.param_count())? {
                 *p = (2.0 * uniform01() - 1.0) * bound;
             }
             off += l.param_count();
@@ -192,20 +194,29 @@ impl MlpSpec {
         let mut sparse = sparse.filter(|_| self.sparse_ok(backend));
         check_len(params, self.param_count())?;
         check_len(input, self.in_dim() * n)?;
-        scratch.check_capacity(n)?;
+        scratch.check_fits(self, n)?;
         scratch.points = n;
         let mut p_off = 0;
         let mut a_off = 0;
         for (l, layer) in self.layers().iter().enumerate() {
-            let (w, b) = split_layer(params, p_off, layer);
+            let (w, b) = split_layer(params, p_off, layer)?;
             let out_len = layer.out_dim * n;
-            let (before, rest) = scratch.activations.split_at_mut(a_off);
+            let have = scratch.activations.len();
+            let (before, rest) =
+                scratch
+                    .activations
+                    .split_at_mut_checked(a_off)
+                    .ok_or(ShapeError::Length {
+                        expected: a_off,
+                        got: have,
+                    })?;
+            // The previous layer's output: the last `in_dim * n` floats before.
             let x: &[f32] = if l == 0 {
                 input
             } else {
-                &before[a_off - layer.in_dim * n..]
+                &before[before.len().saturating_sub(layer.in_dim * n)..]
             };
-            let y = &mut rest[..out_len];
+            let y = sub_mut(rest, 0..out_len)?;
             match sparse.as_mut() {
                 Some((blk, buf)) if l == 0 => {
                     sparse::forward(w, layer.out_dim, layer.in_dim, x, y, n, blk, buf)?;
@@ -226,7 +237,10 @@ impl MlpSpec {
             p_off += layer.param_count();
             a_off += out_len;
         }
-        Ok(&scratch.activations[a_off - self.out_dim() * n..a_off])
+        sub(
+            scratch.activations,
+            a_off.saturating_sub(self.out_dim() * n)..a_off,
+        )
     }
 
     /// Backward pass after [`forward`](Self::forward) on the same `input` and `n`:
@@ -324,6 +338,7 @@ impl MlpSpec {
                 got: n,
             });
         }
+        scratch.check_fits(self, n)?;
         let mut grads = grads;
         if let Some(g) = grads.as_deref() {
             check_len(g, self.param_count())?;
@@ -339,25 +354,30 @@ impl MlpSpec {
             ..
         } = scratch;
         // grad_a holds dL/d(current layer output); grad_b receives dL/d(its input).
-        grad_a[..d_output.len()].copy_from_slice(d_output);
+        sub_mut(grad_a, 0..d_output.len())?.copy_from_slice(d_output);
         let mut p_end = self.param_count();
         let mut a_end = self.activation_floats() * n;
         for (l, layer) in self.layers().iter().enumerate().rev() {
             let p_off = p_end - layer.param_count();
             let out_len = layer.out_dim * n;
             let a_off = a_end - out_len;
-            let y = &activations[a_off..a_end];
+            let y = sub(activations, a_off..a_end)?;
             let x: &[f32] = if l == 0 {
                 input
             } else {
-                &activations[a_off - layer.in_dim * n..a_off]
+                sub(activations, a_off.saturating_sub(layer.in_dim * n)..a_off)?
             };
-            let dz = &mut grad_a[..out_len];
+            let dz = sub_mut(grad_a, 0..out_len)?;
             kernels::activation_backward(backend, layer.activation, y, dz)?;
-            let (w, _) = split_layer(params, p_off, layer);
+            let (w, _) = split_layer(params, p_off, layer)?;
             if let Some(g) = grads.as_deref_mut() {
-                let (gw, gb) = g[p_off..p_off + layer.param_count()]
-                    .split_at_mut(layer.in_dim * layer.out_dim);
+                let nw = layer.in_dim * layer.out_dim;
+                let (gw, gb) = sub_mut(g, p_off..p_off + layer.param_count())?
+                    .split_at_mut_checked(nw)
+                    .ok_or(ShapeError::Length {
+                        expected: nw,
+                        got: layer.param_count(),
+                    })?;
                 let gb = if layer.bias { Some(gb) } else { None };
                 match sparse.as_mut() {
                     Some((blk, buf)) if l == 0 => {
@@ -383,7 +403,7 @@ impl MlpSpec {
                     layer.out_dim,
                     layer.in_dim,
                     dz,
-                    &mut grad_b[..in_len],
+                    sub_mut(grad_b, 0..in_len)?,
                     n,
                     false,
                 )?;
@@ -429,13 +449,31 @@ fn split_layer<'p>(
     params: &'p [f32],
     off: usize,
     layer: &LayerSpec,
-) -> (&'p [f32], Option<&'p [f32]>) {
+) -> Result<(&'p [f32], Option<&'p [f32]>), ShapeError> {
     let nw = layer.in_dim * layer.out_dim;
-    let w = &params[off..off + nw];
-    let b = layer
-        .bias
-        .then(|| &params[off + nw..off + nw + layer.out_dim]);
-    (w, b)
+    let w = sub(params, off..off + nw)?;
+    let b = if layer.bias {
+        Some(sub(params, off + nw..off + nw + layer.out_dim)?)
+    } else {
+        None
+    };
+    Ok((w, b))
+}
+
+/// `s[r]`, or the length error of a buffer too short for `r`. The callers'
+/// offsets are sums of the spec's layer sizes over buffers checked against the
+/// spec, so this never fails; it keeps a miscount from being a panic.
+fn sub(s: &[f32], r: core::ops::Range<usize>) -> Result<&[f32], ShapeError> {
+    let got = s.len();
+    let expected = r.end;
+    s.get(r).ok_or(ShapeError::Length { expected, got })
+}
+
+/// [`sub`] of a mutable slice.
+fn sub_mut(s: &mut [f32], r: core::ops::Range<usize>) -> Result<&mut [f32], ShapeError> {
+    let got = s.len();
+    let expected = r.end;
+    s.get_mut(r).ok_or(ShapeError::Length { expected, got })
 }
 
 /// Per-batch memory of an MLP: every layer's output (kept for backward) and two
@@ -477,7 +515,10 @@ impl<'a> MlpScratch<'a> {
         self.capacity
     }
 
-    fn check_capacity(&self, n: usize) -> Result<(), ShapeError> {
+    /// Checks that `n` points of `spec` fit: `n` within the capacity, and the
+    /// buffers large enough for `spec`, which need not be the spec this scratch
+    /// was made for (a narrower one's buffers would be too short).
+    fn check_fits(&self, spec: &MlpSpec, n: usize) -> Result<(), ShapeError> {
         if n == 0 {
             return Err(ShapeError::Zero);
         }
@@ -487,6 +528,61 @@ impl<'a> MlpScratch<'a> {
                 max: self.capacity,
             });
         }
-        Ok(())
+        let fits = |buf: &[f32], per_point: usize| {
+            let expected = per_point.saturating_mul(n);
+            if buf.len() < expected {
+                return Err(ShapeError::Length {
+                    expected,
+                    got: buf.len(),
+                });
+            }
+            Ok(())
+        };
+        fits(self.activations, spec.activation_floats())?;
+        fits(self.grad_a, spec.widest())?;
+        fits(self.grad_b, spec.widest())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scratch_of_a_narrower_spec_is_an_error_not_a_panic() {
+        let small = MlpSpec::new(&[2, 1], Activation::Relu, Activation::Identity, false).unwrap();
+        let big =
+            MlpSpec::new(&[4, 8, 8, 1], Activation::Relu, Activation::Identity, true).unwrap();
+        let n = 4;
+        let mut buf = [0u8; 1024];
+        let mut arena = Arena::new(&mut buf);
+        let mut scratch = MlpScratch::new(&small, n, &mut arena).unwrap();
+        let params = [0.1f32; 128];
+        let params = &params[..big.param_count()];
+        let input = [0.5f32; 16];
+        for backend in [Backend::Scalar, Backend::Simd] {
+            assert!(matches!(
+                big.forward(backend, params, &input, n, &mut scratch),
+                Err(ShapeError::Length { .. })
+            ));
+        }
+        // A forward of the small spec sets the point count; a backward of the
+        // big one must still refuse the scratch.
+        small
+            .forward(Backend::Simd, &[0.3; 2], &input[..2 * n], n, &mut scratch)
+            .unwrap();
+        let d_out = [1.0f32; 4];
+        let mut grads = [0.0f32; 128];
+        let r = big.backward(
+            Backend::Simd,
+            params,
+            &input,
+            n,
+            &mut scratch,
+            &d_out,
+            Some(&mut grads[..big.param_count()]),
+            None,
+        );
+        assert!(matches!(r, Err(ShapeError::Length { .. })));
     }
 }
