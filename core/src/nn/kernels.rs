@@ -168,7 +168,11 @@ pub fn backward_input_rows(
         });
     }
     let a = WeightView::transposed(w, in_dim);
-    let dx = &mut dx[..rows * n];
+    let got = dx.len();
+    let dx = dx.get_mut(..rows * n).ok_or(ShapeError::Length {
+        expected: rows * n,
+        got,
+    })?;
     match backend {
         Backend::Scalar => scalar::gemm(a, None, rows, out_dim, dz, dx, n, 0, n, accumulate),
         Backend::Simd => simd::gemm(a, None, rows, out_dim, dz, dx, n, accumulate),
@@ -200,8 +204,9 @@ pub fn weight_grad(
         Backend::Simd => simd::weight_grad(dz, x, out_dim, in_dim, n, dw),
     }
     if let Some(db) = db {
-        for (o, g) in db.iter_mut().enumerate() {
-            *g += dz[o * n..(o + 1) * n].iter().sum::<f32>();
+        // `n >= 1` (check_dims); the `max` only lets the compiler see it.
+        for (g, row) in db.iter_mut().zip(dz.chunks_exact(n.max(1))) {
+            *g += row.iter().sum::<f32>();
         }
     }
     Ok(())

@@ -30,6 +30,14 @@ pub(crate) fn vectors(s: &[f32]) -> &[[f32; LANES]] {
     bytemuck::try_cast_slice(&s[..whole]).unwrap_or(&[])
 }
 
+/// [`vectors`] of a mutable slice, with the ragged end (`len % 8` floats).
+#[inline(always)]
+fn vectors_mut(s: &mut [f32]) -> (&mut [[f32; LANES]], &mut [f32]) {
+    // `len - len % 8 <= len`: the split cannot fail (LLVM folds the check).
+    let (whole, tail) = s.split_at_mut(s.len() - s.len() % LANES);
+    (bytemuck::try_cast_slice_mut(whole).unwrap_or(&mut []), tail)
+}
+
 #[inline(always)]
 fn store(s: &mut [f32], at: usize, v: f32x8) {
     s[at..at + LANES].copy_from_slice(v.as_array());
@@ -344,53 +352,48 @@ fn wg_tile<const MO: usize, const KO: usize>(t: &WgTile<'_>, dw: &mut [f32]) {
 
 /// Applies `act` in place.
 pub(crate) fn activate(act: Activation, y: &mut [f32]) {
-    let n8 = y.len() - y.len() % LANES;
+    // Whole vectors as `[f32; 8]` chunks: nothing left to bound-check.
+    let (vecs, tail) = vectors_mut(y);
     match act {
         Activation::Identity => return,
         Activation::Relu => {
-            let mut i = 0;
-            while i < n8 {
+            for v in vecs {
                 // `fast_max`, not `max`: against a never-NaN zero both are one
                 // vmaxps, but `max`'s NaN select made LLVM store through a masked
                 // vmaskmovps (microcoded on AMD: 80% of this loop's time).
-                store(y, i, load(y, i).fast_max(f32x8::ZERO));
-                i += LANES;
+                *v = f32x8::new(*v).fast_max(f32x8::ZERO).to_array();
             }
         }
         Activation::Sigmoid => {
-            let mut i = 0;
-            while i < n8 {
-                let v = load(y, i);
-                store(y, i, f32x8::ONE / (f32x8::ONE + (-v).exp()));
-                i += LANES;
+            for v in vecs {
+                let x = f32x8::new(*v);
+                *v = (f32x8::ONE / (f32x8::ONE + (-x).exp())).to_array();
             }
         }
     }
-    scalar::activate(act, &mut y[n8..]);
+    scalar::activate(act, tail);
 }
 
-/// `dy *= act'(y)` in place.
+/// `dy *= act'(y)` in place (`dy` as long as `y`).
 pub(crate) fn activation_backward(act: Activation, y: &[f32], dy: &mut [f32]) {
-    let n8 = y.len() - y.len() % LANES;
+    let ys = vectors(y);
+    let y_tail = &y[y.len() - y.len() % LANES..];
+    let (ds, d_tail) = vectors_mut(dy);
     match act {
         Activation::Identity => return,
         Activation::Relu => {
-            let mut i = 0;
-            while i < n8 {
+            for (d, v) in ds.iter_mut().zip(ys) {
                 // All-ones lanes where y > 0: `& 1.0` turns the mask into 1.0 / 0.0.
-                let gate = load(y, i).simd_gt(f32x8::ZERO) & f32x8::ONE;
-                store(dy, i, load(dy, i) * gate);
-                i += LANES;
+                let gate = f32x8::new(*v).simd_gt(f32x8::ZERO) & f32x8::ONE;
+                *d = (f32x8::new(*d) * gate).to_array();
             }
         }
         Activation::Sigmoid => {
-            let mut i = 0;
-            while i < n8 {
-                let v = load(y, i);
-                store(dy, i, load(dy, i) * v * (f32x8::ONE - v));
-                i += LANES;
+            for (d, v) in ds.iter_mut().zip(ys) {
+                let v = f32x8::new(*v);
+                *d = (f32x8::new(*d) * v * (f32x8::ONE - v)).to_array();
             }
         }
     }
-    scalar::activation_backward(act, &y[n8..], &mut dy[n8..]);
+    scalar::activation_backward(act, y_tail, d_tail);
 }
