@@ -46,12 +46,18 @@ pub(crate) fn weight_grad(
     n: usize,
     dw: &mut [f32],
 ) {
-    for o in 0..out_dim {
-        let dz_row = &dz[o * n..(o + 1) * n];
-        for k in 0..in_dim {
-            let x_row = &x[k * n..(k + 1) * n];
+    // Rows as exact chunks (`n`, `in_dim` >= 1 by check_dims; the `max` lets
+    // the compiler see it): no index to check.
+    let x_rows = x.chunks_exact(n.max(1)).take(in_dim);
+    let dz_rows = dz.chunks_exact(n.max(1));
+    for (dw_row, dz_row) in dw
+        .chunks_exact_mut(in_dim.max(1))
+        .zip(dz_rows)
+        .take(out_dim)
+    {
+        for (g, x_row) in dw_row.iter_mut().zip(x_rows.clone()) {
             let s: f32 = dz_row.iter().zip(x_row).map(|(a, b)| a * b).sum();
-            dw[o * in_dim + k] += s;
+            *g += s;
         }
     }
 }
