@@ -65,7 +65,17 @@ fn check_dims(out_dim: usize, in_dim: usize, n: usize) -> Result<(), ShapeError>
         return Err(ShapeError::Zero);
     }
     let too_large = |v: usize| v > (1usize << 30);
-    if too_large(out_dim) || too_large(in_dim) || too_large(n) {
+    // The kernels index below `out_dim * in_dim`, `in_dim * n` and `out_dim * n`;
+    // with a 32-bit usize those products of dims up to 2^30 can wrap, and a
+    // wrapped length would pass `check_len`.
+    let wraps = |a: usize, b: usize| a.checked_mul(b).is_none();
+    if too_large(out_dim)
+        || too_large(in_dim)
+        || too_large(n)
+        || wraps(out_dim, in_dim)
+        || wraps(in_dim, n)
+        || wraps(out_dim, n)
+    {
         return Err(ShapeError::TooLarge {
             got: out_dim.max(in_dim).max(n),
             max: 1 << 30,

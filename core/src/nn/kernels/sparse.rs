@@ -135,7 +135,13 @@ impl SparseRows<'_> {
         count: usize,
         dim: usize,
     ) -> usize {
-        (3 * bins + dim + count) * out_dim.div_ceil(8) * 8
+        // Saturating: a huge codebook must make a length no buffer has
+        // (`scratch_block` then refuses it), not a wrapped small one.
+        let rows = bins
+            .saturating_mul(3)
+            .saturating_add(dim)
+            .saturating_add(count);
+        rows.saturating_mul(out_dim.div_ceil(8).saturating_mul(8))
     }
 
     fn scratch_need(&self, out_dim: usize) -> usize {
@@ -602,5 +608,12 @@ mod tests {
         assert!(e(weight_grad(
             &y, &x, out_dim, in_dim, n, &mut dw, &blk, &mut buf
         )));
+    }
+
+    #[test]
+    fn scratch_len_of_a_huge_codebook_saturates() {
+        // A length no buffer has, so scratch_block refuses it, not a wrapped one.
+        let len = SparseRows::scratch_len_with_codes(16, 64, usize::MAX / 8, 4);
+        assert_eq!(len, usize::MAX);
     }
 }
