@@ -184,6 +184,22 @@ fn scratch_block<'s>(
     })
 }
 
+/// `s[r]`. The ranges taken are rows of buffers whose lengths were checked
+/// against the dims and the block, so this never fails; a miscount would be
+/// an error rather than a panic.
+fn part(s: &[f32], r: core::ops::Range<usize>) -> Result<&[f32], ShapeError> {
+    let got = s.len();
+    let expected = r.end;
+    s.get(r).ok_or(ShapeError::Length { expected, got })
+}
+
+/// [`part`] of a mutable slice.
+fn part_mut(s: &mut [f32], r: core::ops::Range<usize>) -> Result<&mut [f32], ShapeError> {
+    let got = s.len();
+    let expected = r.end;
+    s.get_mut(r).ok_or(ShapeError::Length { expected, got })
+}
+
 fn check_out(out_dim: usize) -> Result<(), ShapeError> {
     if out_dim > MAX_SPARSE_OUT {
         return Err(ShapeError::TooLarge {
@@ -301,8 +317,9 @@ pub fn forward(
     let first = blk.codes.map_or(0, |c| c.dim);
     for (c0, c1) in [(first, blk.start), (blk.end(), in_dim)] {
         if c1 > c0 {
-            let a = WeightView::normal(&w[c0..], in_dim);
-            simd::gemm(a, None, out_dim, c1 - c0, &x[c0 * n..c1 * n], y, n, true);
+            let a = WeightView::normal(part(w, c0..w.len())?, in_dim);
+            let xr = part(x, c0 * n..c1 * n)?;
+            simd::gemm(a, None, out_dim, c1 - c0, xr, y, n, true);
         }
     }
     dispatch!(out_dim, forward_block(w, out_dim, in_dim, x, y, n, blk, wt));
@@ -415,20 +432,20 @@ pub fn backward_input(
     for (r0, r1) in [(0, blk.start), (blk.end(), rows)] {
         if r1 > r0 {
             // Rows r0..r1 of W^T: element (m, k) = W[k][r0 + m].
-            let a = WeightView::transposed(&w[r0..], in_dim);
+            let a = WeightView::transposed(part(w, r0..w.len())?, in_dim);
             simd::gemm(
                 a,
                 None,
                 r1 - r0,
                 out_dim,
                 dz,
-                &mut dx[r0 * n..r1 * n],
+                part_mut(dx, r0 * n..r1 * n)?,
                 n,
                 false,
             );
         }
     }
-    let dxb = &mut dx[blk.start * n..blk.end() * n];
+    let dxb = part_mut(dx, blk.start * n..blk.end() * n)?;
     dxb.fill(0.0);
     dispatch!(
         out_dim,
@@ -492,7 +509,8 @@ pub fn weight_grad(
     let first = blk.codes.map_or(0, |c| c.dim);
     for (c0, c1) in [(first, blk.start), (blk.end(), in_dim)] {
         if c1 > c0 {
-            simd::weight_grad_cols(dz, &x[c0 * n..c1 * n], out_dim, c1 - c0, n, dw, in_dim, c0);
+            let xr = part(x, c0 * n..c1 * n)?;
+            simd::weight_grad_cols(dz, xr, out_dim, c1 - c0, n, dw, in_dim, c0);
         }
     }
     dispatch!(
