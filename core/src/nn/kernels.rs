@@ -58,6 +58,20 @@ impl<'a> WeightView<'a> {
     pub(crate) fn get(&self, m: usize, k: usize) -> f32 {
         self.data[m * self.row_stride + k * self.col_stride]
     }
+
+    /// [`Self::get`], `None` outside the data.
+    #[inline(always)]
+    pub(crate) fn try_get(&self, m: usize, k: usize) -> Option<f32> {
+        self.data
+            .get(m * self.row_stride + k * self.col_stride)
+            .copied()
+    }
+
+    /// Floats of the underlying data.
+    #[inline]
+    pub(crate) fn len(&self) -> usize {
+        self.data.len()
+    }
 }
 
 fn check_dims(out_dim: usize, in_dim: usize, n: usize) -> Result<(), ShapeError> {
@@ -106,7 +120,7 @@ pub fn forward(
     check_len(y, out_dim * n)?;
     let a = WeightView::normal(w, in_dim);
     match backend {
-        Backend::Scalar => scalar::gemm(a, bias, out_dim, in_dim, x, y, n, 0, n, false),
+        Backend::Scalar => scalar::gemm(a, bias, out_dim, in_dim, x, y, n, false)?,
         Backend::Simd => simd::gemm(a, bias, out_dim, in_dim, x, y, n, false),
     }
     activate(backend, act, y);
@@ -184,7 +198,7 @@ pub fn backward_input_rows(
         got,
     })?;
     match backend {
-        Backend::Scalar => scalar::gemm(a, None, rows, out_dim, dz, dx, n, 0, n, accumulate),
+        Backend::Scalar => scalar::gemm(a, None, rows, out_dim, dz, dx, n, accumulate)?,
         Backend::Simd => simd::gemm(a, None, rows, out_dim, dz, dx, n, accumulate),
     }
     Ok(())

@@ -1,11 +1,15 @@
 //! Scalar reference kernels: the obvious loops, written for clarity. The SIMD
-//! kernels are tested against these; the SIMD ones also use them for the last
-//! `n % 8` points.
+//! kernels are tested against these.
 
 use super::WeightView;
+use crate::error::ShapeError;
 use crate::nn::Activation;
 
-/// `y[m][i] (+)= sum_k a(m, k) x[k][i] (+ b[m])` for points `i` in `begin..end`.
+/// `y[m][i] (+)= sum_k a(m, k) x[k][i] (+ b[m])` for the `n` points.
+///
+/// Rows are taken as exact chunks (`n >= 1` by check_dims; the `max` lets the
+/// compiler see it) and the weights and bias with `get`: the callers' checked
+/// lengths cover every index, and a miscount is an error rather than a panic.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn gemm(
     a: WeightView<'_>,
@@ -15,26 +19,31 @@ pub(crate) fn gemm(
     x: &[f32],
     y: &mut [f32],
     n: usize,
-    begin: usize,
-    end: usize,
     accumulate: bool,
-) {
-    for m in 0..m_dim {
-        let y_row = &mut y[m * n + begin..m * n + end];
-        let b = bias.map_or(0.0, |b| b[m]);
+) -> Result<(), ShapeError> {
+    let miscount = ShapeError::Length {
+        expected: m_dim.saturating_mul(k_dim),
+        got: a.len(),
+    };
+    let x_rows = x.chunks_exact(n.max(1)).take(k_dim);
+    for (m, y_row) in y.chunks_exact_mut(n.max(1)).take(m_dim).enumerate() {
+        let b = match bias {
+            Some(b) => *b.get(m).ok_or(miscount)?,
+            None => 0.0,
+        };
         if accumulate {
             y_row.iter_mut().for_each(|v| *v += b);
         } else {
             y_row.fill(b);
         }
-        for k in 0..k_dim {
-            let w = a.get(m, k);
-            let x_row = &x[k * n + begin..k * n + end];
+        for (k, x_row) in x_rows.clone().enumerate() {
+            let w = a.try_get(m, k).ok_or(miscount)?;
             for (yv, xv) in y_row.iter_mut().zip(x_row) {
                 *yv += w * xv;
             }
         }
     }
+    Ok(())
 }
 
 /// `dw[o][k] += sum_i dz[o][i] x[k][i]`.

@@ -57,7 +57,7 @@ fn store_part(s: &mut [f32], at: usize, lanes: usize, v: f32x8) {
     s[at..at + lanes].copy_from_slice(&v.as_array()[..lanes]);
 }
 
-/// Same contract as [`scalar::gemm`] over all `n` points.
+/// Same contract as [`scalar::gemm`] (its arguments checked by the caller).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn gemm(
     a: WeightView<'_>,
