@@ -634,4 +634,55 @@ mod tests {
         let len = SparseRows::scratch_len_with_codes(16, 64, usize::MAX / 8, 4);
         assert_eq!(len, usize::MAX);
     }
+
+    #[test]
+    fn short_scratch_wide_layer_and_bad_starts_are_errors_not_panics() {
+        let (in_dim, n, bins) = (48, 3, 16);
+        let good = [0u8; 9];
+        let blk = |starts| SparseRows {
+            start: 0,
+            bins,
+            window: 5,
+            starts,
+            codes: None,
+        };
+        let x = [0f32; 48 * 3];
+        let mut dx = [0f32; 48 * 3];
+        // The same call with the exact scratch succeeds: each case below
+        // fails for its one defect.
+        let mut buf = [0f32; SparseRows::scratch_len(16, 4)];
+        let mut y = [0f32; 4 * 3];
+        assert!(forward(
+            &[0f32; 4 * 48],
+            4,
+            in_dim,
+            &x,
+            &mut y,
+            n,
+            &blk(&good),
+            &mut buf
+        )
+        .is_ok());
+        for (out_dim, starts, scratch) in [
+            // One float short of the transposed block.
+            (4, &good[..], SparseRows::scratch_len(bins, 4) - 1),
+            // Wider than MAX_SPARSE_OUT.
+            (MAX_SPARSE_OUT + 1, &good[..], 1 << 14),
+            // Window starts for 2 points, not 3.
+            (4, &good[..6], 1 << 14),
+        ] {
+            let blk = blk(starts);
+            let mut buf = [0f32; 1 << 14];
+            let buf = &mut buf[..scratch];
+            let w = [0f32; (MAX_SPARSE_OUT + 1) * 48];
+            let w = &w[..out_dim * in_dim];
+            let mut y = [0f32; (MAX_SPARSE_OUT + 1) * 3];
+            let y = &mut y[..out_dim * n];
+            let mut dw = [0f32; (MAX_SPARSE_OUT + 1) * 48];
+            let dw = &mut dw[..out_dim * in_dim];
+            assert!(forward(w, out_dim, in_dim, &x, y, n, &blk, buf).is_err());
+            assert!(backward_input(w, out_dim, in_dim, in_dim, y, &mut dx, n, &blk, buf).is_err());
+            assert!(weight_grad(y, &x, out_dim, in_dim, n, dw, &blk, buf).is_err());
+        }
+    }
 }
