@@ -58,6 +58,20 @@ impl<'a> WeightView<'a> {
     pub(crate) fn get(&self, m: usize, k: usize) -> f32 {
         self.data[m * self.row_stride + k * self.col_stride]
     }
+
+    /// [`Self::get`], `None` outside the data.
+    #[inline(always)]
+    pub(crate) fn try_get(&self, m: usize, k: usize) -> Option<f32> {
+        self.data
+            .get(m * self.row_stride + k * self.col_stride)
+            .copied()
+    }
+
+    /// Floats of the underlying data.
+    #[inline]
+    pub(crate) fn len(&self) -> usize {
+        self.data.len()
+    }
 }
 
 fn check_dims(out_dim: usize, in_dim: usize, n: usize) -> Result<(), ShapeError> {
@@ -65,7 +79,17 @@ fn check_dims(out_dim: usize, in_dim: usize, n: usize) -> Result<(), ShapeError>
         return Err(ShapeError::Zero);
     }
     let too_large = |v: usize| v > (1usize << 30);
-    if too_large(out_dim) || too_large(in_dim) || too_large(n) {
+    // The kernels index below `out_dim * in_dim`, `in_dim * n` and `out_dim * n`;
+    // with a 32-bit usize those products of dims up to 2^30 can wrap, and a
+    // wrapped length would pass `check_len`.
+    let wraps = |a: usize, b: usize| a.checked_mul(b).is_none();
+    if too_large(out_dim)
+        || too_large(in_dim)
+        || too_large(n)
+        || wraps(out_dim, in_dim)
+        || wraps(in_dim, n)
+        || wraps(out_dim, n)
+    {
         return Err(ShapeError::TooLarge {
             got: out_dim.max(in_dim).max(n),
             max: 1 << 30,
@@ -96,7 +120,7 @@ pub fn forward(
     check_len(y, out_dim * n)?;
     let a = WeightView::normal(w, in_dim);
     match backend {
-        Backend::Scalar => scalar::gemm(a, bias, out_dim, in_dim, x, y, n, 0, n, false),
+        Backend::Scalar => scalar::gemm(a, bias, out_dim, in_dim, x, y, n, false)?,
         Backend::Simd => simd::gemm(a, bias, out_dim, in_dim, x, y, n, false),
     }
     activate(backend, act, y);
@@ -168,9 +192,13 @@ pub fn backward_input_rows(
         });
     }
     let a = WeightView::transposed(w, in_dim);
-    let dx = &mut dx[..rows * n];
+    let got = dx.len();
+    let dx = dx.get_mut(..rows * n).ok_or(ShapeError::Length {
+        expected: rows * n,
+        got,
+    })?;
     match backend {
-        Backend::Scalar => scalar::gemm(a, None, rows, out_dim, dz, dx, n, 0, n, accumulate),
+        Backend::Scalar => scalar::gemm(a, None, rows, out_dim, dz, dx, n, accumulate)?,
         Backend::Simd => simd::gemm(a, None, rows, out_dim, dz, dx, n, accumulate),
     }
     Ok(())
@@ -200,8 +228,9 @@ pub fn weight_grad(
         Backend::Simd => simd::weight_grad(dz, x, out_dim, in_dim, n, dw),
     }
     if let Some(db) = db {
-        for (o, g) in db.iter_mut().enumerate() {
-            *g += dz[o * n..(o + 1) * n].iter().sum::<f32>();
+        // `n >= 1` (check_dims); the `max` only lets the compiler see it.
+        for (g, row) in db.iter_mut().zip(dz.chunks_exact(n.max(1))) {
+            *g += row.iter().sum::<f32>();
         }
     }
     Ok(())

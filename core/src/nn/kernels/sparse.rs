@@ -68,13 +68,10 @@ impl SparseRows<'_> {
                 });
             }
         }
-        if self.bins == 0
-            || self.bins > 255
-            || self.window == 0
-            || self.start + 3 * self.bins > in_dim
-        {
+        // `start` is the caller's: a sum that wrapped would pass as in range.
+        if self.bins == 0 || self.bins > 255 || self.window == 0 || self.end() > in_dim {
             return Err(ShapeError::TooLarge {
-                got: self.start + 3 * self.bins,
+                got: self.end(),
                 max: in_dim,
             });
         }
@@ -90,7 +87,7 @@ impl SparseRows<'_> {
     /// One past the block's last row.
     #[must_use]
     pub fn end(&self) -> usize {
-        self.start + 3 * self.bins
+        self.start.saturating_add(self.bins.saturating_mul(3))
     }
 
     /// The block rows of point `i` that may be non-zero, relative to `start`
@@ -138,7 +135,13 @@ impl SparseRows<'_> {
         count: usize,
         dim: usize,
     ) -> usize {
-        (3 * bins + dim + count) * out_dim.div_ceil(8) * 8
+        // Saturating: a huge codebook must make a length no buffer has
+        // (`scratch_block` then refuses it), not a wrapped small one.
+        let rows = bins
+            .saturating_mul(3)
+            .saturating_add(dim)
+            .saturating_add(count);
+        rows.saturating_mul(out_dim.div_ceil(8).saturating_mul(8))
     }
 
     fn scratch_need(&self, out_dim: usize) -> usize {
@@ -179,6 +182,22 @@ fn scratch_block<'s>(
         got: len,
         max: have,
     })
+}
+
+/// `s[r]`. The ranges taken are rows of buffers whose lengths were checked
+/// against the dims and the block, so this never fails; a miscount would be
+/// an error rather than a panic.
+fn part(s: &[f32], r: core::ops::Range<usize>) -> Result<&[f32], ShapeError> {
+    let got = s.len();
+    let expected = r.end;
+    s.get(r).ok_or(ShapeError::Length { expected, got })
+}
+
+/// [`part`] of a mutable slice.
+fn part_mut(s: &mut [f32], r: core::ops::Range<usize>) -> Result<&mut [f32], ShapeError> {
+    let got = s.len();
+    let expected = r.end;
+    s.get_mut(r).ok_or(ShapeError::Length { expected, got })
 }
 
 fn check_out(out_dim: usize) -> Result<(), ShapeError> {
@@ -298,8 +317,9 @@ pub fn forward(
     let first = blk.codes.map_or(0, |c| c.dim);
     for (c0, c1) in [(first, blk.start), (blk.end(), in_dim)] {
         if c1 > c0 {
-            let a = WeightView::normal(&w[c0..], in_dim);
-            simd::gemm(a, None, out_dim, c1 - c0, &x[c0 * n..c1 * n], y, n, true);
+            let a = WeightView::normal(part(w, c0..w.len())?, in_dim);
+            let xr = part(x, c0 * n..c1 * n)?;
+            simd::gemm(a, None, out_dim, c1 - c0, xr, y, n, true);
         }
     }
     dispatch!(out_dim, forward_block(w, out_dim, in_dim, x, y, n, blk, wt));
@@ -412,20 +432,20 @@ pub fn backward_input(
     for (r0, r1) in [(0, blk.start), (blk.end(), rows)] {
         if r1 > r0 {
             // Rows r0..r1 of W^T: element (m, k) = W[k][r0 + m].
-            let a = WeightView::transposed(&w[r0..], in_dim);
+            let a = WeightView::transposed(part(w, r0..w.len())?, in_dim);
             simd::gemm(
                 a,
                 None,
                 r1 - r0,
                 out_dim,
                 dz,
-                &mut dx[r0 * n..r1 * n],
+                part_mut(dx, r0 * n..r1 * n)?,
                 n,
                 false,
             );
         }
     }
-    let dxb = &mut dx[blk.start * n..blk.end() * n];
+    let dxb = part_mut(dx, blk.start * n..blk.end() * n)?;
     dxb.fill(0.0);
     dispatch!(
         out_dim,
@@ -489,7 +509,8 @@ pub fn weight_grad(
     let first = blk.codes.map_or(0, |c| c.dim);
     for (c0, c1) in [(first, blk.start), (blk.end(), in_dim)] {
         if c1 > c0 {
-            simd::weight_grad_cols(dz, &x[c0 * n..c1 * n], out_dim, c1 - c0, n, dw, in_dim, c0);
+            let xr = part(x, c0 * n..c1 * n)?;
+            simd::weight_grad_cols(dz, xr, out_dim, c1 - c0, n, dw, in_dim, c0);
         }
     }
     dispatch!(
@@ -569,6 +590,99 @@ fn weight_grad_block<const C: usize>(
             for o in 0..out_dim {
                 dw[o * in_dim + f] += dwe[f * ps + o];
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn block_start_past_the_end_of_usize_is_an_error_not_a_panic() {
+        // `start + 3 * bins` wraps to 0: it must not pass as a block inside the input.
+        let (out_dim, in_dim, n, bins) = (4, 48, 2, 16);
+        let starts = [0u8; 6];
+        let blk = SparseRows {
+            start: 0usize.wrapping_sub(3 * bins),
+            bins,
+            window: 5,
+            starts: &starts,
+            codes: None,
+        };
+        let mut buf = [0f32; SparseRows::scratch_len(16, 4)];
+        let w = [0f32; 4 * 48];
+        let x = [0f32; 48 * 2];
+        let mut y = [0f32; 4 * 2];
+        let mut dx = [0f32; 48 * 2];
+        let mut dw = [0f32; 4 * 48];
+        let e = |r: Result<(), ShapeError>| matches!(r, Err(ShapeError::TooLarge { .. }));
+        assert!(e(forward(
+            &w, out_dim, in_dim, &x, &mut y, n, &blk, &mut buf
+        )));
+        assert!(e(backward_input(
+            &w, out_dim, in_dim, in_dim, &y, &mut dx, n, &blk, &mut buf
+        )));
+        assert!(e(weight_grad(
+            &y, &x, out_dim, in_dim, n, &mut dw, &blk, &mut buf
+        )));
+    }
+
+    #[test]
+    fn scratch_len_of_a_huge_codebook_saturates() {
+        // A length no buffer has, so scratch_block refuses it, not a wrapped one.
+        let len = SparseRows::scratch_len_with_codes(16, 64, usize::MAX / 8, 4);
+        assert_eq!(len, usize::MAX);
+    }
+
+    #[test]
+    fn short_scratch_wide_layer_and_bad_starts_are_errors_not_panics() {
+        let (in_dim, n, bins) = (48, 3, 16);
+        let good = [0u8; 9];
+        let blk = |starts| SparseRows {
+            start: 0,
+            bins,
+            window: 5,
+            starts,
+            codes: None,
+        };
+        let x = [0f32; 48 * 3];
+        let mut dx = [0f32; 48 * 3];
+        // The same call with the exact scratch succeeds: each case below
+        // fails for its one defect.
+        let mut buf = [0f32; SparseRows::scratch_len(16, 4)];
+        let mut y = [0f32; 4 * 3];
+        assert!(forward(
+            &[0f32; 4 * 48],
+            4,
+            in_dim,
+            &x,
+            &mut y,
+            n,
+            &blk(&good),
+            &mut buf
+        )
+        .is_ok());
+        for (out_dim, starts, scratch) in [
+            // One float short of the transposed block.
+            (4, &good[..], SparseRows::scratch_len(bins, 4) - 1),
+            // Wider than MAX_SPARSE_OUT.
+            (MAX_SPARSE_OUT + 1, &good[..], 1 << 14),
+            // Window starts for 2 points, not 3.
+            (4, &good[..6], 1 << 14),
+        ] {
+            let blk = blk(starts);
+            let mut buf = [0f32; 1 << 14];
+            let buf = &mut buf[..scratch];
+            let w = [0f32; (MAX_SPARSE_OUT + 1) * 48];
+            let w = &w[..out_dim * in_dim];
+            let mut y = [0f32; (MAX_SPARSE_OUT + 1) * 3];
+            let y = &mut y[..out_dim * n];
+            let mut dw = [0f32; (MAX_SPARSE_OUT + 1) * 48];
+            let dw = &mut dw[..out_dim * in_dim];
+            assert!(forward(w, out_dim, in_dim, &x, y, n, &blk, buf).is_err());
+            assert!(backward_input(w, out_dim, in_dim, in_dim, y, &mut dx, n, &blk, buf).is_err());
+            assert!(weight_grad(y, &x, out_dim, in_dim, n, dw, &blk, buf).is_err());
         }
     }
 }
