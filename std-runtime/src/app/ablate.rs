@@ -3,9 +3,10 @@
 //! ablations: ATE and convergence) or `qqslam reconstruct` (reconstruction
 //! ablations: mesh accuracy / completion and depth L1).
 
-use crate::app::cli::{EvalArgs, RunArgs};
+use crate::app::cli::RunArgs;
 use crate::engine::outputs::existing_run_output;
 use crate::engine::pipeline::{self, Mode, RunOptions};
+use crate::eval::compare::{evaluate, EvalRequest};
 use crate::report::summary::RunSummary;
 use anyhow::Result;
 use serde::Serialize;
@@ -155,26 +156,17 @@ fn mesh_metrics(dataset: &Path, dir: &Path) -> Result<Option<(f64, f64, f64)>> {
     if !gt.is_file() {
         return Ok(None);
     }
-    let args = EvalArgs {
+    let request = EvalRequest {
         dataset: Some(dataset.to_path_buf()),
-        format: None,
-        gt: None,
-        est: None,
-        max_dt: crate::eval::ate::EVO_MAX_DT,
-        no_align: false,
         mesh: Some(dir.join("mesh.ply")),
         gt_mesh: Some(gt),
         cull: true,
         cull_depth: true,
         cull_gt: true,
         cull_stride: 5,
-        samples: 200_000,
-        threshold: 0.05,
-        seed: 0,
-        json: None,
-        force: true,
+        ..EvalRequest::default()
     };
-    let r = crate::app::commands::evaluate(&args, true)?;
+    let r = evaluate(&request, &mut |_, _| {})?;
     Ok(r.mesh
         .map(|m| (m.accuracy, m.completion, m.completion_ratio * 100.0)))
 }

@@ -240,6 +240,30 @@ pub struct EvalArgs {
     pub force: bool,
 }
 
+impl EvalArgs {
+    /// The evaluation these arguments ask for.
+    #[must_use]
+    pub fn request(&self) -> crate::eval::compare::EvalRequest {
+        crate::eval::compare::EvalRequest {
+            dataset: self.dataset.clone(),
+            format: self.format,
+            gt: self.gt.clone(),
+            est: self.est.clone(),
+            max_dt: self.max_dt,
+            align: !self.no_align,
+            mesh: self.mesh.clone(),
+            gt_mesh: self.gt_mesh.clone(),
+            cull: self.cull,
+            cull_depth: self.cull_depth,
+            cull_gt: self.cull_gt,
+            cull_stride: self.cull_stride,
+            samples: self.samples,
+            threshold: self.threshold,
+            seed: self.seed,
+        }
+    }
+}
+
 /// Where a run's configuration comes from; flatten this into any subcommand
 /// that needs a [`crate::config::Config`] (`run`, `reconstruct`, `bench`).
 #[derive(Debug, Args, Clone, Default)]

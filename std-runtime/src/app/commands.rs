@@ -1,17 +1,12 @@
 //! Implementations of the `qqslam` subcommands (argument types in [`crate::app::cli`]).
 
 use crate::app::cli::{BudgetArgs, ConfigArgs, EvalArgs, InfoArgs, SynthArgs};
-use crate::dataset::trajectory::Trajectory;
-use crate::dataset::{self, Dataset, LoadOptions, NOMINAL_FPS};
-use crate::eval::ate::{ate, AteResult};
-use crate::eval::mesh_metrics::{mesh_metrics, MeshMetrics};
+use crate::dataset::{self, LoadOptions};
+use crate::eval::compare::{evaluate, report_table};
 use crate::io::{write_bytes, Overwrite};
-use crate::mesh::cull::{cull_mesh, cull_points, CullParams, DepthRule, View};
-use crate::mesh::ply::read_ply;
 use crate::report::progress::progress_bar;
 use crate::synth::{generate, SynthParams};
 use anyhow::{bail, Context};
-use glam::Vec3;
 
 /// `qqslam synth`.
 pub fn synth(a: &SynthArgs, quiet: bool) -> anyhow::Result<()> {
@@ -44,218 +39,18 @@ pub fn synth(a: &SynthArgs, quiet: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Everything `qqslam eval` computed.
-#[derive(Debug, serde::Serialize)]
-pub struct EvalReport {
-    /// Trajectory error, if trajectories were given.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub ate: Option<AteResult>,
-    /// Mesh metrics, if meshes were given.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub mesh: Option<MeshMetrics>,
-    /// Faces kept by culling / total, if culled.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub culled_faces: Option<(usize, usize)>,
-}
-
-fn samples_of(
-    path: &std::path::Path,
-    n: usize,
-    seed: u64,
-) -> anyhow::Result<(crate::mesh::Mesh, Vec<Vec3>)> {
-    let m = read_ply(path)?;
-    let pts = if m.faces.is_empty() {
-        m.vertices.clone()
-    } else {
-        m.sample_surface(n, seed)
-    };
-    Ok((m, pts))
-}
-
-/// Runs the evaluation of `a` (also used by tests).
-pub fn evaluate(a: &EvalArgs, quiet: bool) -> anyhow::Result<EvalReport> {
-    let ds: Option<Box<dyn Dataset>> = match &a.dataset {
-        Some(d) => Some(dataset::open(
-            d,
-            LoadOptions {
-                format: a.format,
-                ..LoadOptions::default()
-            },
-        )?),
-        None => None,
-    };
-    let mut report = EvalReport {
-        ate: None,
-        mesh: None,
-        culled_faces: None,
-    };
-    if let Some(est) = &a.est {
-        let reference = match (&a.gt, &ds) {
-            (Some(g), _) => Trajectory::read_any(g, NOMINAL_FPS)?,
-            (None, Some(d)) => {
-                let t = d.gt_trajectory();
-                if t.is_empty() {
-                    bail!(
-                        "{}: this {} dataset has no ground-truth poses, which ATE needs (give a reference trajectory with --gt)",
-                        d.root().display(),
-                        d.format()
-                    );
-                }
-                t
-            }
-            (None, None) => bail!("--est needs --gt or --dataset"),
-        };
-        let estimate = Trajectory::read_any(est, NOMINAL_FPS)?;
-        report.ate = Some(
-            ate(&reference, &estimate, a.max_dt, !a.no_align)
-                .with_context(|| format!("ATE of {}", est.display()))?,
-        );
-    }
-    if let Some(rec_path) = &a.mesh {
-        let Some(gt_path) = &a.gt_mesh else {
-            bail!("--mesh needs --gt-mesh");
-        };
-        if !(a.threshold.is_finite() && a.threshold > 0.0) {
-            bail!(
-                "--threshold {}: must be a positive distance in metres",
-                a.threshold
-            );
-        }
-        let mut rec = read_ply(rec_path)?;
-        let (_, mut gt_pts) = samples_of(gt_path, a.samples, a.seed ^ 1)?;
-        if a.cull || a.cull_depth || a.cull_gt {
-            let Some(d) = &ds else {
-                bail!("--cull needs --dataset (cameras to cull with)");
-            };
-            if (0..d.len()).all(|i| d.gt_pose(i).is_none()) {
-                bail!(
-                    "{}: this {} dataset has no ground-truth poses, which culling needs (the cameras to cull with)",
-                    d.root().display(),
-                    d.format()
-                );
-            }
-            let idx: Vec<usize> = (0..d.len()).step_by(a.cull_stride.max(1)).collect();
-            let pb = progress_bar(idx.len() as u64, "culling", quiet || !a.cull_depth);
-            let mut depths = Vec::new();
-            let mut poses = Vec::new();
-            for &i in &idx {
-                let Some(p) = d.gt_pose(i) else { continue };
-                poses.push(p);
-                if a.cull_depth {
-                    depths.push(d.frame(i)?.depth);
-                }
-                pb.inc(1);
-            }
-            pb.finish_and_clear();
-            let views: Vec<View<'_>> = poses
-                .iter()
-                .enumerate()
-                .map(|(j, &pose)| View {
-                    pose,
-                    depth: depths.get(j).map(|v| v.as_slice()),
-                })
-                .collect();
-            let c = CullParams {
-                intrinsics: d.intrinsics(),
-                near: 0.01,
-                far: 12.0,
-                rule: DepthRule::NotOccluded { tolerance: 0.05 },
-            };
-            if a.cull_gt {
-                gt_pts = cull_points(&gt_pts, &views, &c);
-            }
-            if !(a.cull || a.cull_depth) {
-                // only the ground truth is culled
-            } else if rec.faces.is_empty() {
-                rec.vertices = cull_points(&rec.vertices, &views, &c);
-            } else {
-                let before = rec.faces.len();
-                rec = cull_mesh(&rec, &views, &c);
-                report.culled_faces = Some((rec.faces.len(), before));
-            }
-        }
-        let rec_pts = if rec.faces.is_empty() {
-            rec.vertices.clone()
-        } else {
-            rec.sample_surface(a.samples, a.seed)
-        };
-        if gt_pts.is_empty() {
-            bail!(
-                "{}: no ground-truth points left to evaluate",
-                gt_path.display()
-            );
-        }
-        if rec_pts.is_empty() {
-            bail!(
-                "{}: no reconstruction points left to evaluate",
-                rec_path.display()
-            );
-        }
-        report.mesh = Some(mesh_metrics(&rec_pts, &gt_pts, a.threshold));
-    }
-    if report.ate.is_none() && report.mesh.is_none() {
-        bail!(
-            "nothing to evaluate: give --est (with --gt or --dataset) and/or --mesh with --gt-mesh"
-        );
-    }
-    Ok(report)
-}
-
-/// The printed table of a report.
-#[must_use]
-pub fn report_table(r: &EvalReport) -> String {
-    let mut s = format!("{:<28} {:>14}\n", "metric", "value");
-    s.push_str(&format!("{:-<28} {:->14}\n", "", ""));
-    if let Some(a) = &r.ate {
-        s.push_str(&format!("{:<28} {:>14}\n", "ATE pairs", a.pairs));
-        s.push_str(&format!("{:<28} {:>14.6}\n", "ATE RMSE [m]", a.rmse));
-        s.push_str(&format!("{:<28} {:>14.6}\n", "ATE mean [m]", a.mean));
-        s.push_str(&format!("{:<28} {:>14.6}\n", "ATE median [m]", a.median));
-        s.push_str(&format!("{:<28} {:>14.6}\n", "ATE max [m]", a.max));
-        s.push_str(&format!("{:<28} {:>14.5}\n", "Sim(3) scale", a.sim3_scale));
-        s.push_str(&format!(
-            "{:<28} {:>14.6}\n",
-            "ATE RMSE, Sim(3) [m]", a.sim3_rmse
-        ));
-    }
-    if let Some(m) = &r.mesh {
-        s.push_str(&format!("{:<28} {:>14.6}\n", "accuracy [m]", m.accuracy));
-        s.push_str(&format!(
-            "{:<28} {:>14.6}\n",
-            "completion [m]", m.completion
-        ));
-        s.push_str(&format!(
-            "{:<28} {:>14.3}\n",
-            format!("precision <{} m [%]", m.threshold),
-            100.0 * m.precision_ratio
-        ));
-        s.push_str(&format!(
-            "{:<28} {:>14.3}\n",
-            format!("completion ratio <{} m [%]", m.threshold),
-            100.0 * m.completion_ratio
-        ));
-        s.push_str(&format!(
-            "{:<28} {:>14.4}\n",
-            format!("F-score <{} m", m.threshold),
-            m.f_score
-        ));
-    }
-    if let Some((k, n)) = r.culled_faces {
-        s.push_str(&format!(
-            "{:<28} {:>14}\n",
-            "faces kept by culling",
-            format!("{k}/{n}")
-        ));
-    }
-    s
-}
-
 /// `qqslam eval`.
 pub fn eval(a: &EvalArgs, quiet: bool) -> anyhow::Result<()> {
     if let Some(j) = &a.json {
         crate::io::check_writable(j, Overwrite(a.force))?;
     }
-    let r = evaluate(a, quiet)?;
+    // Loading the frames' depth for culling is the slow part worth a bar.
+    let pb = progress_bar(0, "culling", quiet || !a.cull_depth);
+    let r = evaluate(&a.request(), &mut |done, total| {
+        pb.set_length(total as u64);
+        pb.set_position(done as u64);
+    })?;
+    pb.finish_and_clear();
     print!("{}", report_table(&r));
     if let Some(j) = &a.json {
         let text = serde_json::to_string_pretty(&r)?;

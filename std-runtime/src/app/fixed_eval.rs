@@ -4,6 +4,7 @@
 //! near-surface points, rendered depth, and the mesh of the fixed-point SDF.
 
 use crate::dataset::{self, LoadOptions};
+use crate::eval::compare::{evaluate, EvalRequest};
 use crate::io::{write_bytes, Overwrite};
 use crate::mesh::cull::{CullParams, DepthRule};
 use crate::mesh::marching_cubes::McParams;
@@ -435,26 +436,12 @@ pub fn run(a: &FixedEvalArgs, quiet: bool) -> Result<()> {
         if !gt_mesh.is_file() || !mesh.is_file() {
             return Ok(None);
         }
-        let args = crate::app::cli::EvalArgs {
-            dataset: None,
-            format: None,
-            gt: None,
-            est: None,
-            max_dt: crate::eval::ate::EVO_MAX_DT,
-            no_align: false,
+        let request = EvalRequest {
             mesh: Some(mesh),
             gt_mesh: Some(gt_mesh.clone()),
-            cull: false,
-            cull_depth: false,
-            cull_gt: false,
-            cull_stride: 1,
-            samples: 200_000,
-            threshold: 0.05,
-            seed: 0,
-            json: None,
-            force: false,
+            ..EvalRequest::default()
         };
-        Ok(crate::app::commands::evaluate(&args, true)?.mesh)
+        Ok(evaluate(&request, &mut |_, _| {})?.mesh)
     };
     let float_mesh = a
         .map

@@ -1,7 +1,9 @@
 //! Evaluation: trajectory error ([`ate`]), mesh accuracy / completion /
 //! precision ([`mesh_metrics`]) after culling to the observed region
-//! ([`crate::mesh::cull`]). Held-out depth errors are computed by the run
-//! itself ([`crate::engine::pipeline`]).
+//! ([`crate::mesh::cull`]), and `qqslam eval`'s comparisons of files
+//! ([`compare`]). Held-out depth errors need the model, so the run computes
+//! them (`engine::depth_eval`).
 
 pub mod ate;
+pub mod compare;
 pub mod mesh_metrics;
