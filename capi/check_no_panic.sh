@@ -56,8 +56,25 @@ awk '
     }
 ' "$work/map" > "$work/kept"
 readelf -rW "$lib" > "$work/rel" 2>/dev/null
+# Demangled names without hashes; `<T as Trait>::f` loses its outer brackets.
+demangle() {
+    c++filt | sed -E 's/::h[0-9a-f]{16}//g; s/\[[0-9a-f]+\]//g; s/^<//; s/>::([^<>]*\t)/::\1/'
+}
+# The panicking functions themselves are not sites.
+not_a_panic_function() {
+    grep -vE '^core::(panicking::|slice::index::slice_index_fail|slice::copy_from_slice_impl::len_mismatch_fail)' || true
+}
 # One line per (function, panicking callee) reference of a surviving section.
 awk -v kept="$work/kept" '
+    function kind(t) {
+        if (t ~ /panic_bounds_check/) return "index"
+        if (t ~ /slice_index_fail|slice_error_fail/) return "range"
+        if (t ~ /len_mismatch_fail/) return "length"
+        if (t ~ /div_by_zero|rem_by_zero/) return "div0"
+        if (t ~ /overflow/) return "overflow"
+        if (t ~ /unwrap_failed|expect_failed/) return "unwrap"
+        return "assert"
+    }
     function hex(h,    i, v) {
         sub(/^0x/, "", h); v = 0
         for (i = 1; i <= length(h); i++) v = v * 16 + index("0123456789abcdef", substr(tolower(h), i, 1)) - 1
@@ -71,23 +88,12 @@ awk -v kept="$work/kept" '
     ((f SUBSEP s) in live) && NF >= 5 &&
         $5 ~ /panicking|slice_index_fail|len_mismatch_fail|unwrap_failed|expect_failed|str_index_overflow_fail|slice_error_fail/ {
         fn = s; sub(/^\.text\.(unlikely\.)?/, "", fn)
-        t = $5; sub(/^\.text\.(unlikely\.)?/, "", t)
-        print fn "\t" t
-        printf "0x%x\t%s\t%s\n", hex(live[f SUBSEP s]) + hex($1), fn, t > (work "/addrs")
+        print fn "\t" kind($5)
+        printf "0x%x\t%s\t%s\n", hex(live[f SUBSEP s]) + hex($1), fn, kind($5) > (work "/addrs")
     }
-' work="$work" "$work/rel" | c++filt | sed -E 's/::h[0-9a-f]{16}//g; s/\[[0-9a-f]+\]//g; s/^<//; s/>::([^<>]*\t)/::\1/' |
-    # The panicking functions themselves are not sites.
-    grep -vE '^core::(panicking::|slice::index::slice_index_fail|slice::copy_from_slice_impl::len_mismatch_fail)' |
+' work="$work" "$work/rel" | demangle | not_a_panic_function |
     awk -F'\t' '{
-        k = $2
-        if (k ~ /panic_bounds_check/) k = "index"
-        else if (k ~ /slice_index_fail|slice_error_fail/) k = "range"
-        else if (k ~ /len_mismatch_fail/) k = "length"
-        else if (k ~ /div_by_zero|rem_by_zero/) k = "div0"
-        else if (k ~ /overflow/) k = "overflow"
-        else if (k ~ /unwrap_failed|expect_failed/) k = "unwrap"
-        else k = "assert"
-        n[$1 SUBSEP k]++; fns[$1] = 1
+        n[$1 SUBSEP $2]++; fns[$1] = 1
     }
     END {
         for (f in fns) {
@@ -119,20 +125,9 @@ if [ "$sites" = 1 ]; then
                 if (!(b in lib) && l ~ /\/library\//) { sub(/^.*\/library\//, "", l); sub(/ \(discriminator [0-9]+\)/, "", l); lib[b] = "standard library " l; continue }
                 if (!(b in at) && index(l, root) == 1) { sub(/ \(discriminator [0-9]+\)/, "", l); at[b] = substr(l, length(root) + 1) }
             }
-            for (i = 1; i <= NR; i++) {
-                k = kind[i]
-                if (k ~ /panic_bounds_check/) k = "index"
-                else if (k ~ /slice_index_fail|slice_error_fail/) k = "range"
-                else if (k ~ /len_mismatch_fail/) k = "length"
-                else if (k ~ /div_by_zero|rem_by_zero/) k = "div0"
-                else if (k ~ /overflow/) k = "overflow"
-                else if (k ~ /unwrap_failed|expect_failed/) k = "unwrap"
-                else k = "assert"
-                print fn[i] "\t" ((i in at) ? at[i] : (i in lib) ? lib[i] : "?") " " k
-            }
-        }' "$work/addrs" | c++filt | sed -E 's/::h[0-9a-f]{16}//g; s/\[[0-9a-f]+\]//g; s/^<//; s/>::([^<>]*\t)/::\1/' |
-        grep -vE '^core::(panicking::|slice::index::slice_index_fail|slice::copy_from_slice_impl::len_mismatch_fail)' |
-        sort -u | awk -F'\t' '$1 != last { print "  " $1; last = $1 } { print "      " $2 }'
+            for (i = 1; i <= NR; i++)
+                print fn[i] "\t" ((i in at) ? at[i] : (i in lib) ? lib[i] : "?") " " kind[i]
+        }' "$work/addrs" | demangle | not_a_panic_function | sort -u | awk -F'\t' '$1 != last { print "  " $1; last = $1 } { print "      " $2 }'
 fi
 
 # Every remaining function must be examined in the proof document, and the
