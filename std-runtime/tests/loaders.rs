@@ -380,16 +380,10 @@ fn config_opens_its_dataset() {
     let c = qqslam::config::Config::resolve(
         Some("synthetic"),
         None,
-        &[
-            format!(
-                "dataset.path = \"{}\"",
-                fixture("synthetic-scannet").display()
-            ),
-            "dataset.downscale = 2".into(),
-        ],
+        &["dataset.downscale = 2".to_string()],
     )
     .unwrap();
-    let d = c.open_dataset().unwrap();
+    let d = qqslam::dataset::open(&fixture("synthetic-scannet"), c.load_options()).unwrap();
     assert_eq!(d.format(), Format::Scannet);
     assert_eq!(d.intrinsics().width, 64);
 }

@@ -250,7 +250,6 @@ pub fn run(
         source.preset = Some(default_preset(&a.dataset, a.format)?.to_string());
     }
     let mut cfg = source.resolve()?;
-    cfg.dataset.path = Some(a.dataset.clone());
     if a.format.is_some() {
         cfg.dataset.format = a.format;
     }

@@ -110,9 +110,6 @@ pub struct DatasetConfig {
     /// Layout (`tum`, `replica`, `scannet`, `7scenes`, `icl`); auto-detected when absent.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub format: Option<Format>,
-    /// Dataset folder.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub path: Option<PathBuf>,
     /// Integer image downscale factor (1 = full resolution).
     pub downscale: u32,
     /// Pixels cropped from every border after downscaling.
@@ -134,7 +131,6 @@ impl Default for DatasetConfig {
     fn default() -> Self {
         Self {
             format: None,
-            path: None,
             downscale: 1,
             crop: 0,
             max_dt: 0.02,
@@ -1034,15 +1030,6 @@ impl Config {
     #[must_use]
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("config serialises")
-    }
-
-    /// Opens `dataset.path` with the `dataset` table's options.
-    pub fn open_dataset(&self) -> Result<Box<dyn crate::dataset::Dataset>> {
-        let path = self.dataset.path.as_ref().ok_or_else(|| Error::Config {
-            path: PathBuf::from("<config>"),
-            msg: "key `dataset.path` is not set".into(),
-        })?;
-        crate::dataset::open(path, self.load_options())
     }
 
     /// Loader options from the `dataset` table.
