@@ -383,7 +383,10 @@ impl<'a> DepthView<'a> {
         if u >= self.width || v >= self.height {
             return None;
         }
-        let d = self.data[v as usize * self.width as usize + u as usize];
+        // In bounds (`new` checked the length), but `get` keeps it panic-free.
+        let d = *self
+            .data
+            .get(v as usize * self.width as usize + u as usize)?;
         (d.is_finite() && d > 0.0).then_some(d)
     }
 }
@@ -436,16 +439,24 @@ impl<'a> RgbView<'a> {
     #[inline]
     #[must_use]
     pub fn at(&self, u: u32, v: u32) -> Option<[f32; 3]> {
+        let s = 1.0 / 255.0;
+        self.pixel(u, v)
+            .map(|[r, g, b]| [r as f32 * s, g as f32 * s, b as f32 * s])
+    }
+
+    /// Colour bytes at column `u`, row `v`; `None` outside the image.
+    #[inline]
+    #[must_use]
+    pub fn pixel(&self, u: u32, v: u32) -> Option<[u8; 3]> {
         if u >= self.width || v >= self.height {
             return None;
         }
         let i = 3 * (v as usize * self.width as usize + u as usize);
-        let s = 1.0 / 255.0;
-        Some([
-            self.data[i] as f32 * s,
-            self.data[i + 1] as f32 * s,
-            self.data[i + 2] as f32 * s,
-        ])
+        // In bounds (`new` checked the length), but `get` keeps it panic-free.
+        match self.data.get(i..i + 3) {
+            Some(&[r, g, b]) => Some([r, g, b]),
+            _ => None,
+        }
     }
 }
 

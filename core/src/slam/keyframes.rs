@@ -151,20 +151,28 @@ impl<'a> KeyframeStore<'a> {
     /// Pose of keyframe slot `id`.
     #[must_use]
     pub fn pose(&self, id: usize) -> Option<Pose> {
-        (id < self.keyframes).then(|| row_to_pose(&self.poses[id]))
+        self.poses
+            .get(id)
+            .filter(|_| id < self.keyframes)
+            .map(row_to_pose)
     }
 
     /// Sets the pose of keyframe slot `id` (bundle adjustment).
     pub fn set_pose(&mut self, id: usize, pose: &Pose) {
-        if id < self.keyframes && pose.is_finite() {
-            self.poses[id] = pose_to_row(pose);
+        if let Some(row) = self.poses.get_mut(id).filter(|_| id < self.keyframes) {
+            if pose.is_finite() {
+                *row = pose_to_row(pose);
+            }
         }
     }
 
     /// Frame index of keyframe slot `id`.
     #[must_use]
     pub fn frame_index(&self, id: usize) -> Option<u32> {
-        (id < self.keyframes).then(|| self.frame_ids[id])
+        self.frame_ids
+            .get(id)
+            .copied()
+            .filter(|_| id < self.keyframes)
     }
 
     /// Adds a keyframe: stores its pose and `pixel_fraction` of its pixels.
@@ -177,7 +185,12 @@ impl<'a> KeyframeStore<'a> {
         frame_index: u32,
         rng: &mut SplitMix64,
     ) -> Result<usize, SceneError> {
-        if !pose.is_finite() || k.width != frame.depth.width() || k.height != frame.depth.height() {
+        // `FrameView`'s fields are public: the colour image is checked too.
+        let (w, h) = (frame.depth.width(), frame.depth.height());
+        if !pose.is_finite()
+            || (k.width, k.height) != (w, h)
+            || (frame.rgb.width(), frame.rgb.height()) != (w, h)
+        {
             return Err(SceneError::BadConfig);
         }
         if self.intrinsics.is_some_and(|i| i != *k) {
@@ -190,20 +203,26 @@ impl<'a> KeyframeStore<'a> {
         } else {
             self.retire_oldest()
         };
-        self.poses[slot] = pose_to_row(pose);
-        self.frame_ids[slot] = frame_index;
-        self.added_order[slot] = self.next_order;
+        // `slot < max_keyframes`, the length of all three arrays (`new`).
+        let (Some(p), Some(f), Some(o)) = (
+            self.poses.get_mut(slot),
+            self.frame_ids.get_mut(slot),
+            self.added_order.get_mut(slot),
+        ) else {
+            return Err(SceneError::BadConfig);
+        };
+        *p = pose_to_row(pose);
+        *f = frame_index;
+        *o = self.next_order;
         self.next_order = self.next_order.wrapping_add(1);
-        let (w, h) = (frame.depth.width(), frame.depth.height());
         let count = ((w as f32 * h as f32 * self.config.pixel_fraction) as usize).max(1);
-        let data = frame.rgb.data();
         for _ in 0..count {
             let (u, v) = (rng.below(w), rng.below(h));
-            let i = 3 * (v as usize * w as usize + u as usize);
+            let [r, g, b] = frame.rgb.pixel(u, v).unwrap_or([0; 3]);
             let ray = KeyframeRay {
                 u: u as u16,
                 v: v as u16,
-                rgb: [data[i], data[i + 1], data[i + 2], 0],
+                rgb: [r, g, b, 0],
                 depth: frame.depth.valid_at(u, v).unwrap_or(0.0),
                 keyframe: slot as u32,
             };
@@ -213,14 +232,15 @@ impl<'a> KeyframeStore<'a> {
     }
 
     fn offer(&mut self, ray: KeyframeRay, rng: &mut SplitMix64) {
-        self.offered += 1;
-        if self.len < self.rays.len() {
-            self.rays[self.len] = ray;
+        self.offered = self.offered.saturating_add(1);
+        if let Some(slot) = self.rays.get_mut(self.len) {
+            *slot = ray;
             self.len += 1;
         } else {
-            let j = rng.next_u64() % self.offered;
-            if (j as usize) < self.rays.len() {
-                self.rays[j as usize] = ray;
+            // `offered >= 1` here: checked_rem only avoids a divide-by-zero path.
+            let j = rng.next_u64().checked_rem(self.offered).unwrap_or(0);
+            if let Some(slot) = usize::try_from(j).ok().and_then(|j| self.rays.get_mut(j)) {
+                *slot = ray;
             }
         }
     }
@@ -228,16 +248,25 @@ impl<'a> KeyframeStore<'a> {
     /// Frees the oldest slot but slot 0 and drops its rays; returns the slot.
     fn retire_oldest(&mut self) -> usize {
         let mut oldest = 1;
-        for id in 1..self.keyframes {
-            if self.added_order[id].wrapping_sub(self.added_order[oldest]) > u32::MAX / 2 {
+        let mut oldest_order = self.added_order.get(1).copied().unwrap_or(0);
+        let used = self.added_order.iter().take(self.keyframes);
+        for (id, &order) in used.enumerate().skip(1) {
+            if order.wrapping_sub(oldest_order) > u32::MAX / 2 {
                 oldest = id;
+                oldest_order = order;
             }
         }
+        // Swap-remove its rays (`len <= rays.len()`; `get` keeps it panic-free).
         let mut i = 0;
         while i < self.len {
-            if self.rays[i].keyframe as usize == oldest {
+            let Some(ray) = self.rays.get(i) else { break };
+            if ray.keyframe as usize == oldest {
                 self.len -= 1;
-                self.rays[i] = self.rays[self.len];
+                if let Some(&last) = self.rays.get(self.len) {
+                    if let Some(r) = self.rays.get_mut(i) {
+                        *r = last;
+                    }
+                }
             } else {
                 i += 1;
             }
@@ -257,8 +286,14 @@ impl<'a> KeyframeStore<'a> {
         }
         let n = out.len().min(groups.len());
         for (ray, group) in out.iter_mut().zip(groups.iter_mut()).take(n) {
-            let s = self.rays[rng.below(self.len as u32) as usize];
-            let pose = row_to_pose(&self.poses[s.keyframe as usize]);
+            // `below(len) < len <= rays.len()` and a ray's keyframe is a slot
+            // `< max_keyframes`: the fallbacks never apply.
+            let i = rng.below(self.len as u32) as usize;
+            let s = self.rays.get(i).copied().unwrap_or_default();
+            let pose = self
+                .poses
+                .get(s.keyframe as usize)
+                .map_or(Pose::IDENTITY, row_to_pose);
             let dir = pose.transform_vector(k.ray_direction(f32::from(s.u), f32::from(s.v)));
             let c = 1.0 / 255.0;
             *ray = Ray {
@@ -274,5 +309,77 @@ impl<'a> KeyframeStore<'a> {
             *group = s.keyframe as u16;
         }
         n
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{DepthView, RgbView};
+
+    fn store(buf: &mut [u8], config: KeyframeStoreConfig) -> KeyframeStore<'_> {
+        assert!(KeyframeStore::plan(&config).bytes() <= buf.len());
+        let mut arena = Arena::new(buf);
+        KeyframeStore::new(config, &mut arena).unwrap()
+    }
+
+    #[test]
+    fn colour_image_of_another_size_is_an_error() {
+        let mut buf = [0u8; 1 << 14];
+        let config = KeyframeStoreConfig {
+            max_rays: 64,
+            max_keyframes: 4,
+            pixel_fraction: 1.0,
+        };
+        let mut s = store(&mut buf, config);
+        let k = Intrinsics::new(10.0, 10.0, 4.0, 4.0, 8, 8).unwrap();
+        let depth = [1.0f32; 64];
+        let rgb = [7u8; 3 * 4];
+        // Built by hand: `FrameView::new` would refuse the pair.
+        let frame = FrameView {
+            rgb: RgbView::new(2, 2, &rgb).unwrap(),
+            depth: DepthView::new(8, 8, &depth).unwrap(),
+        };
+        let mut rng = SplitMix64::new(1);
+        assert_eq!(
+            s.add(&frame, &k, &Pose::IDENTITY, 0, &mut rng),
+            Err(SceneError::BadConfig)
+        );
+        assert_eq!((s.len(), s.keyframes()), (0, 0));
+    }
+
+    #[test]
+    fn full_store_with_non_finite_depth_and_poses_stays_in_bounds() {
+        let mut buf = [0u8; 1 << 14];
+        let config = KeyframeStoreConfig {
+            max_rays: 5,
+            max_keyframes: 2,
+            pixel_fraction: 1.0,
+        };
+        let mut s = store(&mut buf, config);
+        let k = Intrinsics::new(1.0, 1.0, 0.0, 0.0, 3, 1).unwrap();
+        let depth = [f32::NAN, f32::INFINITY, -1.0];
+        let rgb = [255u8; 9];
+        let frame = FrameView::new(
+            RgbView::new(3, 1, &rgb).unwrap(),
+            DepthView::new(3, 1, &depth).unwrap(),
+        )
+        .unwrap();
+        let mut rng = SplitMix64::new(2);
+        let mut bad = Pose::IDENTITY;
+        bad.translation.x = f32::NAN;
+        assert!(s.add(&frame, &k, &bad, 0, &mut rng).is_err());
+        for i in 0..20 {
+            let slot = s.add(&frame, &k, &Pose::IDENTITY, i, &mut rng).unwrap();
+            assert!(slot < 2);
+            assert!(s.len() <= 5 && s.keyframes() <= 2);
+        }
+        s.set_pose(7, &Pose::IDENTITY);
+        assert_eq!(s.pose(7), None);
+        let mut out = [Ray::default(); 8];
+        let mut groups = [0u16; 8];
+        assert_eq!(s.sample(&mut rng, &mut out, &mut groups), 8);
+        assert!(out.iter().all(|r| r.depth == 0.0 && r.rgb == [1.0; 3]));
+        assert!(groups.iter().all(|&g| g < 2));
     }
 }
