@@ -118,7 +118,8 @@ pub fn sample_ray(
     }
     let mut strat = [0.0f32; MAX_SAMPLES];
     let far = if cfg.depth_margin > 0.0 && depth.is_finite() && depth > 0.0 {
-        (depth + cfg.depth_margin).clamp(cfg.near + 1e-3, cfg.far)
+        // Not `clamp`: it panics when `near + 1e-3 > far`, which `validate` allows.
+        (depth + cfg.depth_margin).max(cfg.near + 1e-3).min(cfg.far)
     } else {
         cfg.far
     };
@@ -143,16 +144,18 @@ pub fn sample_ray(
         };
         *s = lo + (hi - lo) * t;
     }
-    // Both lists are sorted: merge.
-    let (mut a, mut b) = (0, 0);
-    for out in z.iter_mut().take(ns + nd) {
-        if b >= nd || (a < ns && strat[a] <= surf[b]) {
-            *out = strat[a];
-            a += 1;
-        } else {
-            *out = surf[b];
-            b += 1;
-        }
+    // Both lists are sorted: merge (`ns + nd <= MAX_SAMPLES`, checked above).
+    let mut a = strat.iter().take(ns).peekable();
+    let mut b = surf.iter().take(nd).peekable();
+    for out in z.iter_mut() {
+        let from_strat = match (a.peek(), b.peek()) {
+            (Some(x), Some(y)) => x <= y,
+            (Some(_), None) => true,
+            (None, _) => false,
+        };
+        let next = if from_strat { a.next() } else { b.next() };
+        let Some(&v) = next else { break };
+        *out = v;
     }
 }
 
@@ -188,6 +191,16 @@ mod tests {
         }
         .validate()
         .is_err());
+        // A valid range narrower than the 1 mm floor of the depth-margin cap.
+        let narrow = SamplingConfig {
+            near: 4.9995,
+            far: 5.0,
+            depth_margin: 0.1,
+            ..cfg
+        };
+        assert!(narrow.validate().is_ok());
+        sample_ray(&narrow, 1.0, &mut rnd, &mut z);
+        assert!(z.iter().all(|v| v.is_finite()));
         assert!(SamplingConfig {
             stratified: 200,
             ..cfg
