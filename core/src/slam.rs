@@ -19,6 +19,7 @@ pub mod tracking;
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::glam::Vec3;
+use crate::render::rays::soa_rows;
 use crate::render::{pose_gradient_about, LossNormalizers, LossTerms};
 use crate::scene::{
     ChunkScratch, MapOptimizer, ModelGrads, Ray, SceneConfig, SceneError, SceneModel,
@@ -138,7 +139,10 @@ pub fn evaluate_chunks(
         None => (None, &[][..], None),
     };
     let want_points = pose_grads.is_some();
-    for (ci, (c, zc)) in rays.chunks(cr).zip(z.chunks(cr * per_ray)).enumerate() {
+    // `validate` (in `SceneModel::new`) keeps both sizes >= 1; max(1) drops the
+    // zero-chunk-size panic path.
+    let (cr, cz) = (cr.max(1), cr.saturating_mul(per_ray).max(1));
+    for (ci, (c, zc)) in rays.chunks(cr).zip(z.chunks(cz)).enumerate() {
         let t = model.chunk_loss(
             c,
             zc,
@@ -165,16 +169,27 @@ pub fn evaluate_chunks(
                 }
             }
             Some(ids) => {
+                // `chunk_loss` left `3 x n` points and gradients, `n = zc.len()`.
+                let (Some([px, py, pz]), Some([gx, gy, gz])) = (soa_rows(pts, n), soa_rows(g, n))
+                else {
+                    continue;
+                };
                 // Per ray: its samples are contiguous in the chunk.
                 for r in 0..c.len() {
                     let id = ids.get(ci * cr + r).copied().unwrap_or(0) as usize;
                     let (Some(o), Some(&centre)) = (out.get_mut(id), centres.get(id)) else {
                         continue;
                     };
-                    for k in 0..per_ray {
-                        let i = r * per_ray + k;
-                        let p = Vec3::new(pts[i], pts[n + i], pts[2 * n + i]) - centre;
-                        let gv = Vec3::new(g[i], g[n + i], g[2 * n + i]);
+                    let span = r * per_ray..(r + 1) * per_ray;
+                    fn row(s: &[f32], span: core::ops::Range<usize>) -> &[f32] {
+                        s.get(span).unwrap_or(&[])
+                    }
+                    let rows = |s| row(s, span.clone());
+                    let p_rows = rows(px).iter().zip(rows(py)).zip(rows(pz));
+                    let g_rows = rows(gx).iter().zip(rows(gy)).zip(rows(gz));
+                    for (((&x, &y), &z), ((&a, &b), &c)) in p_rows.zip(g_rows) {
+                        let p = Vec3::new(x, y, z) - centre;
+                        let gv = Vec3::new(a, b, c);
                         let cr = p.cross(gv);
                         o[0] += gv.x;
                         o[1] += gv.y;

@@ -31,12 +31,13 @@ pub fn pose_gradient_left(points: &[f32], grads: &[f32], n: usize) -> [f32; 6] {
 #[must_use]
 pub fn pose_gradient_about(points: &[f32], grads: &[f32], n: usize, centre: Vec3) -> [f32; 6] {
     let mut out = [0.0f64; 6];
-    if points.len() < 3 * n || grads.len() < 3 * n {
+    let (Some([px, py, pz]), Some([gx, gy, gz])) = (soa_rows(points, n), soa_rows(grads, n)) else {
         return [0.0; 6];
-    }
-    for i in 0..n {
-        let p = Vec3::new(points[i], points[n + i], points[2 * n + i]) - centre;
-        let g = Vec3::new(grads[i], grads[n + i], grads[2 * n + i]);
+    };
+    let rows = px.iter().zip(py).zip(pz).zip(gx.iter().zip(gy).zip(gz));
+    for (((&x, &y), &z), ((&a, &b), &c)) in rows {
+        let p = Vec3::new(x, y, z) - centre;
+        let g = Vec3::new(a, b, c);
         let c = p.cross(g);
         // f64 accumulation: tens of thousands of small terms.
         out[0] += g.x as f64;
@@ -47,4 +48,13 @@ pub fn pose_gradient_about(points: &[f32], grads: &[f32], n: usize, centre: Vec3
         out[5] += c.z as f64;
     }
     out.map(|v| v as f32)
+}
+
+/// The three rows `[0, n)`, `[n, 2n)`, `[2n, 3n)` of an SoA `3 x n` buffer;
+/// `None` when it is shorter.
+#[inline]
+pub(crate) fn soa_rows(s: &[f32], n: usize) -> Option<[&[f32]; 3]> {
+    let (a, rest) = s.split_at_checked(n)?;
+    let (b, rest) = rest.split_at_checked(n)?;
+    Some([a, b, rest.get(..n)?])
 }

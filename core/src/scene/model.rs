@@ -284,19 +284,22 @@ impl<'a> ChunkScratch<'a> {
     /// World sample points of the last chunk (SoA `3 x P`).
     #[must_use]
     pub fn points(&self) -> &[f32] {
-        &self.points[..3 * self.last_points]
+        // `last_*` never exceed the chunk size the buffers were allocated for.
+        self.points.get(..3 * self.last_points).unwrap_or(&[])
     }
 
     /// dL/d(world point) of the last chunk (SoA `3 x P`; zero unless requested).
     #[must_use]
     pub fn point_grads(&self) -> &[f32] {
-        &self.d_points[..3 * self.last_points]
+        // `last_*` never exceed the chunk size the buffers were allocated for.
+        self.d_points.get(..3 * self.last_points).unwrap_or(&[])
     }
 
     /// Rendered colour rows and depth of the last chunk (`4 x R`: r, g, b, depth rows).
     #[must_use]
     pub fn rendered(&self) -> &[f32] {
-        &self.rendered[..4 * self.last_rays]
+        // `last_*` never exceed the chunk size the buffers were allocated for.
+        self.rendered.get(..4 * self.last_rays).unwrap_or(&[])
     }
 
     /// Code id chosen for each sample of the last chunk.
