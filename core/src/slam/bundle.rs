@@ -9,6 +9,7 @@ use super::tracking::sample_frame_rays;
 use super::{GradientRequest, PoseGroups, RayEvaluator};
 use crate::arena::{Arena, ArenaPlan};
 use crate::camera::{FrameView, Intrinsics, Pose};
+use crate::error::ShapeError;
 use crate::glam::Vec3;
 use crate::render::LossTerms;
 use crate::rng::SplitMix64;
@@ -158,7 +159,8 @@ impl<'a> BundleAdjuster<'a> {
             let mut n = 0;
             if let Some((frame, k, slot)) = current {
                 if let Some(pose) = store.pose(slot) {
-                    let m = (cfg.rays / (kfs + 1))
+                    // `kfs < u16::MAX` (`new`), so `kfs + 1` is never 0.
+                    let m = (cfg.rays.checked_div(kfs + 1).unwrap_or(0))
                         .max(cfg.min_current_rays)
                         .min(cfg.rays);
                     sample_frame_rays(frame, k, &pose, cfg.border, None, rng, &mut self.rays[..m]);
@@ -176,7 +178,15 @@ impl<'a> BundleAdjuster<'a> {
             }
             let per_ray = model.config().sampling.per_ray();
             let rays = &self.rays[..n];
-            let z = &mut self.z[..n * per_ray];
+            // The model may come from another configuration than `new`'s.
+            let max = self.z.len();
+            let z =
+                self.z
+                    .get_mut(..n * per_ray)
+                    .ok_or(SceneError::Shape(ShapeError::TooLarge {
+                        got: n * per_ray,
+                        max,
+                    }))?;
             let norm = sample_batch(model.config(), rays, z, rng)?;
             for (id, c) in self.centres[..kfs].iter_mut().enumerate() {
                 *c = store.pose(id).map_or(Vec3::ZERO, |p| p.translation);

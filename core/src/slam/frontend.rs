@@ -72,7 +72,8 @@ impl<'a> TrackingFrontEnd<'a> {
     #[inline]
     #[must_use]
     pub fn is_keyframe(&self, index: u32) -> bool {
-        index % self.config.keyframe_every == 0
+        // `keyframe_every >= 1` (`new`); checked_rem drops the divide-by-zero path.
+        index.checked_rem(self.config.keyframe_every) == Some(0)
     }
 
     /// Tracks the next frame (index [`Self::frames`], at least 1) against `model`

@@ -293,7 +293,7 @@ impl<'a> Tracker<'a> {
                         result.diverged = true;
                         return Ok(result);
                     }
-                    self.cast.copy_from_slice(self.rays);
+                    crate::error::copy_exact(self.cast, self.rays)?;
                 }
                 norm = sample_batch(scene, self.rays, self.z, rng)?;
             } else {
