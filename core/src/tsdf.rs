@@ -26,6 +26,7 @@ use crate::camera::{DepthView, Intrinsics, Pose};
 use crate::encoding::SceneBound;
 use crate::error::{check_len, copy_exact, ArenaError, ShapeError};
 use crate::math;
+use crate::render::rays::{soa_rows, soa_rows_mut};
 use glam::Vec3;
 use wide::f32x8;
 
@@ -343,10 +344,10 @@ impl<'a> TsdfVolume<'a> {
             return None;
         }
         let idx = self.index(i as usize, j as usize, k as usize);
-        Some(match &self.storage {
-            Storage::Fixed { value, .. } => value[idx],
-            Storage::F32 { .. } => quantize(self.value_at(idx)),
-        })
+        match &self.storage {
+            Storage::Fixed { value, .. } => value.get(idx).copied(),
+            Storage::F32 { .. } => Some(quantize(self.value_at(idx))),
+        }
     }
 
     /// Forgets every fused frame.
@@ -441,36 +442,26 @@ impl<'a> TsdfVolume<'a> {
             .is_some_and(|(_, count)| count > 0)
     }
 
-    /// TSDF value of vertex `idx` (what lookups read).
+    /// TSDF value of vertex `idx` (what lookups read). Callers pass vertex
+    /// indices `< resolution^3`, the storage length; `get` (as cheap as the
+    /// bounds check of indexing) reads the empty value past it instead of panicking.
     #[inline(always)]
     fn value_at(&self, idx: usize) -> f32 {
-        match &self.storage {
-            Storage::F32 { sum, count } => {
-                let c = count[idx];
-                if c > 0.0 {
-                    sum[idx] / c
-                } else {
-                    self.config.empty_value
-                }
-            }
-            Storage::Fixed { value, .. } => f32::from(value[idx]) / FIXED_ONE,
-        }
+        self.value_count(idx).0
     }
 
     #[inline(always)]
     fn value_count(&self, idx: usize) -> (f32, u32) {
+        let empty = (self.config.empty_value, 0);
         match &self.storage {
-            Storage::F32 { sum, count } => {
-                let c = count[idx];
-                if c > 0.0 {
-                    (sum[idx] / c, c as u32)
-                } else {
-                    (self.config.empty_value, 0)
-                }
-            }
-            Storage::Fixed { count, value, .. } => {
-                (f32::from(value[idx]) / FIXED_ONE, u32::from(count[idx]))
-            }
+            Storage::F32 { sum, count } => match (sum.get(idx), count.get(idx)) {
+                (Some(&s), Some(&c)) if c > 0.0 => (s / c, c as u32),
+                _ => empty,
+            },
+            Storage::Fixed { count, value, .. } => match (value.get(idx), count.get(idx)) {
+                (Some(&v), Some(&c)) => (f32::from(v) / FIXED_ONE, u32::from(c)),
+                _ => empty,
+            },
         }
     }
 
@@ -609,39 +600,45 @@ impl<'a> TsdfVolume<'a> {
                         continue;
                     }
                     let t = (sdf * inv_trunc).min(1.0);
+                    // `frustum_box` keeps every axis below `resolution`, so
+                    // `idx < resolution^3`, the storage length: `get_mut` never misses.
                     let idx = row + ix;
                     match &mut self.storage {
                         Storage::F32 { sum, count } => {
+                            let (Some(s), Some(c)) = (sum.get_mut(idx), count.get_mut(idx)) else {
+                                continue;
+                            };
                             if remove {
-                                sum[idx] -= t;
-                                count[idx] -= 1.0;
+                                *s -= t;
+                                *c -= 1.0;
                             } else {
-                                sum[idx] += t;
-                                count[idx] += 1.0;
+                                *s += t;
+                                *c += 1.0;
                             }
                         }
                         Storage::Fixed { sum, count, value } => {
+                            let (Some(s), Some(c), Some(v)) =
+                                (sum.get_mut(idx), count.get_mut(idx), value.get_mut(idx))
+                            else {
+                                continue;
+                            };
                             let q = math::round(t * FIXED_ONE) as i32;
                             if remove {
-                                if count[idx] == 0 {
+                                if *c == 0 {
                                     stats.saturated += 1;
                                     continue;
                                 }
-                                sum[idx] -= q;
-                                count[idx] -= 1;
+                                *s -= q;
+                                *c -= 1;
                             } else {
-                                if count[idx] == u16::MAX {
+                                if *c == u16::MAX {
                                     stats.saturated += 1;
                                     continue;
                                 }
-                                sum[idx] += q;
-                                count[idx] += 1;
+                                *s += q;
+                                *c += 1;
                             }
-                            value[idx] = if count[idx] == 0 {
-                                empty_q
-                            } else {
-                                average_q(sum[idx], count[idx])
-                            };
+                            *v = if *c == 0 { empty_q } else { average_q(*s, *c) };
                         }
                     }
                     stats.updated += 1;
@@ -687,10 +684,11 @@ impl<'a> TsdfVolume<'a> {
     /// to) 8 points from `i` on: their gathers miss the cache, and asking a
     /// block ahead overlaps them with the current block's arithmetic.
     #[inline(always)]
-    fn prefetch_cells(&self, u: &[f32], n: usize, i: usize) {
+    fn prefetch_cells(&self, [ux, uy, uz]: [&[f32]; 3], i: usize) {
         let r = self.config.resolution as usize;
-        for p in i..(i + 8).min(n) {
-            let (base, _, _) = self.cell([u[p], u[n + p], u[2 * n + p]]);
+        let rows = ux.iter().zip(uy).zip(uz).skip(i).take(8);
+        for ((&x, &y), &z) in rows {
+            let (base, _, _) = self.cell([x, y, z]);
             let i0 = self.index(base[0], base[1], base[2]);
             // Corners x and x + 1 share a cache line nearly always.
             for off in [0, r, r * r, r + r * r] {
@@ -730,24 +728,38 @@ impl<'a> TsdfVolume<'a> {
         n: usize,
         apply_tanh: bool,
         out: &mut [f32],
-        mut grad: Option<&mut [f32]>,
+        grad: Option<&mut [f32]>,
     ) -> Result<(), TsdfError> {
         check_len(u, 3 * n)?;
         check_len(out, n)?;
-        if let Some(g) = grad.as_deref() {
-            check_len(g, 3 * n)?;
-        }
+        let short = ShapeError::Length {
+            expected: 3 * n,
+            got: u.len(),
+        };
+        let rows = soa_rows(u, n).ok_or(short)?;
+        let [ux, uy, uz] = rows;
+        let mut grad = match grad {
+            Some(g) => {
+                check_len(g, 3 * n)?;
+                let short = ShapeError::Length {
+                    expected: 3 * n,
+                    got: g.len(),
+                };
+                Some(soa_rows_mut(g, n).ok_or(short)?)
+            }
+            None => None,
+        };
         let mut i = 0;
-        self.prefetch_cells(u, n, 0);
+        self.prefetch_cells(rows, 0);
         while i < n {
             let lanes = (n - i).min(8);
-            self.prefetch_cells(u, n, i + lanes);
+            self.prefetch_cells(rows, i + lanes);
             let mut v = [[0.0f32; 8]; 8];
             let mut fr = [[0.0f32; 8]; 3];
             let mut live = [[0.0f32; 8]; 3];
-            for j in 0..lanes {
-                let p = i + j;
-                let (base, f, l) = self.cell([u[p], u[n + p], u[2 * n + p]]);
+            let block = ux.iter().zip(uy).zip(uz).skip(i).take(lanes);
+            for (j, ((&x, &y), &z)) in block.enumerate() {
+                let (base, f, l) = self.cell([x, y, z]);
                 let vals = self.cell_values(base);
                 for c in 0..8 {
                     v[c][j] = vals[c];
@@ -768,10 +780,15 @@ impl<'a> TsdfVolume<'a> {
                 let s = f32x8::ONE - t * t;
                 g = [g[0] * s, g[1] * s, g[2] * s];
             }
-            store8(&mut out[i..i + lanes], t);
-            if let Some(gr) = grad.as_deref_mut() {
-                for (d, gd) in g.iter().enumerate() {
-                    store8(&mut gr[d * n + i..d * n + i + lanes], *gd);
+            // `i + lanes <= n`, the length of `out` and of each gradient row.
+            if let Some(o) = out.get_mut(i..i + lanes) {
+                store8(o, t);
+            }
+            if let Some(gr) = grad.as_mut() {
+                for (row, gd) in gr.iter_mut().zip(&g) {
+                    if let Some(s) = row.get_mut(i..i + lanes) {
+                        store8(s, *gd);
+                    }
                 }
             }
             i += lanes;

@@ -58,3 +58,11 @@ pub(crate) fn soa_rows(s: &[f32], n: usize) -> Option<[&[f32]; 3]> {
     let (b, rest) = rest.split_at_checked(n)?;
     Some([a, b, rest.get(..n)?])
 }
+
+/// [`soa_rows`], mutable.
+#[inline]
+pub(crate) fn soa_rows_mut(s: &mut [f32], n: usize) -> Option<[&mut [f32]; 3]> {
+    let (a, rest) = s.split_at_mut_checked(n)?;
+    let (b, rest) = rest.split_at_mut_checked(n)?;
+    Some([a, b, rest.get_mut(..n)?])
+}
