@@ -273,7 +273,7 @@ fn parse(buf: &[u8]) -> Result<Parsed<'_>, PersistError> {
             .and_then(|s| s.try_into().ok())
             .ok_or(PersistError::Truncated)?,
     );
-    if crc32(&buf[..body]) != stored {
+    if crc32(buf.get(..body).ok_or(PersistError::Truncated)?) != stored {
         return Err(PersistError::BadChecksum);
     }
     if count == 0 || count > MAX_SECTIONS {
@@ -284,7 +284,10 @@ fn parse(buf: &[u8]) -> Result<Parsed<'_>, PersistError> {
         return Err(PersistError::BadSectionTable);
     }
     let mut entries = [Entry::default(); MAX_SECTIONS];
-    let mut t = Reader::new(&buf[HEADER_LEN..table_end]);
+    let table = buf
+        .get(HEADER_LEN..table_end)
+        .ok_or(PersistError::BadSectionTable)?;
+    let mut t = Reader::new(table);
     let mut next = table_end;
     for i in 0..count {
         let kind = t.u32().ok_or(PersistError::BadSectionTable)?;
@@ -411,33 +414,40 @@ pub fn serialize(
     }
     let lay = layout(model, fixed);
     let total = lay.total;
-    if out.len() < total {
-        return Err(PersistError::BufferTooSmall {
-            needed: total,
-            got: out.len(),
-        });
-    }
-    let out = &mut out[..total];
+    let too_small = PersistError::BufferTooSmall {
+        needed: total,
+        got: out.len(),
+    };
+    // `total` is the header, the table, every section and the checksum (or
+    // saturated, then too large for any buffer): the splits below cannot fail,
+    // they only keep the writes free of panic paths.
+    let out = out.get_mut(..total).ok_or(too_small)?;
+    let (body, crc_out) = out.split_last_chunk_mut::<4>().ok_or(too_small)?;
+    let (header, rest) = body
+        .split_first_chunk_mut::<HEADER_LEN>()
+        .ok_or(too_small)?;
     let count = lay.count;
-    // Header.
-    out[..8].copy_from_slice(&MAGIC);
-    out[8..12].copy_from_slice(&VERSION.to_le_bytes());
-    out[12..16].copy_from_slice(&(count as u32).to_le_bytes());
-    out[16..24].copy_from_slice(&fingerprint(model.config()).to_le_bytes());
-    out[24..32].copy_from_slice(&(total as u64).to_le_bytes());
-    let mut offset = HEADER_LEN + count * ENTRY_LEN;
-    for (i, &(kind, len)) in lay.table[..count].iter().enumerate() {
-        let e = &mut out[HEADER_LEN + i * ENTRY_LEN..HEADER_LEN + (i + 1) * ENTRY_LEN];
+    let table_len = count * ENTRY_LEN;
+    let (table, mut payload) = rest.split_at_mut_checked(table_len).ok_or(too_small)?;
+    header[..8].copy_from_slice(&MAGIC);
+    header[8..12].copy_from_slice(&VERSION.to_le_bytes());
+    header[12..16].copy_from_slice(&(count as u32).to_le_bytes());
+    header[16..24].copy_from_slice(&fingerprint(model.config()).to_le_bytes());
+    header[24..32].copy_from_slice(&(total as u64).to_le_bytes());
+    let mut offset = HEADER_LEN + table_len;
+    let entries = table.chunks_exact_mut(ENTRY_LEN).zip(&lay.table);
+    for (e, &(kind, len)) in entries.take(count) {
+        let e: &mut [u8; ENTRY_LEN] = e.try_into().map_err(|_| too_small)?;
         e[..4].copy_from_slice(&kind.to_le_bytes());
         e[4..8].fill(0);
         e[8..16].copy_from_slice(&(offset as u64).to_le_bytes());
         e[16..24].copy_from_slice(&(len as u64).to_le_bytes());
-        let dst = &mut out[offset..offset + len];
+        let (dst, rest) = payload.split_at_mut_checked(len).ok_or(too_small)?;
+        payload = rest;
         write_section(model, fixed, lay.shared, kind, dst);
         offset += len;
     }
-    let crc = crc32(&out[..total - 4]);
-    out[total - 4..].copy_from_slice(&crc.to_le_bytes());
+    *crc_out = crc32(body).to_le_bytes();
     Ok(total)
 }
 
@@ -542,18 +552,25 @@ pub fn restore(buf: &[u8], model: &mut SceneModel<'_>) -> Result<(), PersistErro
         let _ = rle::read_volume(tsdf, model.tsdf_mut());
         return Ok(());
     }
+    // `require` checked the section is exactly the dense length, so the
+    // checked splits always succeed.
     match model.tsdf_mut().data_mut() {
         TsdfDataMut::F32 { sum, count } => {
-            let (a, b) = tsdf.split_at(4 * sum.len());
-            codec::get_f32s(a, sum);
-            codec::get_f32s(b, count);
+            if let Some((a, b)) = tsdf.split_at_checked(4 * sum.len()) {
+                codec::get_f32s(a, sum);
+                codec::get_f32s(b, count);
+            }
         }
         TsdfDataMut::Fixed { sum, count, value } => {
-            let (a, rest) = tsdf.split_at(4 * sum.len());
-            let (b, c) = rest.split_at(2 * count.len());
-            codec::get_i32s(a, sum);
-            codec::get_u16s(b, count);
-            codec::get_i16s(c, value);
+            let a_rest = tsdf.split_at_checked(4 * sum.len());
+            let Some((a, rest)) = a_rest else {
+                return Ok(());
+            };
+            if let Some((b, c)) = rest.split_at_checked(2 * count.len()) {
+                codec::get_i32s(a, sum);
+                codec::get_u16s(b, count);
+                codec::get_i16s(c, value);
+            }
         }
     }
     Ok(())

@@ -63,24 +63,25 @@ pub(super) fn len(map: &FixedSceneMap<'_>, shared: bool) -> usize {
 /// Writes the section (`dst` is exactly [`len`] bytes).
 pub(super) fn write(map: &FixedSceneMap<'_>, shared: bool, dst: &mut [u8]) {
     let p = &map.params;
-    let mut off = 0;
+    // `dst` is `len(map, shared)` bytes: every piece fits. A short `dst` would
+    // leave the rest unwritten rather than panic.
+    let mut rest = dst;
     let mut next = |n: usize| {
-        let s = off..off + n;
-        off += n;
-        s
+        let (head, tail) = core::mem::take(&mut rest)
+            .split_at_mut_checked(n)
+            .unwrap_or_default();
+        rest = tail;
+        head
     };
-    let r = next(4 * MAX_LEVELS);
-    put_i32s(&mut dst[r], &p.level_mul);
-    let r = next(4 * MAX_LEVELS);
-    put_f32s(&mut dst[r], &p.level_scale);
-    let r = next(20);
-    put_f32s(&mut dst[r], &p.weight_scale);
-    let r = next(16);
-    put_f32s(&mut dst[r], &p.act_scale);
+    put_i32s(next(4 * MAX_LEVELS), &p.level_mul);
+    put_f32s(next(4 * MAX_LEVELS), &p.level_scale);
+    put_f32s(next(20), &p.weight_scale);
+    put_f32s(next(16), &p.act_scale);
     for rq in p.requantizers() {
-        let r = next(8);
-        dst[r.start..r.start + 4].copy_from_slice(&rq.multiplier.to_le_bytes());
-        dst[r.start + 4..r.end].copy_from_slice(&rq.shift.to_le_bytes());
+        if let Ok::<&mut [u8; 8], _>(d) = next(8).try_into() {
+            d[..4].copy_from_slice(&rq.multiplier.to_le_bytes());
+            d[4..].copy_from_slice(&rq.shift.to_le_bytes());
+        }
     }
     for arr in [
         &*map.table,
@@ -89,14 +90,10 @@ pub(super) fn write(map: &FixedSceneMap<'_>, shared: bool, dst: &mut [u8]) {
         &*map.lut_sigmoid,
         &*map.lut_tanh,
     ] {
-        let r = next(2 * arr.len());
-        put_i16s(&mut dst[r], arr);
+        put_i16s(next(2 * arr.len()), arr);
     }
-    let r = next(4 * map.lut_bell.len());
-    put_u32s(&mut dst[r], map.lut_bell);
-    if let Some(rest) = dst.get_mut(off..) {
-        encode_tsdf(map, shared, &mut Write::new(rest));
-    }
+    put_u32s(next(4 * map.lut_bell.len()), map.lut_bell);
+    encode_tsdf(map, shared, &mut Write::new(rest));
 }
 
 /// The scalar parameters of a section (`None` if too short).

@@ -180,7 +180,8 @@ pub fn sample_batch(
     let per_ray = config.sampling.per_ray();
     crate::error::check_len(z, rays.len() * per_ray)?;
     let mut norm = LossNormalizers::default();
-    for (ray, zr) in rays.iter().zip(z.chunks_exact_mut(per_ray)) {
+    // `validate` keeps `per_ray >= 1`; max(1) drops the zero-chunk-size panic path.
+    for (ray, zr) in rays.iter().zip(z.chunks_exact_mut(per_ray.max(1))) {
         sample_ray(&config.sampling, ray.depth, &mut || rng.next_f32(), zr);
         norm.rays += 1;
         let d = ray.depth;
