@@ -224,8 +224,9 @@ struct Parsed<'b> {
 
 impl<'b> Parsed<'b> {
     fn section(&self, kind: u32) -> Option<&'b [u8]> {
-        self.entries[..self.count]
+        self.entries
             .iter()
+            .take(self.count)
             .find(|e| e.kind == kind)
             .and_then(|e| self.buf.get(e.offset..e.offset + e.len))
     }

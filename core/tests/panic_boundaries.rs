@@ -129,3 +129,33 @@ fn tsdf_fusion_with_extreme_depth_and_poses_stays_finite() {
     vol.lookup(&us, n, true, &mut out, Some(&mut grad)).unwrap();
     assert!(out.iter().chain(&grad).all(|v| v.is_finite()));
 }
+
+#[test]
+fn render_loss_with_an_overflowing_sample_count_is_an_error() {
+    use qqslam_core::render::{
+        render_loss_chunk, LossNormalizers, LossTerms, LossWeights, RayTargets,
+    };
+    // 2 rays x 2^63 samples wraps to 0: empty buffers passed the length checks.
+    let per_ray = 1usize << (usize::BITS - 1);
+    let (rgb, depth) = ([0.5f32; 6], [1.0f32; 2]);
+    let mut terms = LossTerms::default();
+    let r = render_loss_chunk(
+        0.1,
+        per_ray,
+        &LossWeights::default(),
+        &LossNormalizers::default(),
+        &[],
+        &[],
+        &[],
+        RayTargets {
+            rgb: &rgb,
+            depth: &depth,
+        },
+        &mut [],
+        &mut [],
+        &mut [],
+        &mut terms,
+        None,
+    );
+    assert!(r.is_err());
+}

@@ -168,10 +168,11 @@ struct SliceSink<'b> {
 
 impl Sink for SliceSink<'_> {
     fn put(&mut self, bytes: &[u8]) {
-        let end = (self.pos + bytes.len()).min(self.buf.len());
-        let n = end.saturating_sub(self.pos);
+        let end = self.pos.saturating_add(bytes.len()).min(self.buf.len());
         if let Some(d) = self.buf.get_mut(self.pos..end) {
-            d.copy_from_slice(&bytes[..n]);
+            for (d, &b) in d.iter_mut().zip(bytes) {
+                *d = b;
+            }
         }
         self.pos = end;
     }

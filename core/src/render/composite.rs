@@ -27,15 +27,14 @@ const WEIGHT_EPS: f32 = 1e-8;
 /// Index of the first sample past the first-surface cut.
 pub(crate) fn cut_index(s: &[f32], z: &[f32], truncation: f32) -> usize {
     let n = s.len().min(z.len());
-    let mut cut_z = f32::INFINITY;
-    for k in 0..n.saturating_sub(1) {
-        if s[k] * s[k + 1] < 0.0 {
-            cut_z = z[k] + truncation;
-            break;
-        }
-    }
+    let cut_z = s
+        .windows(2)
+        .zip(z)
+        .take(n.saturating_sub(1))
+        .find(|(w, _)| matches!(w, [a, b] if a * b < 0.0))
+        .map_or(f32::INFINITY, |(_, &zk)| zk + truncation);
     // z is sorted, so the kept samples are a prefix.
-    z[..n].iter().position(|&zk| zk >= cut_z).unwrap_or(n)
+    z.iter().take(n).position(|&zk| zk >= cut_z).unwrap_or(n)
 }
 
 /// Renders one ray. `s`, `z` and each colour channel `c[ch]` hold the ray's `N`
@@ -57,14 +56,14 @@ pub fn composite_ray(
     let kept = cut_index(&s[..n], &z[..n], truncation);
     let inv_t = 1.0 / truncation;
     let mut sum = WEIGHT_EPS;
-    for k in 0..n {
+    for (k, (wk, &sk)) in weights.iter_mut().zip(s).take(n).enumerate() {
         let w = if k < kept {
-            let sp = math::sigmoid(s[k] * inv_t);
+            let sp = math::sigmoid(sk * inv_t);
             sp * (1.0 - sp)
         } else {
             0.0
         };
-        weights[k] = w;
+        *wk = w;
         sum += w;
     }
     let inv = 1.0 / sum;
@@ -73,13 +72,15 @@ pub fn composite_ray(
         kept,
         ..RayRender::default()
     };
-    for k in 0..n {
-        let w = weights[k] * inv;
-        weights[k] = w;
-        out.color[0] += w * c[0][k];
-        out.color[1] += w * c[1][k];
-        out.color[2] += w * c[2][k];
-        out.depth += w * z[k];
+    let [c0, c1, c2] = c;
+    let samples = weights.iter_mut().zip(c0).zip(c1).zip(c2).zip(z);
+    for ((((wk, &r), &g), &b), &zk) in samples.take(n) {
+        let w = *wk * inv;
+        *wk = w;
+        out.color[0] += w * r;
+        out.color[1] += w * g;
+        out.color[2] += w * b;
+        out.depth += w * zk;
     }
     out
 }
@@ -111,29 +112,29 @@ pub fn composite_ray_backward(
         .min(dc2.len());
     let n = n.min(c[0].len()).min(c[1].len()).min(c[2].len());
     let kept = render.kept.min(n);
-    // g_k = dL/d(normalised weight k).
-    let g = |k: usize| {
-        grad_color[0] * c[0][k]
-            + grad_color[1] * c[1][k]
-            + grad_color[2] * c[2][k]
-            + grad_depth * z[k]
+    // g_k = dL/d(normalised weight k), from sample k's colour and depth.
+    let [c0, c1, c2] = c;
+    let samples = || c0.iter().zip(c1).zip(c2).zip(z).take(n);
+    let g = |(((&r, &gr), &b), &zk): (((&f32, &f32), &f32), &f32)| {
+        grad_color[0] * r + grad_color[1] * gr + grad_color[2] * b + grad_depth * zk
     };
     let mut dot = 0.0;
-    for k in 0..kept {
-        dot += g(k) * weights[k];
+    for (sample, &w) in samples().zip(weights).take(kept) {
+        dot += g(sample) * w;
     }
     let inv_t = 1.0 / truncation;
     let inv_sum = 1.0 / render.weight_sum;
-    for k in 0..n {
-        let w_norm = weights[k];
-        dc0[k] += w_norm * grad_color[0];
-        dc1[k] += w_norm * grad_color[1];
-        dc2[k] += w_norm * grad_color[2];
+    let outs = ds.iter_mut().zip(dc0).zip(dc1).zip(dc2);
+    let ins = samples().zip(weights).zip(s);
+    for (k, (((sample, &w_norm), &sk), (((dsk, d0), d1), d2))) in ins.zip(outs).enumerate() {
+        *d0 += w_norm * grad_color[0];
+        *d1 += w_norm * grad_color[1];
+        *d2 += w_norm * grad_color[2];
         if k < kept {
-            let sp = math::sigmoid(s[k] * inv_t);
+            let sp = math::sigmoid(sk * inv_t);
             let w = sp * (1.0 - sp);
-            let dl_dw = (g(k) - dot) * inv_sum;
-            ds[k] += dl_dw * w * (1.0 - 2.0 * sp) * inv_t;
+            let dl_dw = (g(sample) - dot) * inv_sum;
+            *dsk += dl_dw * w * (1.0 - 2.0 * sp) * inv_t;
         }
     }
 }

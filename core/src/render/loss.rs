@@ -206,7 +206,14 @@ pub fn render_loss_chunk(
     mut rendered: Option<&mut [f32]>,
 ) -> Result<(), ShapeError> {
     let rays = targets.depth.len();
-    let pts = rays * per_ray;
+    // Checked: a wrapped product would pass the length checks with short buffers.
+    let pts = rays
+        .checked_mul(per_ray)
+        .filter(|p| p.checked_mul(3).is_some())
+        .ok_or(ShapeError::TooLarge {
+            got: per_ray,
+            max: usize::MAX / 3 / rays.max(1),
+        })?;
     crate::error::check_len(targets.rgb, 3 * rays)?;
     crate::error::check_len(sdf, pts)?;
     crate::error::check_len(rgb, 3 * pts)?;
