@@ -21,6 +21,7 @@
 //! batch can be processed in chunks whose losses and gradients simply add up.
 
 use super::composite::{composite_ray, composite_ray_backward};
+use super::rays::{soa_rows, soa_rows_mut};
 use crate::error::ShapeError;
 
 /// Weights of the loss terms.
@@ -203,7 +204,7 @@ pub fn render_loss_chunk(
     d_sdf: &mut [f32],
     d_rgb: &mut [f32],
     terms: &mut LossTerms,
-    mut rendered: Option<&mut [f32]>,
+    rendered: Option<&mut [f32]>,
 ) -> Result<(), ShapeError> {
     let rays = targets.depth.len();
     // Checked: a wrapped product would pass the length checks with short buffers.
@@ -231,61 +232,89 @@ pub fn render_loss_chunk(
     let depth_scale = inv(norm.depth_rays);
     let band_scale = inv(norm.band_samples);
     let free_scale = inv(norm.free_samples);
-    let (dr0, rest) = d_rgb.split_at_mut(pts);
-    let (dr1, dr2) = rest.split_at_mut(pts);
-    for r in 0..rays {
+    // The length checks above make every row and span below exist: the
+    // checked forms only keep the loop free of panic paths.
+    let short = ShapeError::Length {
+        expected: 3 * pts,
+        got: d_rgb.len(),
+    };
+    let [dr0, dr1, dr2] = soa_rows_mut(d_rgb, pts).ok_or(short)?;
+    let [c0, c1, c2] = soa_rows(rgb, pts).ok_or(short)?;
+    let target_rgb = soa_rows(targets.rgb, rays).ok_or(short)?;
+    let mut rendered = rendered.and_then(|b| {
+        let (rgb_rows, depth) = b.split_at_mut_checked(3 * rays)?;
+        Some((soa_rows_mut(rgb_rows, rays)?, depth))
+    });
+    for (r, &d) in targets.depth.iter().enumerate() {
         let span = r * per_ray..(r + 1) * per_ray;
-        let s = &sdf[span.clone()];
-        let zr = &z[span.clone()];
-        let c = [
-            &rgb[span.start..span.end],
-            &rgb[pts + span.start..pts + span.end],
-            &rgb[2 * pts + span.start..2 * pts + span.end],
-        ];
-        let wr = &mut weights[span.clone()];
+        let (Some(s), Some(zr), Some(c), Some(wr)) = (
+            sdf.get(span.clone()),
+            z.get(span.clone()),
+            c0.get(span.clone())
+                .zip(c1.get(span.clone()))
+                .zip(c2.get(span.clone())),
+            weights.get_mut(span.clone()),
+        ) else {
+            continue;
+        };
+        let ((c0, c1), c2) = c;
+        let c = [c0, c1, c2];
         let out = composite_ray(truncation, s, c, zr, wr);
         let mut grad_color = [0.0f32; 3];
         for ch in 0..3 {
-            let e = out.color[ch] - targets.rgb[ch * rays + r];
+            let t = target_rgb[ch].get(r).copied().unwrap_or(0.0);
+            let e = out.color[ch] - t;
             terms.rgb += f64::from(e * e) * f64::from(rgb_scale);
             grad_color[ch] = w.rgb * 2.0 * e * rgb_scale;
         }
-        let d = targets.depth[r];
         let mut grad_depth = 0.0;
         if valid_depth(d) {
             let e = out.depth - d;
             terms.depth += f64::from(e * e) * f64::from(depth_scale);
             grad_depth = w.depth * 2.0 * e * depth_scale;
         }
-        if let Some(buf) = rendered.as_deref_mut() {
-            buf[r] = out.color[0];
-            buf[rays + r] = out.color[1];
-            buf[2 * rays + r] = out.color[2];
-            buf[3 * rays + r] = out.depth;
+        if let Some(([b0, b1, b2], bd)) = rendered.as_mut() {
+            let rows = [&mut **b0, &mut **b1, &mut **b2, &mut **bd];
+            let vals = [out.color[0], out.color[1], out.color[2], out.depth];
+            for (row, v) in rows.into_iter().zip(vals) {
+                if let Some(x) = row.get_mut(r) {
+                    *x = v;
+                }
+            }
         }
-        let ds = &mut d_sdf[span.clone()];
-        let dc = [
-            &mut dr0[span.clone()],
-            &mut dr1[span.clone()],
-            &mut dr2[span.clone()],
-        ];
+        let (Some(ds), Some(d0), Some(d1), Some(d2)) = (
+            d_sdf.get_mut(span.clone()),
+            dr0.get_mut(span.clone()),
+            dr1.get_mut(span.clone()),
+            dr2.get_mut(span.clone()),
+        ) else {
+            continue;
+        };
         composite_ray_backward(
-            truncation, s, c, zr, wr, &out, grad_color, grad_depth, ds, dc,
+            truncation,
+            s,
+            c,
+            zr,
+            wr,
+            &out,
+            grad_color,
+            grad_depth,
+            ds,
+            [d0, d1, d2],
         );
         if valid_depth(d) {
-            for k in 0..per_ray {
-                let zk = zr[k];
+            for ((&zk, &sk), dsk) in zr.iter().zip(s).zip(ds.iter_mut()) {
                 match classify(zk, d, truncation) {
                     SampleZone::Free => {
-                        let e = s[k] - 1.0;
+                        let e = sk - 1.0;
                         terms.free_space += f64::from(e * e) * f64::from(free_scale);
-                        ds[k] += w.free_space * 2.0 * e * free_scale;
+                        *dsk += w.free_space * 2.0 * e * free_scale;
                     }
                     SampleZone::Band => {
                         // Metres: (s t - (d - z)), d/ds = t.
-                        let e = s[k] * truncation - (d - zk);
+                        let e = sk * truncation - (d - zk);
                         terms.sdf += f64::from(e * e) * f64::from(band_scale);
-                        ds[k] += w.sdf * 2.0 * e * truncation * band_scale;
+                        *dsk += w.sdf * 2.0 * e * truncation * band_scale;
                     }
                     SampleZone::Behind => {}
                 }
