@@ -159,3 +159,33 @@ fn render_loss_with_an_overflowing_sample_count_is_an_error() {
     );
     assert!(r.is_err());
 }
+
+#[test]
+fn scene_model_with_a_scratch_too_small_or_too_many_points_is_an_error() {
+    use qqslam_core::render::LossNormalizers;
+    use qqslam_core::scene::{ChunkScratch, Ray};
+    let (small, model_cfg) = (scene(2), scene(8));
+    let plan = SceneModel::plan(&model_cfg)
+        .unwrap()
+        .then(ChunkScratch::plan(&small).unwrap())
+        .then(ChunkScratch::plan(&model_cfg).unwrap());
+    let mut buf = vec![0u8; plan.bytes()];
+    let mut arena = Arena::new(&mut buf);
+    let model = SceneModel::new(model_cfg, &mut arena).unwrap();
+    let mut wrong = ChunkScratch::new(&small, &mut arena).unwrap();
+    let mut right = ChunkScratch::new(&model_cfg, &mut arena).unwrap();
+    // More points than a chunk holds.
+    let n = model_cfg.chunk_points() + 1;
+    let (pts, mut sdf) = (vec![0.0f32; 3 * n], vec![0.0f32; n]);
+    let r = model.query(&pts, n, &mut right, &mut sdf, None);
+    assert!(matches!(r, Err(SceneError::Shape(_))), "{r:?}");
+    // A full chunk of the model through the smaller configuration's scratch.
+    let rays = vec![Ray::default(); model_cfg.chunk_rays];
+    let z = vec![1.0f32; model_cfg.chunk_points()];
+    let norm = LossNormalizers::default();
+    let r = model.chunk_loss(&rays, &z, &norm, z.len(), &mut wrong, None, false);
+    assert!(matches!(r, Err(SceneError::Shape(_))), "{r:?}");
+    assert!(model
+        .chunk_loss(&rays, &z, &norm, z.len(), &mut right, None, false)
+        .is_ok());
+}

@@ -220,6 +220,11 @@ pub struct ChunkScratch<'a> {
     sparse_buf: &'a mut [f32],
     last_points: usize,
     last_rays: usize,
+    /// What the buffers were sized for: points, rays, and the widths
+    /// `[sdf in, sdf out, rgb in]` of the networks.
+    max_points: usize,
+    max_rays: usize,
+    widths: [usize; 3],
 }
 
 impl<'a> ChunkScratch<'a> {
@@ -278,7 +283,31 @@ impl<'a> ChunkScratch<'a> {
             sparse_buf: arena.alloc(sparse_scratch_len(config, &sdf, &rgb))?,
             last_points: 0,
             last_rays: 0,
+            max_points: p,
+            max_rays: r,
+            widths: [sdf.in_dim(), sdf.out_dim(), rgb.in_dim()],
         })
+    }
+
+    /// Whether `rays` rays of `points` samples of a model with networks
+    /// `sdf` and `rgb` fit these buffers (a scratch made from another
+    /// configuration may be smaller).
+    fn check_fits(
+        &self,
+        sdf: &MlpSpec,
+        rgb: &MlpSpec,
+        rays: usize,
+        points: usize,
+    ) -> Result<(), SceneError> {
+        if [sdf.in_dim(), sdf.out_dim(), rgb.in_dim()] != self.widths {
+            return Err(SceneError::BadConfig);
+        }
+        for (got, max) in [(points, self.max_points), (rays, self.max_rays)] {
+            if got > max {
+                return Err(SceneError::Shape(ShapeError::TooLarge { got, max }));
+            }
+        }
+        Ok(())
     }
 
     /// World sample points of the last chunk (SoA `3 x P`).
@@ -315,8 +344,9 @@ fn sparse_scratch_len(config: &SceneConfig, sdf: &MlpSpec, rgb: &MlpSpec) -> usi
     let bins = config.query.oneblob_bins as usize;
     let cb = &config.query.codebook;
     let (count, dim) = (cb.codes as usize, cb.dim as usize);
-    let s = SparseRows::scratch_len_with_codes(bins, sdf.layers()[0].out_dim, count, dim);
-    s.max(SparseRows::scratch_len(bins, rgb.layers()[0].out_dim))
+    let width = |m: &MlpSpec| m.layers().first().map_or(0, |l| l.out_dim);
+    let s = SparseRows::scratch_len_with_codes(bins, width(sdf), count, dim);
+    s.max(SparseRows::scratch_len(bins, width(rgb)))
 }
 
 /// Quantized query + networks + TSDF prior, all in arena memory.
@@ -452,6 +482,7 @@ impl<'a> SceneModel<'a> {
         rgb: Option<&mut [f32]>,
     ) -> Result<(), SceneError> {
         check_len(sdf, n)?;
+        scratch.check_fits(&self.sdf_spec, &self.rgb_spec, 0, n)?;
         let b = self.config.backend;
         let input = &mut scratch.input[..self.sdf_spec.in_dim() * n];
         self.encoder
@@ -527,6 +558,7 @@ impl<'a> SceneModel<'a> {
             }));
         }
         check_len(z, n)?;
+        scratch.check_fits(&self.sdf_spec, &self.rgb_spec, r, n)?;
         let b = self.config.backend;
         let geo = self.config.geo_features;
         let ob = self.config.query.oneblob_rows();
