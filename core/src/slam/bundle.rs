@@ -227,10 +227,10 @@ impl<'a> BundleAdjuster<'a> {
             report.iterations = it + 1;
             if poses_on && (it + 1) % cfg.pose_every == 0 {
                 // Slot 0 anchors the map.
-                for id in 1..kfs {
+                let slots = self.pose_grads.iter().zip(self.adams.iter_mut());
+                for (id, (&g, adam)) in slots.enumerate().take(kfs).skip(1) {
                     if let Some(mut pose) = store.pose(id) {
-                        let g = self.pose_grads[id];
-                        self.adams[id].step(&cfg.pose_adam, &mut pose, g);
+                        adam.step(&cfg.pose_adam, &mut pose, g);
                         store.set_pose(id, &pose);
                     }
                 }
