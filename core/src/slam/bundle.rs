@@ -151,8 +151,14 @@ impl<'a> BundleAdjuster<'a> {
         }
         let kfs = store.keyframes().min(self.max_keyframes);
         let mut report = BundleReport::default();
-        self.adams[..kfs].fill(PoseAdam::new());
-        self.pose_grads[..kfs].fill([0.0; 6]);
+        self.adams
+            .iter_mut()
+            .take(kfs)
+            .for_each(|a| *a = PoseAdam::new());
+        self.pose_grads
+            .iter_mut()
+            .take(kfs)
+            .for_each(|g| *g = [0.0; 6]);
         let poses_on = optimize_poses && cfg.pose_every > 0 && kfs > 1;
         for it in 0..iterations {
             // Current-frame share, then keyframe rays.
@@ -225,7 +231,9 @@ impl<'a> BundleAdjuster<'a> {
             }
             report.last = terms;
             report.iterations = it + 1;
-            if poses_on && (it + 1) % cfg.pose_every == 0 {
+            // `poses_on` implies `pose_every > 0`; checked_rem drops the
+            // divide-by-zero path all the same.
+            if poses_on && (it + 1).checked_rem(cfg.pose_every) == Some(0) {
                 // Slot 0 anchors the map.
                 let slots = self.pose_grads.iter().zip(self.adams.iter_mut());
                 for (id, (&g, adam)) in slots.enumerate().take(kfs).skip(1) {
@@ -234,7 +242,10 @@ impl<'a> BundleAdjuster<'a> {
                         store.set_pose(id, &pose);
                     }
                 }
-                self.pose_grads[..kfs].fill([0.0; 6]);
+                self.pose_grads
+                    .iter_mut()
+                    .take(kfs)
+                    .for_each(|g| *g = [0.0; 6]);
                 report.pose_steps += 1;
             }
         }
