@@ -447,7 +447,13 @@ impl<'a> TsdfVolume<'a> {
     /// bounds check of indexing) reads the empty value past it instead of panicking.
     #[inline(always)]
     fn value_at(&self, idx: usize) -> f32 {
-        self.value_count(idx).0
+        match &self.storage {
+            Storage::F32 { .. } => self.value_count(idx).0,
+            // The average alone: lookups touch 2 bytes per vertex.
+            Storage::Fixed { value, .. } => value
+                .get(idx)
+                .map_or(self.config.empty_value, |&v| f32::from(v) / FIXED_ONE),
+        }
     }
 
     #[inline(always)]
