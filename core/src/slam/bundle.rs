@@ -9,6 +9,7 @@ use super::tracking::sample_frame_rays;
 use super::{GradientRequest, PoseGroups, RayEvaluator};
 use crate::arena::{Arena, ArenaPlan};
 use crate::camera::{FrameView, Intrinsics, Pose};
+use crate::error::ShapeError;
 use crate::glam::Vec3;
 use crate::render::LossTerms;
 use crate::rng::SplitMix64;
@@ -150,15 +151,22 @@ impl<'a> BundleAdjuster<'a> {
         }
         let kfs = store.keyframes().min(self.max_keyframes);
         let mut report = BundleReport::default();
-        self.adams[..kfs].fill(PoseAdam::new());
-        self.pose_grads[..kfs].fill([0.0; 6]);
+        self.adams
+            .iter_mut()
+            .take(kfs)
+            .for_each(|a| *a = PoseAdam::new());
+        self.pose_grads
+            .iter_mut()
+            .take(kfs)
+            .for_each(|g| *g = [0.0; 6]);
         let poses_on = optimize_poses && cfg.pose_every > 0 && kfs > 1;
         for it in 0..iterations {
             // Current-frame share, then keyframe rays.
             let mut n = 0;
             if let Some((frame, k, slot)) = current {
                 if let Some(pose) = store.pose(slot) {
-                    let m = (cfg.rays / (kfs + 1))
+                    // `kfs < u16::MAX` (`new`), so `kfs + 1` is never 0.
+                    let m = (cfg.rays.checked_div(kfs + 1).unwrap_or(0))
                         .max(cfg.min_current_rays)
                         .min(cfg.rays);
                     sample_frame_rays(frame, k, &pose, cfg.border, None, rng, &mut self.rays[..m]);
@@ -176,7 +184,15 @@ impl<'a> BundleAdjuster<'a> {
             }
             let per_ray = model.config().sampling.per_ray();
             let rays = &self.rays[..n];
-            let z = &mut self.z[..n * per_ray];
+            // The model may come from another configuration than `new`'s.
+            let max = self.z.len();
+            let z =
+                self.z
+                    .get_mut(..n * per_ray)
+                    .ok_or(SceneError::Shape(ShapeError::TooLarge {
+                        got: n * per_ray,
+                        max,
+                    }))?;
             let norm = sample_batch(model.config(), rays, z, rng)?;
             for (id, c) in self.centres[..kfs].iter_mut().enumerate() {
                 *c = store.pose(id).map_or(Vec3::ZERO, |p| p.translation);
@@ -215,16 +231,21 @@ impl<'a> BundleAdjuster<'a> {
             }
             report.last = terms;
             report.iterations = it + 1;
-            if poses_on && (it + 1) % cfg.pose_every == 0 {
+            // `poses_on` implies `pose_every > 0`; checked_rem drops the
+            // divide-by-zero path all the same.
+            if poses_on && (it + 1).checked_rem(cfg.pose_every) == Some(0) {
                 // Slot 0 anchors the map.
-                for id in 1..kfs {
+                let slots = self.pose_grads.iter().zip(self.adams.iter_mut());
+                for (id, (&g, adam)) in slots.enumerate().take(kfs).skip(1) {
                     if let Some(mut pose) = store.pose(id) {
-                        let g = self.pose_grads[id];
-                        self.adams[id].step(&cfg.pose_adam, &mut pose, g);
+                        adam.step(&cfg.pose_adam, &mut pose, g);
                         store.set_pose(id, &pose);
                     }
                 }
-                self.pose_grads[..kfs].fill([0.0; 6]);
+                self.pose_grads
+                    .iter_mut()
+                    .take(kfs)
+                    .for_each(|g| *g = [0.0; 6]);
                 report.pose_steps += 1;
             }
         }
