@@ -90,6 +90,61 @@ impl fmt::Display for EncodingError {
 
 impl core::error::Error for EncodingError {}
 
+/// `rows * n`, the floats of an `n`-point batch of `rows` values per point, or
+/// an error where the product overflows: a wrapped length could equal a short
+/// buffer's and let the kernels' loops over `n` run past its end.
+#[inline]
+pub(crate) fn batch_len(rows: usize, n: usize) -> Result<usize, EncodingError> {
+    rows.checked_mul(n)
+        .ok_or(EncodingError::Shape(ShapeError::TooLarge {
+            got: n,
+            max: usize::MAX / rows.max(1),
+        }))
+}
+
+/// The error of [`part`] and friends: out of line, as a panic would be, so
+/// that the kernels' loops keep the code of a plain bounds check.
+#[cold]
+#[inline(never)]
+fn past_end(end: usize, got: usize) -> EncodingError {
+    EncodingError::Shape(ShapeError::Length { expected: end, got })
+}
+
+/// `s[at..at + len]`, or a shape error past the end. For kernels whose buffer
+/// lengths were checked at entry, so that the error is never returned: a
+/// bounds check like the slice's own, without a panic path.
+#[inline(always)]
+pub(crate) fn part<T>(s: &[T], at: usize, len: usize) -> Result<&[T], EncodingError> {
+    let got = s.len();
+    s.get(at..at.wrapping_add(len))
+        .ok_or_else(|| past_end(at.saturating_add(len), got))
+}
+
+/// [`part`], mutable.
+#[inline(always)]
+pub(crate) fn part_mut<T>(s: &mut [T], at: usize, len: usize) -> Result<&mut [T], EncodingError> {
+    let got = s.len();
+    s.get_mut(at..at.wrapping_add(len))
+        .ok_or_else(|| past_end(at.saturating_add(len), got))
+}
+
+/// `s[i]`, or a shape error past the end (see [`part`]).
+#[inline(always)]
+pub(crate) fn at<T: Copy>(s: &[T], i: usize) -> Result<T, EncodingError> {
+    let got = s.len();
+    s.get(i)
+        .copied()
+        .ok_or_else(|| past_end(i.saturating_add(1), got))
+}
+
+/// `&mut s[i]`, or a shape error past the end (see [`part`]).
+#[inline(always)]
+pub(crate) fn at_mut<T>(s: &mut [T], i: usize) -> Result<&mut T, EncodingError> {
+    let got = s.len();
+    s.get_mut(i)
+        .ok_or_else(|| past_end(i.saturating_add(1), got))
+}
+
 impl From<ShapeError> for EncodingError {
     fn from(e: ShapeError) -> Self {
         Self::Shape(e)

@@ -10,9 +10,9 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::oneblob::{load, store};
-use super::EncodingError;
+use super::{at, at_mut, batch_len, part, part_mut, EncodingError};
 use crate::arena::{Arena, ArenaPlan};
-use crate::error::{check_len, copy_exact};
+use crate::error::{check_len, copy_exact, ShapeError};
 use crate::math;
 use crate::rng::SplitMix64;
 use wide::f32x8;
@@ -88,18 +88,19 @@ fn search<const G: usize, const K: usize>(
     dim: usize,
     gv: &[[f32x8; MAX_CODE_DIM]; G],
 ) -> [f32x8; G] {
-    let nc = sq.len();
-    let dim = dim.min(MAX_CODE_DIM);
+    let dim = dim.clamp(1, MAX_CODE_DIM);
     let mut best = [f32x8::splat(f32::INFINITY); G];
     let mut best_id = [f32x8::ZERO; G];
+    // Blocks of K codes with their squared norms, then the codes left over
+    // (`codes` is `sq.len() * dim`).
+    let (mut blocks, mut sqs) = (codes.chunks_exact(K * dim), sq.chunks_exact(K));
     let mut b = 0;
-    while b + K <= nc {
-        let blk = &codes[b * dim..(b + K) * dim];
+    for (blk, sqk) in (&mut blocks).zip(&mut sqs) {
         let c: [&[f32]; K] = core::array::from_fn(|k| &blk[k * dim..(k + 1) * dim]);
         let mut acc = [[f32x8::ZERO; K]; G];
         for row in acc.iter_mut() {
-            for (k, a) in row.iter_mut().enumerate() {
-                *a = f32x8::splat(sq[b + k]);
+            for (a, &s) in row.iter_mut().zip(sqk) {
+                *a = f32x8::splat(s);
             }
         }
         for f in 0..dim {
@@ -120,12 +121,11 @@ fn search<const G: usize, const K: usize>(
         }
         b += K;
     }
-    while b < nc {
-        let c = &codes[b * dim..(b + 1) * dim];
+    for (c, &s) in blocks.remainder().chunks_exact(dim).zip(sqs.remainder()) {
         for grp in 0..G {
-            let mut a = f32x8::splat(sq[b]);
-            for f in 0..dim {
-                a = gv[grp][f].mul_add(f32x8::splat(c[f]), a);
+            let mut a = f32x8::splat(s);
+            for (g, &cf) in gv[grp].iter().zip(c) {
+                a = g.mul_add(f32x8::splat(cf), a);
             }
             let better = a.simd_lt(best[grp]);
             best[grp] = better.select(a, best[grp]);
@@ -206,7 +206,8 @@ impl<'a> Codebook<'a> {
 
     /// Scales every code to unit length (codes of norm below 1e-12 are left as they are).
     pub fn renormalize(&mut self) {
-        let dim = self.config.dim as usize;
+        // `dim >= 1` (validated in `new`); the max only drops the zero-size check.
+        let dim = (self.config.dim as usize).max(1);
         for c in self.codes.chunks_exact_mut(dim) {
             let n = math::sqrt(c.iter().map(|x| x * x).sum::<f32>());
             if n > 1e-12 {
@@ -261,10 +262,13 @@ impl<'a> Codebook<'a> {
         e: &mut [f32],
         ids: &mut [u32],
     ) -> Result<(), EncodingError> {
-        let dim = self.config.dim as usize;
-        let nc = self.config.codes as usize;
-        check_len(g, dim * n)?;
-        check_len(e, dim * n)?;
+        // `1 <= dim <= MAX_CODE_DIM` and `1 <= nc <= MAX_CODES` (validated in
+        // `new`); the max and min only drop checks.
+        let dim = (self.config.dim as usize).max(1);
+        let nc = (self.config.codes as usize).min(MAX_CODES);
+        let len = batch_len(dim, n)?;
+        check_len(g, len)?;
+        check_len(e, len)?;
         check_len(ids, n)?;
         // ||e_b||^2, so that argmin ||e_b - g||^2 = argmin ||e_b||^2 - 2 e_b . g.
         let mut sq = [0.0f32; MAX_CODES];
@@ -288,9 +292,10 @@ impl<'a> Codebook<'a> {
         // 16 points (two lane groups) x 4 codes per block: 8 accumulators share
         // each code broadcast, 0.75 loads per FMA.
         while i + 16 <= n {
-            for f in 0..dim {
-                gv[0][f] = load(&g[f * n + i..f * n + i + 8]) * f32x8::splat(-2.0);
-                gv[1][f] = load(&g[f * n + i + 8..f * n + i + 16]) * f32x8::splat(-2.0);
+            let [gv0, gv1] = &mut gv;
+            for (f, (a, b)) in gv0.iter_mut().zip(gv1.iter_mut()).enumerate().take(dim) {
+                *a = load(part(g, f * n + i, 8)?) * f32x8::splat(-2.0);
+                *b = load(part(g, f * n + i + 8, 8)?) * f32x8::splat(-2.0);
             }
             let id = search::<2, 4>(codes, sq, dim, &gv);
             write(i, 16, id, e, ids);
@@ -298,8 +303,8 @@ impl<'a> Codebook<'a> {
         }
         while i < n {
             let lanes = (n - i).min(8);
-            for f in 0..dim {
-                gv[0][f] = load(&g[f * n + i..f * n + i + lanes]) * f32x8::splat(-2.0);
+            for (f, gf) in gv[0].iter_mut().enumerate().take(dim) {
+                *gf = load(part(g, f * n + i, lanes)?) * f32x8::splat(-2.0);
             }
             let gv1 = [gv[0]];
             let id = search::<1, 8>(codes, sq, dim, &gv1);
@@ -333,11 +338,13 @@ impl<'a> Codebook<'a> {
         d_g: Option<&mut [f32]>,
         d_codes: Option<&mut [f32]>,
     ) -> Result<f32, EncodingError> {
-        let dim = self.config.dim as usize;
-        check_len(g, dim * n)?;
+        // `dim >= 1` (validated in `new`); the max only drops the zero-size check.
+        let dim = (self.config.dim as usize).max(1);
+        let len = batch_len(dim, n)?;
+        check_len(g, len)?;
         check_len(ids, n)?;
         if let Some(d) = d_g.as_deref() {
-            check_len(d, dim * n)?;
+            check_len(d, len)?;
         }
         if let Some(d) = d_codes.as_deref() {
             check_len(d, self.codes.len())?;
@@ -355,41 +362,50 @@ impl<'a> Codebook<'a> {
         let (mut d_g, mut d_codes) = (d_g, d_codes);
         // One pass per feature row (each code entry gathered once); eight f64
         // partial sums, so that the loss is not one long chain of dependent adds.
+        // Lengths are checked and every id is below the code count (above), so
+        // that the gathers and scatters stay inside `codes`, `d_codes` (`nc * dim`)
+        // and the rows of `g` and `d_g` (`n`): none of the errors is returned.
         let mut acc = [0.0f64; 8];
         let whole = n - n % 8;
-        for f in 0..dim {
-            let row = &g[f * n..(f + 1) * n];
+        for (f, row) in g.chunks_exact(n).enumerate() {
+            let mut d_row = match d_g.as_deref_mut() {
+                Some(d) => Some(part_mut(d, f * n, n)?),
+                None => None,
+            };
+            let (mut gc, mut ic) = (row.chunks_exact(8), ids.chunks_exact(8));
             // Eight points at a time (lane j is point i % 8 = j, as in the tail),
             // with the codes' entries gathered per lane.
-            for i in (0..whole).step_by(8) {
-                let ev: [f32; 8] =
-                    core::array::from_fn(|j| self.codes[ids[i + j] as usize * dim + f]);
-                let (ev, gv) = (f32x8::new(ev), load(&row[i..i + 8]));
+            for (blk, (gs, is)) in (&mut gc).zip(&mut ic).enumerate() {
+                let mut ev = [0.0f32; 8];
+                for (e, &id) in ev.iter_mut().zip(is) {
+                    *e = at(self.codes, id as usize * dim + f)?;
+                }
+                let (ev, gv) = (f32x8::new(ev), load(gs));
                 let r = ev - gv;
                 for (a, &rr) in acc.iter_mut().zip((r * r).as_array()) {
                     *a += f64::from(rr);
                 }
-                if let Some(d) = d_g.as_deref_mut() {
-                    let dst = &mut d[f * n + i..f * n + i + 8];
+                if let Some(d) = d_row.as_deref_mut() {
+                    let dst = part_mut(d, 8 * blk, 8)?;
                     store(dst, load(dst) + f32x8::splat(kg) * (gv - ev));
                 }
                 if let Some(d) = d_codes.as_deref_mut() {
-                    for (j, &rj) in r.as_array().iter().enumerate() {
-                        d[ids[i + j] as usize * dim + f] += kc * rj;
+                    for (&id, &rj) in is.iter().zip(r.as_array()) {
+                        *at_mut(d, id as usize * dim + f)? += kc * rj;
                     }
                 }
             }
-            for i in whole..n {
-                let (gv, id) = (row[i], ids[i]);
-                let at = id as usize * dim + f;
-                let ev = self.codes[at];
+            let tail = acc.iter_mut().zip(gc.remainder()).zip(ic.remainder());
+            for (k, ((a, &gv), &id)) in tail.enumerate() {
+                let k_at = id as usize * dim + f;
+                let ev = at(self.codes, k_at)?;
                 let r = ev - gv;
-                acc[i % 8] += f64::from(r * r);
-                if let Some(d) = d_g.as_deref_mut() {
-                    d[f * n + i] += kg * (gv - ev);
+                *a += f64::from(r * r);
+                if let Some(d) = d_row.as_deref_mut() {
+                    *at_mut(d, whole + k)? += kg * (gv - ev);
                 }
                 if let Some(d) = d_codes.as_deref_mut() {
-                    d[at] += kc * r;
+                    *at_mut(d, k_at)? += kc * r;
                 }
             }
         }
@@ -406,18 +422,16 @@ impl<'a> Codebook<'a> {
         weight: f32,
         d_codes: Option<&mut [f32]>,
     ) -> Result<f32, EncodingError> {
-        let dim = self.config.dim as usize;
-        let nc = self.config.codes as usize;
+        // `dim >= 1` (validated in `new`); the max only drops the zero-size check.
+        let dim = (self.config.dim as usize).max(1);
         let mut d_codes = d_codes;
         if let Some(d) = d_codes.as_deref() {
             check_len(d, self.codes.len())?;
         }
         let mut total = 0.0f64;
         let mut diff = [0.0f32; MAX_CODE_DIM];
-        for a in 0..nc {
-            let ca = &self.codes[a * dim..(a + 1) * dim];
-            for b in a + 1..nc {
-                let cb = &self.codes[b * dim..(b + 1) * dim];
+        for (a, ca) in self.codes.chunks_exact(dim).enumerate() {
+            for (b, cb) in self.codes.chunks_exact(dim).enumerate().skip(a + 1) {
                 let mut ss = 0.0f32;
                 for ((df, &x), &y) in diff.iter_mut().zip(ca).zip(cb) {
                     *df = x - y;
@@ -429,9 +443,17 @@ impl<'a> Codebook<'a> {
                     if let Some(d) = d_codes.as_deref_mut() {
                         // Both (a, b) and (b, a) appear in the sum: factor 2.
                         let k = 2.0 * weight / dist;
-                        for f in 0..dim {
-                            d[a * dim + f] += k * diff[f];
-                            d[b * dim + f] -= k * diff[f];
+                        // Rows a < b of `d` (as long as the codes, checked above).
+                        let got = d.len();
+                        let short = ShapeError::Length {
+                            expected: (b + 1) * dim,
+                            got,
+                        };
+                        let (lo, hi) = d.split_at_mut_checked(b * dim).ok_or(short)?;
+                        let (da, db) = (part_mut(lo, a * dim, dim)?, part_mut(hi, 0, dim)?);
+                        for ((x, y), &df) in da.iter_mut().zip(db.iter_mut()).zip(&diff) {
+                            *x += k * df;
+                            *y -= k * df;
                         }
                     }
                 }

@@ -5,7 +5,7 @@
 //! Layout: points and normalised coordinates are SoA, `3 * n` floats (x row,
 //! y row, z row), element `d * n + i` is axis `d` of point `i`.
 
-use super::EncodingError;
+use super::{batch_len, EncodingError};
 use crate::error::check_len;
 use wide::f32x8;
 
@@ -149,21 +149,27 @@ impl CoordQuantizer {
         u: &mut [f32],
         u_q: &mut [f32],
     ) -> Result<(), EncodingError> {
-        let len = 3 * n;
+        let len = batch_len(3, n)?;
         check_len(points, len)?;
         check_len(u, len)?;
         check_len(u_q, len)?;
+        if n == 0 {
+            return Ok(());
+        }
         let ext = self.bound.extent();
         let r = (self.resolution - 1) as f32;
         let rv = f32x8::splat(r);
-        for d in 0..3 {
-            let (lo, inv) = (self.bound.min[d], 1.0 / ext[d]);
-            let src = &points[d * n..(d + 1) * n];
-            let dst = &mut u[d * n..(d + 1) * n];
+        // The three axis rows of each buffer (lengths checked above).
+        let rows = points
+            .chunks_exact(n)
+            .zip(u.chunks_exact_mut(n))
+            .zip(u_q.chunks_exact_mut(n))
+            .zip(self.bound.min.iter().zip(ext));
+        for (((src, dst), dq), (&lo, e)) in rows {
+            let inv = 1.0 / e;
             for (o, &p) in dst.iter_mut().zip(src) {
                 *o = (p - lo) * inv;
             }
-            let dq = &mut u_q[d * n..(d + 1) * n];
             if !self.enabled {
                 dq.copy_from_slice(dst);
                 continue;
@@ -192,15 +198,20 @@ impl CoordQuantizer {
         n: usize,
         d_points: &mut [f32],
     ) -> Result<(), EncodingError> {
-        check_len(d_u, 3 * n)?;
-        check_len(d_points, 3 * n)?;
+        let len = batch_len(3, n)?;
+        check_len(d_u, len)?;
+        check_len(d_points, len)?;
+        if n == 0 {
+            return Ok(());
+        }
         let ext = self.bound.extent();
-        for d in 0..3 {
-            let inv = 1.0 / ext[d];
-            for (o, &g) in d_points[d * n..(d + 1) * n]
-                .iter_mut()
-                .zip(&d_u[d * n..(d + 1) * n])
-            {
+        for ((dst, src), e) in d_points
+            .chunks_exact_mut(n)
+            .zip(d_u.chunks_exact(n))
+            .zip(ext)
+        {
+            let inv = 1.0 / e;
+            for (o, &g) in dst.iter_mut().zip(src) {
                 *o += g * inv;
             }
         }

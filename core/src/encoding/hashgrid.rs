@@ -21,7 +21,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::oneblob::{load, store};
-use super::EncodingError;
+use super::{batch_len, part, part_mut, EncodingError};
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, copy_exact};
 use crate::rng::SplitMix64;
@@ -516,7 +516,8 @@ impl<'a> HashGrid<'a> {
     #[inline]
     #[must_use]
     pub fn levels(&self) -> &[Level] {
-        &self.levels[..self.config.levels as usize]
+        // `levels <= MAX_LEVELS` (validated in `new`); the min only drops the check.
+        &self.levels[..(self.config.levels as usize).min(MAX_LEVELS)]
     }
 
     /// Output rows (`2 * levels`).
@@ -549,8 +550,8 @@ impl<'a> HashGrid<'a> {
 
     /// Interpolated features of `u` (SoA `3 * n`) into `out` (`2 L * n`, row `2 l + f`).
     pub fn forward(&self, u: &[f32], n: usize, out: &mut [f32]) -> Result<(), EncodingError> {
-        check_len(u, 3 * n)?;
-        check_len(out, self.dim() * n)?;
+        check_len(u, batch_len(3, n)?)?;
+        check_len(out, batch_len(self.dim(), n)?)?;
         self.forward_impl::<false>(u, n, out, &mut [])
     }
 
@@ -559,7 +560,7 @@ impl<'a> HashGrid<'a> {
     #[inline]
     #[must_use]
     pub fn jacobian_len(&self, n: usize) -> usize {
-        3 * self.dim() * n
+        (3 * self.dim()).saturating_mul(n)
     }
 
     /// [`Self::forward`] that also writes `jac` (`3 * dim * n`, row `3 r + d`):
@@ -573,9 +574,9 @@ impl<'a> HashGrid<'a> {
         out: &mut [f32],
         jac: &mut [f32],
     ) -> Result<(), EncodingError> {
-        check_len(u, 3 * n)?;
-        check_len(out, self.dim() * n)?;
-        check_len(jac, self.jacobian_len(n))?;
+        check_len(u, batch_len(3, n)?)?;
+        check_len(out, batch_len(self.dim(), n)?)?;
+        check_len(jac, batch_len(3 * self.dim(), n)?)?;
         self.forward_impl::<true>(u, n, out, jac)
     }
 
@@ -588,12 +589,15 @@ impl<'a> HashGrid<'a> {
         jac: &mut [f32],
     ) -> Result<(), EncodingError> {
         for (l, level) in self.levels().iter().enumerate() {
-            let lt =
-                &self.table[2 * level.offset as usize..2 * (level.offset + level.size) as usize];
+            let lt = part(
+                self.table,
+                2 * level.offset as usize,
+                2 * level.size as usize,
+            )?;
             let lt: &[[f32; 2]] = bytemuck::cast_slice(lt);
-            let (r0, r1) = out.split_at_mut((2 * l + 1) * n);
-            let o0 = &mut r0[2 * l * n..];
-            let o1 = &mut r1[..n];
+            // Rows 2l and 2l + 1 of `out` (`dim * n`, checked by the callers).
+            let rows = part_mut(out, 2 * l * n, 2 * n)?;
+            let (o0, o1) = rows.split_at_mut_checked(n).ok_or(EncodingError::BadGrid)?;
             let s = f32x8::splat(level.scale);
             let mut i = 0;
             let mut pair = CornerPair::new();
@@ -648,23 +652,23 @@ impl<'a> HashGrid<'a> {
         d_out: &[f32],
         d_u: &mut [f32],
     ) -> Result<(), EncodingError> {
-        check_len(jac, self.jacobian_len(n))?;
-        check_len(d_out, self.dim() * n)?;
-        check_len(d_u, 3 * n)?;
+        check_len(jac, batch_len(3 * self.dim(), n)?)?;
+        check_len(d_out, batch_len(self.dim(), n)?)?;
+        check_len(d_u, batch_len(3, n)?)?;
         let rows = self.dim();
         let mut i = 0;
         while i < n {
             let lanes = (n - i).min(8);
             let mut acc = [f32x8::ZERO; 3];
             for r in 0..rows {
-                let g = load(&d_out[r * n + i..r * n + i + lanes]);
+                let g = load(part(d_out, r * n + i, lanes)?);
                 for (d, a) in acc.iter_mut().enumerate() {
                     let row = (3 * r + d) * n + i;
-                    *a = g.mul_add(load(&jac[row..row + lanes]), *a);
+                    *a = g.mul_add(load(part(jac, row, lanes)?), *a);
                 }
             }
             for (d, a) in acc.iter().enumerate() {
-                let dst = &mut d_u[d * n + i..d * n + i + lanes];
+                let dst = part_mut(d_u, d * n + i, lanes)?;
                 let prev = load(dst);
                 store(dst, prev + *a);
             }
@@ -684,8 +688,8 @@ impl<'a> HashGrid<'a> {
         mut table_grad: Option<&mut [f32]>,
         mut d_u: Option<&mut [f32]>,
     ) -> Result<(), EncodingError> {
-        check_len(u, 3 * n)?;
-        check_len(d_out, self.dim() * n)?;
+        check_len(u, batch_len(3, n)?)?;
+        check_len(d_out, batch_len(self.dim(), n)?)?;
         if let Some(g) = table_grad.as_deref() {
             check_len(g, self.table.len())?;
         }
@@ -772,7 +776,7 @@ pub fn normalize_features(
     n: usize,
     norms: &mut [f32],
 ) -> Result<(), EncodingError> {
-    check_len(g, dim * n)?;
+    check_len(g, batch_len(dim, n)?)?;
     check_len(norms, n)?;
     let mut i = 0;
     while i < n {
@@ -805,8 +809,9 @@ pub fn normalize_features_backward(
     norms: &[f32],
     d: &mut [f32],
 ) -> Result<(), EncodingError> {
-    check_len(g, dim * n)?;
-    check_len(d, dim * n)?;
+    let len = batch_len(dim, n)?;
+    check_len(g, len)?;
+    check_len(d, len)?;
     check_len(norms, n)?;
     let eps = f32x8::splat(NORM_EPS);
     let mut i = 0;
@@ -814,18 +819,18 @@ pub fn normalize_features_backward(
         let lanes = (n - i).min(8);
         let mut dot = f32x8::ZERO;
         for f in 0..dim {
-            let a = load(&g[f * n + i..f * n + i + lanes]);
-            let b = load(&d[f * n + i..f * n + i + lanes]);
+            let a = load(part(g, f * n + i, lanes)?);
+            let b = load(part(d, f * n + i, lanes)?);
             dot = a.mul_add(b, dot);
         }
-        let norm = load(&norms[i..i + lanes]);
+        let norm = load(part(norms, i, lanes)?);
         // Below eps the forward divided by the constant eps: the Jacobian is 1/eps.
         let small = norm.simd_lt(eps);
         let dot = small.select(f32x8::ZERO, dot);
         let inv = f32x8::ONE / norm.fast_max(eps);
         for f in 0..dim {
-            let a = load(&g[f * n + i..f * n + i + lanes]);
-            let row = &mut d[f * n + i..f * n + i + lanes];
+            let a = load(part(g, f * n + i, lanes)?);
+            let row = part_mut(d, f * n + i, lanes)?;
             let b = load(row);
             store(row, (b - a * dot) * inv);
         }

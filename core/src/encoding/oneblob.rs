@@ -10,7 +10,7 @@
 // Index loops over lanes/corners read better than zipped iterators in these kernels.
 #![allow(clippy::needless_range_loop)]
 
-use super::EncodingError;
+use super::{batch_len, part, part_mut, EncodingError};
 use crate::error::check_len;
 use wide::f32x8;
 
@@ -100,8 +100,9 @@ impl OneBlob {
     /// `m - 1 ..= m + 2` from it on. The bin on the far side is at least 1.5
     /// bin widths away, where the clamps give exact zeros.
     pub fn windows(&self, u: &[f32], n: usize, starts: &mut [u8]) -> Result<(), EncodingError> {
-        check_len(u, 3 * n)?;
-        check_len(starts, 3 * n)?;
+        let len = batch_len(3, n)?;
+        check_len(u, len)?;
+        check_len(starts, len)?;
         let nb = self.bins as i64;
         if self.window() >= self.bins as usize {
             starts.fill(0);
@@ -133,15 +134,15 @@ impl OneBlob {
 
     /// Encodes `u` (SoA `3 * n`) into `out` (`3 * bins * n`, row `d * bins + k`).
     pub fn forward(&self, u: &[f32], n: usize, out: &mut [f32]) -> Result<(), EncodingError> {
-        check_len(u, 3 * n)?;
-        check_len(out, self.dim() * n)?;
+        check_len(u, batch_len(3, n)?)?;
+        check_len(out, batch_len(self.dim(), n)?)?;
         let nb = self.bins as usize;
         let nf = f32x8::splat(nb as f32);
         let mut i = 0;
         while i < n {
             let lanes = (n - i).min(8);
             for d in 0..3 {
-                let xs = &u[d * n + i..d * n + i + lanes];
+                let xs = part(u, d * n + i, lanes)?;
                 let x = load(xs);
                 if self.interior(xs) {
                     // Wrap terms are exactly 0 and 1 here: same result, a third of the work.
@@ -150,7 +151,7 @@ impl OneBlob {
                         let b = f32x8::splat((k + 1) as f32 / nb as f32);
                         let right = cdf8(b - x, nf) + f32x8::ONE;
                         let row = (d * nb + k) * n + i;
-                        store(&mut out[row..row + lanes], right - left);
+                        store(part_mut(out, row, lanes)?, right - left);
                         left = right;
                     }
                     continue;
@@ -160,7 +161,7 @@ impl OneBlob {
                     let b = f32x8::splat((k + 1) as f32 / nb as f32);
                     let right = wrapped(b - x, nf, cdf8);
                     let row = (d * nb + k) * n + i;
-                    store(&mut out[row..row + lanes], right - left);
+                    store(part_mut(out, row, lanes)?, right - left);
                     left = right;
                 }
             }
@@ -177,16 +178,17 @@ impl OneBlob {
         d_out: &[f32],
         d_u: &mut [f32],
     ) -> Result<(), EncodingError> {
-        check_len(u, 3 * n)?;
-        check_len(d_out, self.dim() * n)?;
-        check_len(d_u, 3 * n)?;
+        let len = batch_len(3, n)?;
+        check_len(u, len)?;
+        check_len(d_out, batch_len(self.dim(), n)?)?;
+        check_len(d_u, len)?;
         let nb = self.bins as usize;
         let nf = f32x8::splat(nb as f32);
         let mut i = 0;
         while i < n {
             let lanes = (n - i).min(8);
             for d in 0..3 {
-                let xs = &u[d * n + i..d * n + i + lanes];
+                let xs = part(u, d * n + i, lanes)?;
                 let x = load(xs);
                 // Interior points: the wrapped densities are exactly 0.
                 let pdf: fn(f32x8, f32x8) -> f32x8 = if self.interior(xs) {
@@ -201,11 +203,12 @@ impl OneBlob {
                     let b = f32x8::splat((k + 1) as f32 / nb as f32);
                     let right = pdf(b - x, nf);
                     let row = (d * nb + k) * n + i;
+                    // In bounds: `row + lanes <= 3 nb n`, the length checked above.
                     let g = load(&d_out[row..row + lanes]);
                     acc = g.mul_add(left - right, acc);
                     left = right;
                 }
-                let dst = &mut d_u[d * n + i..d * n + i + lanes];
+                let dst = part_mut(d_u, d * n + i, lanes)?;
                 let prev = load(dst);
                 store(dst, prev + acc);
             }

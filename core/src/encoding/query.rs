@@ -18,9 +18,9 @@ use super::codebook::{Codebook, CodebookConfig};
 use super::coord::{CoordQuantizer, SceneBound};
 use super::hashgrid::{normalize_features, normalize_features_backward, HashGrid, HashGridConfig};
 use super::oneblob::OneBlob;
-use super::EncodingError;
+use super::{batch_len, part, part_mut, EncodingError};
 use crate::arena::{Arena, ArenaPlan};
-use crate::error::check_len;
+use crate::error::{check_len, copy_exact};
 use crate::tsdf::{TsdfConfig, TsdfVolume};
 use core::ops::Range;
 
@@ -173,16 +173,18 @@ impl<'a> QueryScratch<'a> {
     pub fn plan(config: &QueryConfig, max_points: usize) -> ArenaPlan {
         let fd = config.feature_dim();
         let n = max_points;
+        // Saturating, as the plan's own sums: an overflow asks for more than any arena.
+        let (n3, nfd) = (n.saturating_mul(3), n.saturating_mul(fd));
         ArenaPlan::new()
-            .with::<f32>(3 * n)
-            .with::<f32>(3 * n)
-            .with::<f32>(fd * n)
+            .with::<f32>(n3)
+            .with::<f32>(n3)
+            .with::<f32>(nfd)
             .with::<f32>(n)
             .with::<u32>(n)
-            .with::<f32>(fd * n)
-            .with::<f32>(3 * n)
-            .with::<f32>(3 * n)
-            .with::<f32>(3 * fd * n)
+            .with::<f32>(nfd)
+            .with::<f32>(n3)
+            .with::<f32>(n3)
+            .with::<f32>(nfd.saturating_mul(3))
     }
 
     /// Scratch for up to `max_points` points.
@@ -193,20 +195,22 @@ impl<'a> QueryScratch<'a> {
     ) -> Result<Self, EncodingError> {
         let fd = config.feature_dim();
         let n = max_points;
+        // Checked: the batch slices of forward are cut from these lengths.
+        let (n3, nfd, njac) = (batch_len(3, n)?, batch_len(fd, n)?, batch_len(3 * fd, n)?);
         Ok(Self {
             capacity: n,
             n: 0,
             ready: false,
             dg_live: false,
-            u: arena.alloc(3 * n)?,
-            uq: arena.alloc(3 * n)?,
-            g: arena.alloc(fd * n)?,
+            u: arena.alloc(n3)?,
+            uq: arena.alloc(n3)?,
+            g: arena.alloc(nfd)?,
             norms: arena.alloc(n)?,
             ids: arena.alloc(n)?,
-            dg: arena.alloc(fd * n)?,
-            du: arena.alloc(3 * n)?,
-            tgrad: arena.alloc(3 * n)?,
-            jac: arena.alloc(3 * fd * n)?,
+            dg: arena.alloc(nfd)?,
+            du: arena.alloc(n3)?,
+            tgrad: arena.alloc(n3)?,
+            jac: arena.alloc(njac)?,
             jac_ready: false,
         })
     }
@@ -253,7 +257,8 @@ impl<'a> QueryScratch<'a> {
     /// Chosen code per point (meaningful when the codebook is on).
     #[must_use]
     pub fn code_ids(&self) -> &[u32] {
-        &self.ids[..self.n]
+        // `n <= capacity = ids.len()` (forward checks it); the min only drops the check.
+        &self.ids[..self.n.min(self.ids.len())]
     }
 }
 
@@ -387,7 +392,7 @@ impl<'a> QueryEncoder<'a> {
                 max: scratch.capacity,
             });
         }
-        check_len(out, c.input_dim() * n)?;
+        check_len(out, batch_len(c.input_dim(), n)?)?;
         if c.tsdf != TsdfMode::Off {
             match tsdf {
                 Some(v) if v.bound() == c.bound => {}
@@ -398,33 +403,49 @@ impl<'a> QueryEncoder<'a> {
         scratch.jac_ready = false;
         scratch.n = n;
         let fd = c.feature_dim();
-        let u = &mut scratch.u[..3 * n];
-        let uq = &mut scratch.uq[..3 * n];
-        let g = &mut scratch.g[..fd * n];
+        // The scratch holds `capacity >= n` points (checked above, sized by `new`).
+        let (n3, nfd) = (batch_len(3, n)?, batch_len(fd, n)?);
+        let u = part_mut(scratch.u, 0, n3)?;
+        let uq = part_mut(scratch.uq, 0, n3)?;
+        let g = part_mut(scratch.g, 0, nfd)?;
         self.quantizer.forward(points, n, u, uq)?;
         if point_grads {
-            let jac = &mut scratch.jac[..3 * fd * n];
+            let jac = part_mut(scratch.jac, 0, batch_len(3 * fd, n)?)?;
             self.grid.forward_with_jacobian(uq, n, g, jac)?;
         } else {
             self.grid.forward(uq, n, g)?;
         }
         if c.normalize_features {
-            normalize_features(g, fd, n, &mut scratch.norms[..n])?;
+            normalize_features(g, fd, n, part_mut(scratch.norms, 0, n)?)?;
         }
-        let (feat, rest) = out.split_at_mut(fd * n);
+        // `out` is `input_dim * n` (checked above): features, one-blob, TSDF row.
+        let short = EncodingError::Shape(crate::error::ShapeError::Length {
+            expected: batch_len(c.input_dim(), n)?,
+            got: out.len(),
+        });
+        let (feat, rest) = out.split_at_mut_checked(nfd).ok_or(short)?;
         if c.use_codebook {
-            self.codebook.forward(g, n, feat, &mut scratch.ids[..n])?;
+            self.codebook
+                .forward(g, n, feat, part_mut(scratch.ids, 0, n)?)?;
         } else {
-            feat.copy_from_slice(g);
+            copy_exact(feat, g)?;
         }
-        let (ob, trow) = rest.split_at_mut(self.oneblob.dim() * n);
+        let (ob, trow) = rest
+            .split_at_mut_checked(batch_len(self.oneblob.dim(), n)?)
+            .ok_or(short)?;
         self.oneblob.forward(uq, n, ob)?;
         match (c.tsdf, tsdf) {
             (TsdfMode::Off, _) | (_, None) => trow.fill(0.0),
             (mode, Some(vol)) => {
                 let at: &[f32] = if mode == TsdfMode::Continuous { u } else { uq };
-                vol.lookup(at, n, c.tsdf_tanh, trow, Some(&mut scratch.tgrad[..3 * n]))
-                    .map_err(|_| EncodingError::TsdfMismatch)?;
+                vol.lookup(
+                    at,
+                    n,
+                    c.tsdf_tanh,
+                    trow,
+                    Some(part_mut(scratch.tgrad, 0, n3)?),
+                )
+                .map_err(|_| EncodingError::TsdfMismatch)?;
             }
         }
         scratch.dg_live = false;
@@ -449,15 +470,16 @@ impl<'a> QueryEncoder<'a> {
             return Ok(0.0);
         }
         let n = scratch.n;
-        let fd = self.config.feature_dim();
-        let dg = &mut scratch.dg[..fd * n];
+        let nfd = batch_len(self.config.feature_dim(), n)?;
+        // `n <= capacity`, which sized the scratch (see `forward_for`).
+        let dg = part_mut(scratch.dg, 0, nfd)?;
         if !scratch.dg_live {
             dg.fill(0.0);
             scratch.dg_live = true;
         }
         self.codebook.commitment_loss(
-            &scratch.g[..fd * n],
-            &scratch.ids[..n],
+            part(scratch.g, 0, nfd)?,
+            part(scratch.ids, 0, n)?,
             n,
             weight,
             Some(dg),
@@ -495,17 +517,21 @@ impl<'a> QueryEncoder<'a> {
         let c = &self.config;
         let n = scratch.n;
         let fd = c.feature_dim();
-        check_len(d_in, c.input_dim() * n)?;
+        let (n3, nfd) = (batch_len(3, n)?, batch_len(fd, n)?);
+        check_len(d_in, batch_len(c.input_dim(), n)?)?;
         if let Some(t) = grads.table.as_deref() {
             check_len(t, self.grid.table().len())?;
         }
         if let Some(p) = grads.points.as_deref() {
-            check_len(p, 3 * n)?;
+            check_len(p, n3)?;
         }
         scratch.ready = false;
-        let (d_feat, rest) = d_in.split_at(fd * n);
-        let (d_ob, d_t) = rest.split_at(self.oneblob.dim() * n);
-        let dg = &mut scratch.dg[..fd * n];
+        // `d_in` is `input_dim * n` (checked above): features, one-blob, TSDF row;
+        // the scratch holds `capacity >= n` points (see `forward_for`).
+        let d_feat = part(d_in, 0, nfd)?;
+        let d_ob = part(d_in, nfd, batch_len(self.oneblob.dim(), n)?)?;
+        let d_t = part(d_in, c.tsdf_row() * n, n)?;
+        let dg = part_mut(scratch.dg, 0, nfd)?;
         // Straight-through (codebook on) or identity (off): dL/dg = dL/de (+ the
         // loss gradients accumulated since forward).
         if scratch.dg_live {
@@ -513,22 +539,23 @@ impl<'a> QueryEncoder<'a> {
                 *a += b;
             }
         } else {
-            dg.copy_from_slice(d_feat);
+            copy_exact(dg, d_feat)?;
         }
         scratch.dg_live = false;
         if c.normalize_features {
-            normalize_features_backward(&scratch.g[..fd * n], fd, n, &scratch.norms[..n], dg)?;
+            let (g, norms) = (part(scratch.g, 0, nfd)?, part(scratch.norms, 0, n)?);
+            normalize_features_backward(g, fd, n, norms, dg)?;
         }
-        let uq = &scratch.uq[..3 * n];
+        let uq = part(scratch.uq, 0, n3)?;
         let want_points = grads.points.is_some();
-        let du = &mut scratch.du[..3 * n];
+        let du = part_mut(scratch.du, 0, n3)?;
         du.fill(0.0);
         if want_points && scratch.jac_ready {
             // The forward kept d g / d u: only the table needs the corners again.
             if grads.table.is_some() {
                 self.grid.backward(uq, n, dg, grads.table, None)?;
             }
-            let jac = &scratch.jac[..3 * fd * n];
+            let jac = part(scratch.jac, 0, batch_len(3 * fd, n)?)?;
             self.grid.input_grad_from_jacobian(jac, n, dg, du)?;
         } else if grads.table.is_some() || want_points {
             self.grid.backward(
@@ -542,10 +569,11 @@ impl<'a> QueryEncoder<'a> {
         if let Some(dp) = grads.points {
             self.oneblob.backward(uq, n, d_ob, du)?;
             if c.tsdf != TsdfMode::Off {
-                let tg = &scratch.tgrad[..3 * n];
-                for d in 0..3 {
-                    for i in 0..n {
-                        du[d * n + i] += d_t[i] * tg[d * n + i];
+                let tg = part(scratch.tgrad, 0, n3)?;
+                // Axis rows of `du` and `tg` (`n.max(1)`: nothing to do for n = 0).
+                for (dd, tgd) in du.chunks_exact_mut(n.max(1)).zip(tg.chunks_exact(n.max(1))) {
+                    for ((a, &t), &gt) in dd.iter_mut().zip(d_t).zip(tgd) {
+                        *a += t * gt;
                     }
                 }
             }
