@@ -169,6 +169,12 @@ fn main() {
     // Stages on the same batch.
     enc.forward(&pts, N, Some(&vol), &mut scratch, &mut out)
         .unwrap();
+    let t_commit = time(reps, || {
+        black_box(
+            enc.commitment_loss(&mut scratch, 0.06, Some(&mut code_grad))
+                .unwrap(),
+        );
+    });
     let uq = scratch.quantized_coords().to_vec();
     let fd = cfg.feature_dim();
     let mut u = vec![0f32; 3 * N];
@@ -274,6 +280,7 @@ fn main() {
     );
     println!("  normalise backward          {:8.3} ms", t_norm_b * 1e3);
     println!("  one-blob backward           {:8.3} ms", t_ob_b * 1e3);
+    println!("commitment loss + grads       {:8.3} ms", t_commit * 1e3);
     println!("diversity loss + grad (B=128) {:8.3} ms", t_div * 1e3);
     println!("TSDF fusion 640x480 into 256^3 {:7.2} ms", t_fuse * 1e3);
     if let (Some(a), Some(b)) = (c_start, cpu_counters()) {
