@@ -594,7 +594,9 @@ impl<'a> HashGrid<'a> {
                 2 * level.offset as usize,
                 2 * level.size as usize,
             )?;
-            let lt: &[[f32; 2]] = bytemuck::cast_slice(lt);
+            // An even length, so the cast cannot fail; no panic path for it.
+            let lt: &[[f32; 2]] =
+                bytemuck::try_cast_slice(lt).map_err(|_| EncodingError::BadGrid)?;
             // Rows 2l and 2l + 1 of `out` (`dim * n`, checked by the callers).
             let rows = part_mut(out, 2 * l * n, 2 * n)?;
             let (o0, o1) = rows.split_at_mut_checked(n).ok_or(EncodingError::BadGrid)?;
@@ -698,10 +700,15 @@ impl<'a> HashGrid<'a> {
         }
         for (l, level) in self.levels().iter().enumerate() {
             let range = 2 * level.offset as usize..2 * (level.offset + level.size) as usize;
-            let lt: &[[f32; 2]] = bytemuck::cast_slice(&self.table[range.clone()]);
-            let mut lg = table_grad
-                .as_deref_mut()
-                .map(|g| bytemuck::cast_slice_mut::<f32, [f32; 2]>(&mut g[range.clone()]));
+            let lt: &[[f32; 2]] = bytemuck::try_cast_slice(&self.table[range.clone()])
+                .map_err(|_| EncodingError::BadGrid)?;
+            let mut lg = match table_grad.as_deref_mut() {
+                Some(g) => Some(
+                    bytemuck::try_cast_slice_mut::<f32, [f32; 2]>(&mut g[range.clone()])
+                        .map_err(|_| EncodingError::BadGrid)?,
+                ),
+                None => None,
+            };
             let d0 = &d_out[2 * l * n..(2 * l + 1) * n];
             let d1 = &d_out[(2 * l + 1) * n..(2 * l + 2) * n];
             let s = f32x8::splat(level.scale);

@@ -245,7 +245,8 @@ impl<'a> QueryScratch<'a> {
     /// Quantized normalised coordinates `p~` (SoA `3 * n`).
     #[must_use]
     pub fn quantized_coords(&self) -> &[f32] {
-        &self.uq[..3 * self.n]
+        // `3 n <= 3 capacity = uq.len()` (forward checks it); the min only drops the check.
+        &self.uq[..(3 * self.n).min(self.uq.len())]
     }
 
     /// Normalised geometry features `g` (`32 * n`).
