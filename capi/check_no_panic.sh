@@ -4,10 +4,14 @@
 # links it into an empty C program that keeps every exported `qqslam_*`
 # function, with unused sections removed (--gc-sections). The link succeeds
 # only if no panic is reachable from an exported function. Otherwise the
-# script lists, per function, the sections that survive the garbage
-# collection and still reference a panicking function of `core`: the panic
-# paths that remain. Exit status 0 unless `--strict` is given and some remain.
-# Needs cc, ar/nm/readelf and c++filt (binutils).
+# script lists the functions kept in the link (read from its map) that still
+# call a panicking function of `core`, with their sites by kind: the panic
+# paths that remain.
+#   --sites        also the source line of every site (addr2line)
+#   --proof FILE   fail unless FILE has a table row for every such function
+#                  (docs/PANICS.md: why none of them can trigger)
+#   --strict       fail if any remain
+# Needs cc, nm/readelf/addr2line and c++filt (binutils).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 strict=0
