@@ -338,6 +338,71 @@ fn unknown_layout_is_named() {
     );
 }
 
+/// A freiburg 1 folder without `intrinsics.txt`: frames come undistorted with
+/// the published lens (each pixel takes the stored pixel OpenCV's map names),
+/// and as stored with `undistort` off.
+#[test]
+fn tum_freiburg1_frames_are_undistorted_on_load() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("rgbd_dataset_freiburg1_xyz");
+    let src = copy_fixture("synthetic-tum");
+    std::fs::rename(src.path(), &seq).unwrap();
+    std::fs::remove_file(seq.join("intrinsics.txt")).unwrap();
+    let first = |sub: &str| {
+        let d = seq.join(sub);
+        d.join(
+            std::fs::read_dir(&d)
+                .unwrap()
+                .map(|e| e.unwrap().file_name())
+                .min()
+                .unwrap(),
+        )
+    };
+    // Depth encodes the column: raw 1000 + 50 u (metres = raw / 5000).
+    image::ImageBuffer::<image::Luma<u16>, _>::from_fn(640, 480, |u, _| {
+        image::Luma([1000 + 50 * u as u16])
+    })
+    .save(first("depth"))
+    .unwrap();
+    image::RgbImage::from_pixel(640, 480, image::Rgb([90, 120, 150]))
+        .save(first("rgb"))
+        .unwrap();
+    let stored = dataset::open(
+        &seq,
+        LoadOptions {
+            undistort: false,
+            ..LoadOptions::default()
+        },
+    )
+    .unwrap()
+    .frame(0)
+    .unwrap();
+    let undistorted = open(&seq).frame(0).unwrap();
+    let at = |f: &dataset::Frame, u: usize, v: usize| f.depth[v * 640 + u];
+    assert_eq!(at(&stored, 40, 40), (1000.0 + 50.0 * 40.0) / 5000.0);
+    // OpenCV's map for fr1 (fixtures/undistort/opencv-maps.txt): output
+    // (40, 40) samples x = 48.58, (320, 240) x = 321.40; the corner lies outside.
+    let maps = std::fs::read_to_string(fixture("undistort/opencv-maps.txt")).unwrap();
+    for (u, v) in [(40usize, 40usize), (320, 240), (600, 440)] {
+        let row = maps
+            .lines()
+            .find(|l| l.starts_with(&format!("fr1 {u} {v} ")))
+            .unwrap();
+        let x: f32 = row.split_whitespace().nth(3).unwrap().parse().unwrap();
+        let want = (1000.0 + 50.0 * x.round()) / 5000.0;
+        assert!(
+            (at(&undistorted, u, v) - want).abs() < 1e-6,
+            "({u}, {v}): {} vs {want}",
+            at(&undistorted, u, v)
+        );
+    }
+    assert_eq!(at(&undistorted, 0, 0), 0.0);
+    assert_eq!(
+        &undistorted.rgb[3 * (240 * 640 + 320)..][..3],
+        &[90, 120, 150]
+    );
+}
+
 #[test]
 fn tum_intrinsics_from_the_folder_name_when_no_file() {
     let dir = tempfile::tempdir().unwrap();

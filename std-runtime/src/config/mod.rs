@@ -121,6 +121,8 @@ pub struct DatasetConfig {
     pub depth_scale: Option<f32>,
     /// Drop TUM colour frames without depth within `max_dt` instead of failing.
     pub skip_unassociated: bool,
+    /// Undistort images whose lens distortion the layout knows (TUM freiburg 1 and 2).
+    pub undistort: bool,
     /// Use every n-th frame (1 = all).
     pub stride: usize,
     /// Stop after this many frames (0 = all).
@@ -136,6 +138,7 @@ impl Default for DatasetConfig {
             max_dt: 0.02,
             depth_scale: None,
             skip_unassociated: false,
+            undistort: true,
             stride: 1,
             max_frames: 0,
         }
@@ -1042,6 +1045,7 @@ impl Config {
             max_dt: self.dataset.max_dt,
             depth_scale: self.dataset.depth_scale,
             skip_unassociated: self.dataset.skip_unassociated,
+            undistort: self.dataset.undistort,
         }
     }
 }

@@ -32,6 +32,7 @@ pub mod scannet;
 pub mod sevenscenes;
 pub mod trajectory;
 pub mod tum;
+pub mod undistort;
 
 use crate::dataset::trajectory::{StampedPose, Trajectory};
 use crate::error::{Error, Result};
@@ -141,6 +142,9 @@ pub struct LoadOptions {
     /// Drop TUM colour frames without a depth frame within `max_dt` instead of
     /// failing (real sequences have a few; the default is to fail and name the line).
     pub skip_unassociated: bool,
+    /// Undistort the images of layouts whose lens distortion is known (TUM
+    /// freiburg 1 and 2, see [`tum`]).
+    pub undistort: bool,
 }
 
 impl Default for LoadOptions {
@@ -152,6 +156,7 @@ impl Default for LoadOptions {
             max_dt: 0.02,
             depth_scale: None,
             skip_unassociated: false,
+            undistort: true,
         }
     }
 }
@@ -253,6 +258,8 @@ pub struct Sequence {
     invalid_depth: Vec<u16>,
     /// Resize colour to the depth size (ScanNet stores larger colour images).
     resize_color: bool,
+    /// The lens's undistortion map, when the layout knows the lens.
+    undistorter: Option<undistort::Undistorter>,
     options: LoadOptions,
 }
 
@@ -290,8 +297,19 @@ impl Sequence {
             depth_scale: options.depth_scale.unwrap_or(depth_scale),
             invalid_depth,
             resize_color,
+            undistorter: None,
             options,
         })
+    }
+
+    /// Undistorts every frame for a lens with distortion `d` (the stored
+    /// images' camera), unless [`LoadOptions::undistort`] is off.
+    #[must_use]
+    pub fn with_distortion(mut self, d: &undistort::Distortion) -> Self {
+        if self.options.undistort {
+            self.undistorter = Some(undistort::Undistorter::new(&self.raw_intrinsics, d));
+        }
+        self
     }
 
     /// The frame files.
@@ -349,7 +367,10 @@ impl Dataset for Sequence {
                 ),
             ));
         }
-        let depth = depth_to_metres(&raw, self.depth_scale, &self.invalid_depth);
+        let mut depth = depth_to_metres(&raw, self.depth_scale, &self.invalid_depth);
+        if let Some(u) = &self.undistorter {
+            (rgb, depth) = (u.rgb(&rgb), u.depth(&depth));
+        }
         let (w, h, rgb, depth) = preprocess(dw, dh, rgb, depth, &self.options);
         Ok(Frame {
             index: i,

@@ -8,9 +8,13 @@
 //! ground-truth pose is the nearest one within `max_dt`, or none.
 //! Intrinsics: `intrinsics.txt` (`fx fy cx cy [width height]`, written by
 //! `qqslam synth`) if present, else the published fr1 / fr2 / fr3 values picked
-//! from the folder name (`freiburg1`, `fr1`, ...), for 640x480 images only. Lens distortion of
-//! the real sequences is not modelled.
+//! from the folder name (`freiburg1`, `fr1`, ...), for 640x480 images only.
+//! With the published freiburg 1 and 2 intrinsics comes their published lens
+//! distortion: colour and depth are undistorted on load ([`super::undistort`];
+//! `dataset.undistort = false` keeps the stored images). freiburg 3's images are
+//! stored undistorted; an `intrinsics.txt` camera has no distortion.
 
+use super::undistort::Distortion;
 use super::{make_intrinsics, Format, FrameSource, LoadOptions, Sequence};
 use crate::dataset::trajectory::{content_lines, Trajectory};
 use crate::error::{Error, Result};
@@ -21,6 +25,26 @@ pub const FREIBURG: [(f64, f64, f64, f64); 3] = [
     (517.3, 516.5, 318.6, 255.3),
     (520.9, 521.0, 325.1, 249.7),
     (535.4, 539.2, 320.1, 247.6),
+];
+
+/// Published lens distortion of freiburg 1 and 2 (`k1 k2 p1 p2 k3`, the RGB
+/// camera, to which TUM registers depth); freiburg 3 is stored undistorted.
+pub const FREIBURG_DISTORTION: [Option<Distortion>; 3] = [
+    Some(Distortion {
+        k1: 0.2624,
+        k2: -0.9531,
+        p1: -0.0054,
+        p2: 0.0026,
+        k3: 1.1633,
+    }),
+    Some(Distortion {
+        k1: 0.2312,
+        k2: -0.7849,
+        p1: -0.0033,
+        p2: -0.0001,
+        k3: 0.9172,
+    }),
+    None,
 ];
 
 /// `(line, timestamp, file)` entries of a TUM list file.
@@ -107,10 +131,18 @@ pub fn parse_intrinsics(
     make_intrinsics(f, v[0], v[1], v[2], v[3], w, h)
 }
 
-fn intrinsics(root: &Path, w: u32, h: u32) -> Result<qqslam_core::camera::Intrinsics> {
+/// The camera of the stored images, and its lens distortion if known.
+fn intrinsics(
+    root: &Path,
+    w: u32,
+    h: u32,
+) -> Result<(qqslam_core::camera::Intrinsics, Option<Distortion>)> {
     let f = root.join("intrinsics.txt");
     if f.exists() {
-        return parse_intrinsics(&crate::io::read_text(&f)?, &f, w, h);
+        return Ok((
+            parse_intrinsics(&crate::io::read_text(&f)?, &f, w, h)?,
+            None,
+        ));
     }
     let name = root
         .canonicalize()
@@ -132,7 +164,8 @@ fn intrinsics(root: &Path, w: u32, h: u32) -> Result<qqslam_core::camera::Intrin
                     ),
                 ));
             }
-            return make_intrinsics(root, k.0, k.1, k.2, k.3, w, h);
+            let k = make_intrinsics(root, k.0, k.1, k.2, k.3, w, h)?;
+            return Ok((k, FREIBURG_DISTORTION[i]));
         }
     }
     Err(Error::dataset(
@@ -184,6 +217,10 @@ pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
         });
     }
     let (w, h) = super::image_size(&sources[0].depth)?;
-    let k = intrinsics(root, w, h)?;
-    Sequence::new(Format::Tum, root, k, sources, 5000.0, vec![], false, o)
+    let (k, distortion) = intrinsics(root, w, h)?;
+    let sequence = Sequence::new(Format::Tum, root, k, sources, 5000.0, vec![], false, o)?;
+    Ok(match distortion {
+        Some(d) => sequence.with_distortion(&d),
+        None => sequence,
+    })
 }
