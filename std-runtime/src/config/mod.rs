@@ -130,15 +130,17 @@ pub struct DatasetConfig {
 }
 
 impl Default for DatasetConfig {
+    /// The loader's defaults, every frame.
     fn default() -> Self {
+        let o = crate::dataset::LoadOptions::default();
         Self {
-            format: None,
-            downscale: 1,
-            crop: 0,
-            max_dt: 0.02,
-            depth_scale: None,
-            skip_unassociated: false,
-            undistort: true,
+            format: o.format,
+            downscale: o.downscale,
+            crop: o.crop,
+            max_dt: o.max_dt,
+            depth_scale: o.depth_scale,
+            skip_unassociated: o.skip_unassociated,
+            undistort: o.undistort,
             stride: 1,
             max_frames: 0,
         }
