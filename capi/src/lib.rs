@@ -1012,6 +1012,11 @@ extern crate self as qqslam_capi;
 #[path = "../../fuzz/fuzz_targets/capi_body.rs"]
 mod fuzz_capi_body;
 
+/// The corpus replay the runtime's fuzz tests use too.
+#[cfg(test)]
+#[path = "../../fuzz/replay.rs"]
+mod fuzz_replay;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1021,26 +1026,10 @@ mod tests {
     /// fuzz/README.md); fails naming the files that panic.
     #[test]
     fn fuzz_corpus_replays() {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fuzz/corpus/capi");
-        let mut files: Vec<_> = std::fs::read_dir(&dir)
-            .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
-            .map(|e| e.unwrap().path())
-            .collect();
-        files.sort();
-        assert!(!files.is_empty(), "{}: no corpus files", dir.display());
-        let failed: Vec<String> = files
-            .iter()
-            .filter(|f| {
-                let data = std::fs::read(f).unwrap();
-                std::panic::catch_unwind(|| super::fuzz_capi_body::run(&data)).is_err()
-            })
-            .map(|f| f.display().to_string())
-            .collect();
-        assert!(
-            failed.is_empty(),
-            "{} of {} corpus files of `capi` panic: {failed:#?}",
-            failed.len(),
-            files.len()
+        super::fuzz_replay::replay(
+            env!("CARGO_MANIFEST_DIR"),
+            "capi",
+            super::fuzz_capi_body::run,
         );
     }
 

@@ -16,35 +16,12 @@ mod restore_body;
 #[path = "../../fuzz/fuzz_targets/restore_mutated_body.rs"]
 mod restore_mutated_body;
 
-use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::path::PathBuf;
+#[path = "../../fuzz/replay.rs"]
+mod replay;
 
-/// Runs `body` on every file of the target's corpus; fails naming every file
-/// that panicked, or when the corpus is missing or empty.
+/// The target's corpus through `body` (see [`replay::replay`]).
 fn replay(target: &str, body: fn(&[u8])) {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../fuzz/corpus")
-        .join(target);
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
-        .map(|e| e.unwrap().path())
-        .collect();
-    files.sort();
-    assert!(!files.is_empty(), "{}: no corpus files", dir.display());
-    let failed: Vec<String> = files
-        .iter()
-        .filter(|f| {
-            let data = std::fs::read(f).unwrap();
-            catch_unwind(AssertUnwindSafe(|| body(&data))).is_err()
-        })
-        .map(|f| f.display().to_string())
-        .collect();
-    assert!(
-        failed.is_empty(),
-        "{} of {} corpus files of `{target}` panic: {failed:#?}",
-        failed.len(),
-        files.len()
-    );
+    replay::replay(env!("CARGO_MANIFEST_DIR"), target, body);
 }
 
 #[test]
