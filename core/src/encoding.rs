@@ -16,7 +16,7 @@
 
 use core::fmt;
 
-use crate::error::{ArenaError, ShapeError};
+use crate::error::{sub_slice, sub_slice_mut, ArenaError, ShapeError};
 
 pub mod codebook;
 pub mod coord;
@@ -115,17 +115,13 @@ fn past_end(end: usize, got: usize) -> EncodingError {
 /// bounds check like the slice's own, without a panic path.
 #[inline(always)]
 pub(crate) fn part<T>(s: &[T], at: usize, len: usize) -> Result<&[T], EncodingError> {
-    let got = s.len();
-    s.get(at..at.wrapping_add(len))
-        .ok_or_else(|| past_end(at.saturating_add(len), got))
+    Ok(sub_slice(s, at..at.saturating_add(len))?)
 }
 
 /// [`part`], mutable.
 #[inline(always)]
 pub(crate) fn part_mut<T>(s: &mut [T], at: usize, len: usize) -> Result<&mut [T], EncodingError> {
-    let got = s.len();
-    s.get_mut(at..at.wrapping_add(len))
-        .ok_or_else(|| past_end(at.saturating_add(len), got))
+    Ok(sub_slice_mut(s, at..at.saturating_add(len))?)
 }
 
 /// `s[i]`, or a shape error past the end (see [`part`]).

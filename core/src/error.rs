@@ -75,6 +75,24 @@ pub fn copy_exact<T: Copy>(dst: &mut [T], src: &[T]) -> Result<(), ShapeError> {
     Ok(())
 }
 
+/// `s[r]`, or the length error of a buffer too short for `r`: for slices of
+/// buffers whose lengths were checked against the shapes, so that the error is
+/// never returned; a miscount becomes an error instead of a panic.
+#[inline(always)]
+pub fn sub_slice<T>(s: &[T], r: core::ops::Range<usize>) -> Result<&[T], ShapeError> {
+    let got = s.len();
+    let expected = r.end;
+    s.get(r).ok_or(ShapeError::Length { expected, got })
+}
+
+/// [`sub_slice`] of a mutable slice.
+#[inline(always)]
+pub fn sub_slice_mut<T>(s: &mut [T], r: core::ops::Range<usize>) -> Result<&mut [T], ShapeError> {
+    let got = s.len();
+    let expected = r.end;
+    s.get_mut(r).ok_or(ShapeError::Length { expected, got })
+}
+
 /// Checks that `buf` has exactly `expected` elements.
 #[inline]
 pub fn check_len<T>(buf: &[T], expected: usize) -> Result<(), ShapeError> {

@@ -5,7 +5,7 @@ use super::kernels::sparse::{self, SparseRows, MAX_SPARSE_OUT};
 use super::kernels::{self, Backend};
 use super::Activation;
 use crate::arena::{Arena, ArenaPlan};
-use crate::error::{check_len, ArenaError, ShapeError};
+use crate::error::{check_len, sub_slice, sub_slice_mut, ArenaError, ShapeError};
 
 /// Most layers an [`MlpSpec`] can hold (fixed at compile time).
 pub const MAX_LAYERS: usize = 8;
@@ -156,7 +156,7 @@ impl MlpSpec {
         let mut off = 0;
         for l in self.layers() {
             let bound = 1.0 / crate::math::sqrt(l.in_dim as f32);
-            for p in sub_mut(params, off..off + l.param_count())? {
+            for p in sub_slice_mut(params, off..off + l.param_count())? {
                 *p = (2.0 * uniform01() - 1.0) * bound;
             }
             off += l.param_count();
@@ -216,7 +216,7 @@ impl MlpSpec {
             } else {
                 &before[before.len().saturating_sub(layer.in_dim * n)..]
             };
-            let y = sub_mut(rest, 0..out_len)?;
+            let y = sub_slice_mut(rest, 0..out_len)?;
             match sparse.as_mut() {
                 Some((blk, buf)) if l == 0 => {
                     sparse::forward(w, layer.out_dim, layer.in_dim, x, y, n, blk, buf)?;
@@ -237,7 +237,7 @@ impl MlpSpec {
             p_off += layer.param_count();
             a_off += out_len;
         }
-        sub(
+        sub_slice(
             scratch.activations,
             a_off.saturating_sub(self.out_dim() * n)..a_off,
         )
@@ -354,25 +354,25 @@ impl MlpSpec {
             ..
         } = scratch;
         // grad_a holds dL/d(current layer output); grad_b receives dL/d(its input).
-        sub_mut(grad_a, 0..d_output.len())?.copy_from_slice(d_output);
+        sub_slice_mut(grad_a, 0..d_output.len())?.copy_from_slice(d_output);
         let mut p_end = self.param_count();
         let mut a_end = self.activation_floats() * n;
         for (l, layer) in self.layers().iter().enumerate().rev() {
             let p_off = p_end - layer.param_count();
             let out_len = layer.out_dim * n;
             let a_off = a_end - out_len;
-            let y = sub(activations, a_off..a_end)?;
+            let y = sub_slice(activations, a_off..a_end)?;
             let x: &[f32] = if l == 0 {
                 input
             } else {
-                sub(activations, a_off.saturating_sub(layer.in_dim * n)..a_off)?
+                sub_slice(activations, a_off.saturating_sub(layer.in_dim * n)..a_off)?
             };
-            let dz = sub_mut(grad_a, 0..out_len)?;
+            let dz = sub_slice_mut(grad_a, 0..out_len)?;
             kernels::activation_backward(backend, layer.activation, y, dz)?;
             let (w, _) = split_layer(params, p_off, layer)?;
             if let Some(g) = grads.as_deref_mut() {
                 let nw = layer.in_dim * layer.out_dim;
-                let (gw, gb) = sub_mut(g, p_off..p_off + layer.param_count())?
+                let (gw, gb) = sub_slice_mut(g, p_off..p_off + layer.param_count())?
                     .split_at_mut_checked(nw)
                     .ok_or(ShapeError::Length {
                         expected: nw,
@@ -403,7 +403,7 @@ impl MlpSpec {
                     layer.out_dim,
                     layer.in_dim,
                     dz,
-                    sub_mut(grad_b, 0..in_len)?,
+                    sub_slice_mut(grad_b, 0..in_len)?,
                     n,
                     false,
                 )?;
@@ -451,29 +451,13 @@ fn split_layer<'p>(
     layer: &LayerSpec,
 ) -> Result<(&'p [f32], Option<&'p [f32]>), ShapeError> {
     let nw = layer.in_dim * layer.out_dim;
-    let w = sub(params, off..off + nw)?;
+    let w = sub_slice(params, off..off + nw)?;
     let b = if layer.bias {
-        Some(sub(params, off + nw..off + nw + layer.out_dim)?)
+        Some(sub_slice(params, off + nw..off + nw + layer.out_dim)?)
     } else {
         None
     };
     Ok((w, b))
-}
-
-/// `s[r]`, or the length error of a buffer too short for `r`. The callers'
-/// offsets are sums of the spec's layer sizes over buffers checked against the
-/// spec, so this never fails; it keeps a miscount from being a panic.
-fn sub(s: &[f32], r: core::ops::Range<usize>) -> Result<&[f32], ShapeError> {
-    let got = s.len();
-    let expected = r.end;
-    s.get(r).ok_or(ShapeError::Length { expected, got })
-}
-
-/// [`sub`] of a mutable slice.
-fn sub_mut(s: &mut [f32], r: core::ops::Range<usize>) -> Result<&mut [f32], ShapeError> {
-    let got = s.len();
-    let expected = r.end;
-    s.get_mut(r).ok_or(ShapeError::Length { expected, got })
 }
 
 /// Per-batch memory of an MLP: every layer's output (kept for backward) and two

@@ -6,7 +6,7 @@
 //! derivative of the block there; see [`SparseRows`]).
 
 use super::{check_dims, simd, WeightView};
-use crate::error::{check_len, ShapeError};
+use crate::error::{check_len, sub_slice, sub_slice_mut, ShapeError};
 use wide::f32x8;
 
 /// Widest layer output the sparse kernels handle (wider layers fall back to dense).
@@ -184,22 +184,6 @@ fn scratch_block<'s>(
     })
 }
 
-/// `s[r]`. The ranges taken are rows of buffers whose lengths were checked
-/// against the dims and the block, so this never fails; a miscount would be
-/// an error rather than a panic.
-fn part(s: &[f32], r: core::ops::Range<usize>) -> Result<&[f32], ShapeError> {
-    let got = s.len();
-    let expected = r.end;
-    s.get(r).ok_or(ShapeError::Length { expected, got })
-}
-
-/// [`part`] of a mutable slice.
-fn part_mut(s: &mut [f32], r: core::ops::Range<usize>) -> Result<&mut [f32], ShapeError> {
-    let got = s.len();
-    let expected = r.end;
-    s.get_mut(r).ok_or(ShapeError::Length { expected, got })
-}
-
 fn check_out(out_dim: usize) -> Result<(), ShapeError> {
     if out_dim > MAX_SPARSE_OUT {
         return Err(ShapeError::TooLarge {
@@ -317,8 +301,8 @@ pub fn forward(
     let first = blk.codes.map_or(0, |c| c.dim);
     for (c0, c1) in [(first, blk.start), (blk.end(), in_dim)] {
         if c1 > c0 {
-            let a = WeightView::normal(part(w, c0..w.len())?, in_dim);
-            let xr = part(x, c0 * n..c1 * n)?;
+            let a = WeightView::normal(sub_slice(w, c0..w.len())?, in_dim);
+            let xr = sub_slice(x, c0 * n..c1 * n)?;
             simd::gemm(a, None, out_dim, c1 - c0, xr, y, n, true);
         }
     }
@@ -432,20 +416,20 @@ pub fn backward_input(
     for (r0, r1) in [(0, blk.start), (blk.end(), rows)] {
         if r1 > r0 {
             // Rows r0..r1 of W^T: element (m, k) = W[k][r0 + m].
-            let a = WeightView::transposed(part(w, r0..w.len())?, in_dim);
+            let a = WeightView::transposed(sub_slice(w, r0..w.len())?, in_dim);
             simd::gemm(
                 a,
                 None,
                 r1 - r0,
                 out_dim,
                 dz,
-                part_mut(dx, r0 * n..r1 * n)?,
+                sub_slice_mut(dx, r0 * n..r1 * n)?,
                 n,
                 false,
             );
         }
     }
-    let dxb = part_mut(dx, blk.start * n..blk.end() * n)?;
+    let dxb = sub_slice_mut(dx, blk.start * n..blk.end() * n)?;
     dxb.fill(0.0);
     dispatch!(
         out_dim,
@@ -509,7 +493,7 @@ pub fn weight_grad(
     let first = blk.codes.map_or(0, |c| c.dim);
     for (c0, c1) in [(first, blk.start), (blk.end(), in_dim)] {
         if c1 > c0 {
-            let xr = part(x, c0 * n..c1 * n)?;
+            let xr = sub_slice(x, c0 * n..c1 * n)?;
             simd::weight_grad_cols(dz, xr, out_dim, c1 - c0, n, dw, in_dim, c0);
         }
     }
