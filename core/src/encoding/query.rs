@@ -571,8 +571,10 @@ impl<'a> QueryEncoder<'a> {
             self.oneblob.backward(uq, n, d_ob, du)?;
             if c.tsdf != TsdfMode::Off {
                 let tg = part(scratch.tgrad, 0, n3)?;
-                // Axis rows of `du` and `tg` (`n.max(1)`: nothing to do for n = 0).
-                for (dd, tgd) in du.chunks_exact_mut(n.max(1)).zip(tg.chunks_exact(n.max(1))) {
+                // Axis rows of `du` and `tg` (checked slices: no zip of exact
+                // chunks, whose length division is a panic path).
+                for d in 0..3 {
+                    let (dd, tgd) = (part_mut(du, d * n, n)?, part(tg, d * n, n)?);
                     for ((a, &t), &gt) in dd.iter_mut().zip(d_t).zip(tgd) {
                         *a += t * gt;
                     }
