@@ -73,12 +73,6 @@ impl Undistorter {
         }
     }
 
-    /// Image size the map is for.
-    #[must_use]
-    pub fn size(&self) -> (usize, usize) {
-        (self.width, self.height)
-    }
-
     /// Source pixel of output pixel `(u, v)`.
     #[must_use]
     pub fn source(&self, u: usize, v: usize) -> Option<(f32, f32)> {
