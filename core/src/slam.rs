@@ -16,6 +16,7 @@ pub mod mapper;
 pub mod pose_adam;
 pub mod system;
 pub mod tracking;
+pub mod validate;
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::glam::Vec3;
@@ -35,6 +36,7 @@ pub use tracking::{
     constant_velocity, recast_rays, sample_frame_rays, TrackResult, Tracker, TrackingConfig,
     MAX_TRACKING_ITERATIONS,
 };
+pub use validate::{Allowed, ConfigError, ConfigField};
 
 /// Pose gradients per ray group: `grads[g]` receives `[d t, d omega]` (rotation
 /// about `centres[g]`, the camera centre) summed over the rays of group `g`.

@@ -74,11 +74,14 @@ pub struct QueryConfig {
 impl Default for QueryConfig {
     /// METHOD.md's query over the default bound `[-6, 6]^3` with 2 cm finest voxels.
     fn default() -> Self {
-        Self::for_bound(SceneBound::default(), 0.02)
+        Self::for_bound(SceneBound::default(), Self::DEFAULT_VOXEL)
     }
 }
 
 impl QueryConfig {
+    /// METHOD.md's finest hash grid voxel indoors, metres.
+    pub const DEFAULT_VOXEL: f32 = 0.02;
+
     /// METHOD.md's defaults for `bound`, the finest hash resolution being
     /// `max_extent / voxel` (Co-SLAM's rule; 2 cm indoors).
     #[must_use]

@@ -74,7 +74,7 @@ impl SamplingConfig {
     #[inline]
     #[must_use]
     pub fn per_ray(&self) -> usize {
-        self.stratified + self.surface
+        self.stratified.saturating_add(self.surface)
     }
 
     /// Checks every field.

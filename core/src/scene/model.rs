@@ -149,7 +149,7 @@ impl SceneConfig {
     /// Points in one chunk.
     #[must_use]
     pub fn chunk_points(&self) -> usize {
-        self.chunk_rays * self.sampling.per_ray()
+        self.chunk_rays.saturating_mul(self.sampling.per_ray())
     }
 }
 
@@ -230,6 +230,8 @@ pub struct ChunkScratch<'a> {
 impl<'a> ChunkScratch<'a> {
     /// Arena memory of one chunk scratch.
     pub fn plan(config: &SceneConfig) -> Result<ArenaPlan, SceneError> {
+        // Bounds the sizes below (samples per ray, rays per chunk).
+        config.validate()?;
         let (sdf, rgb) = config.network_specs()?;
         let p = config.chunk_points();
         let r = config.chunk_rays;
@@ -257,6 +259,7 @@ impl<'a> ChunkScratch<'a> {
 
     /// Scratch carved from `arena` in the order of [`Self::plan`].
     pub fn new(config: &SceneConfig, arena: &mut Arena<'a>) -> Result<Self, SceneError> {
+        config.validate()?;
         let (sdf, rgb) = config.network_specs()?;
         let p = config.chunk_points();
         let r = config.chunk_rays;

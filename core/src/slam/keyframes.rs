@@ -43,6 +43,16 @@ pub struct KeyframeStoreConfig {
     pub pixel_fraction: f32,
 }
 
+impl KeyframeStoreConfig {
+    /// A desktop's store: Co-SLAM keeps every keyframe's rays, and 4 M rays
+    /// hold about 500 keyframes of 640x480 at 5% each.
+    pub const DESKTOP: Self = Self {
+        max_rays: 4_000_000,
+        max_keyframes: 512,
+        pixel_fraction: 0.05,
+    };
+}
+
 impl Default for KeyframeStoreConfig {
     fn default() -> Self {
         Self {

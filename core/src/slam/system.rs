@@ -20,6 +20,7 @@ use super::frontend::TrackingFrontEnd;
 use super::keyframes::{KeyframeStore, KeyframeStoreConfig};
 use super::mapper::{KeyframeKind, KeyframeOutcome, Mapper};
 use super::tracking::{TrackResult, TrackingConfig};
+use super::validate::ConfigError;
 use super::RayEvaluator;
 use crate::arena::{Arena, ArenaPlan};
 use crate::camera::{FrameView, Intrinsics, Pose};
@@ -117,13 +118,16 @@ pub struct SlamSystem<'a> {
 }
 
 impl<'a> SlamSystem<'a> {
-    /// Arena memory of the whole system (the evaluator's scratch is separate).
+    /// Arena memory of the whole system (the evaluator's scratch is separate);
+    /// refuses what [`SlamConfig::validate`] refuses.
     pub fn plan(config: &SlamConfig) -> Result<ArenaPlan, SceneError> {
+        config.validate().map_err(ConfigError::into_scene)?;
         Ok(Mapper::plan(config)?.then(TrackingFrontEnd::plan(config)))
     }
 
-    /// A fresh system.
+    /// A fresh system; refuses what [`SlamConfig::validate`] refuses.
     pub fn new(config: SlamConfig, arena: &mut Arena<'a>) -> Result<Self, SceneError> {
+        config.validate().map_err(ConfigError::into_scene)?;
         Ok(Self {
             mapper: Mapper::new(config, arena)?,
             front: TrackingFrontEnd::new(config, arena)?,
