@@ -14,6 +14,9 @@ pub mod slam;
 
 use crate::dataset::Format;
 use crate::error::{Error, Result};
+use qqslam_core::encoding::{QueryConfig, TsdfMode};
+use qqslam_core::scene::SceneConfig;
+use qqslam_core::slam::{KeyframeStoreConfig, SlamConfig};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -28,6 +31,22 @@ pub const PRESETS: [&str; 8] = [
     "mcu",
     "desktop",
 ];
+
+/// The TOML text of a built-in preset: the keys it changes from the defaults.
+#[must_use]
+pub fn preset_text(name: &str) -> Option<&'static str> {
+    Some(match name {
+        "replica" => include_str!("../../presets/replica.toml"),
+        "tum" => include_str!("../../presets/tum.toml"),
+        "icl" => include_str!("../../presets/icl.toml"),
+        "scannet" => include_str!("../../presets/scannet.toml"),
+        "7scenes" => include_str!("../../presets/7scenes.toml"),
+        "synthetic" => include_str!("../../presets/synthetic.toml"),
+        "mcu" => include_str!("../../presets/mcu.toml"),
+        "desktop" => include_str!("../../presets/desktop.toml"),
+        _ => return None,
+    })
+}
 
 /// The complete configuration of a run.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -199,17 +218,19 @@ pub struct EncodingConfig {
 }
 
 impl Default for EncodingConfig {
+    /// The core's query defaults ([`QueryConfig::default`]).
     fn default() -> Self {
+        let q = QueryConfig::default();
         Self {
-            quantize_coordinates: true,
-            quantization_resolution: 12800,
-            oneblob_bins: 16,
-            hash_levels: 16,
-            hash_features_per_level: 2,
-            hash_log2_table_size: 16,
-            hash_base_resolution: 16,
-            voxel: 0.02,
-            hash_init_range: 1e-4,
+            quantize_coordinates: q.quantize_coords,
+            quantization_resolution: q.coord_resolution,
+            oneblob_bins: q.oneblob_bins,
+            hash_levels: q.grid.levels,
+            hash_features_per_level: qqslam_core::encoding::hashgrid::FEATURES_PER_LEVEL as u32,
+            hash_log2_table_size: q.grid.log2_table_size,
+            hash_base_resolution: q.grid.base_resolution,
+            voxel: QueryConfig::DEFAULT_VOXEL,
+            hash_init_range: q.grid.init_range,
         }
     }
 }
@@ -231,13 +252,15 @@ pub struct CodebookConfig {
 }
 
 impl Default for CodebookConfig {
+    /// The core's defaults.
     fn default() -> Self {
+        let q = QueryConfig::default();
         Self {
-            enabled: true,
-            size: 128,
-            dim: 32,
-            commitment: 0.1,
-            bernoulli_init: true,
+            enabled: q.use_codebook,
+            size: q.codebook.codes,
+            dim: q.codebook.dim,
+            commitment: q.codebook.lambda,
+            bernoulli_init: q.codebook.init == qqslam_core::encoding::CodeInit::Bernoulli,
         }
     }
 }
@@ -262,14 +285,17 @@ pub struct TsdfConfig {
 }
 
 impl Default for TsdfConfig {
+    /// The core's defaults.
     fn default() -> Self {
+        let c = SlamConfig::default();
+        let q = c.scene.query;
         Self {
-            enabled: true,
-            resolution: 256,
-            truncation_voxels: 10.0,
-            tanh: true,
-            continuous: false,
-            refuse_with_refined_poses: true,
+            enabled: q.tsdf != TsdfMode::Off && c.fuse_tsdf,
+            resolution: q.tsdf_volume.resolution,
+            truncation_voxels: q.tsdf_volume.truncation_voxels,
+            tanh: q.tsdf_tanh,
+            continuous: q.tsdf == TsdfMode::Continuous,
+            refuse_with_refined_poses: c.refuse_tsdf,
         }
     }
 }
@@ -289,11 +315,13 @@ pub struct NetworkConfig {
 }
 
 impl Default for NetworkConfig {
+    /// The core's defaults.
     fn default() -> Self {
+        let s = SceneConfig::default();
         Self {
-            sdf_hidden: 32,
-            geometry_features: 15,
-            color_hidden: 32,
+            sdf_hidden: s.sdf_hidden as u32,
+            geometry_features: s.geo_features as u32,
+            color_hidden: s.rgb_hidden as u32,
             color_hidden_layers: 2,
         }
     }
@@ -323,16 +351,19 @@ pub struct RenderingConfig {
 }
 
 impl Default for RenderingConfig {
+    /// The core's defaults, but for the near plane: at the camera, as Co-SLAM's
+    /// configs (the core's 0.1 m suits a device that never sees closer).
     fn default() -> Self {
+        let s = SceneConfig::default();
         Self {
             near: 0.0,
-            far: 5.0,
-            stratified_samples: 32,
-            surface_samples: 11,
-            surface_range: 0.1,
-            truncation: 0.1,
-            depth_margin: 0.0,
-            chunk_rays: 12,
+            far: s.sampling.far,
+            stratified_samples: s.sampling.stratified as u32,
+            surface_samples: s.sampling.surface as u32,
+            surface_range: s.sampling.surface_range,
+            truncation: s.truncation,
+            depth_margin: s.sampling.depth_margin,
+            chunk_rays: s.chunk_rays as u32,
         }
     }
 }
@@ -356,14 +387,16 @@ pub struct LossConfig {
 }
 
 impl Default for LossConfig {
+    /// The core's defaults.
     fn default() -> Self {
+        let l = SceneConfig::default().loss;
         Self {
-            color: 1.0,
-            depth: 0.02,
-            quantization: 0.06,
-            diversity: 0.0001,
-            sdf: 200.0,
-            free_space: 2.0,
+            color: l.rgb,
+            depth: l.depth,
+            quantization: l.commitment,
+            diversity: l.diversity,
+            sdf: l.sdf,
+            free_space: l.free_space,
         }
     }
 }
@@ -404,19 +437,22 @@ pub struct TrackingConfig {
 }
 
 impl Default for TrackingConfig {
+    /// The core's defaults.
     fn default() -> Self {
+        let c = SlamConfig::default();
+        let t = c.tracking;
         Self {
-            iterations: 10,
-            rays: 1024,
-            border: 20,
-            lr_rotation: 1e-3,
-            lr_translation: 1e-3,
-            constant_velocity: true,
-            lr_final_ratio: 1.0,
-            warmup_iterations: 30,
-            resample_rays: false,
-            refined_motion_model: true,
-            observed_only: true,
+            iterations: t.iterations as u32,
+            rays: t.rays as u32,
+            border: t.border,
+            lr_rotation: t.adam.lr_rotation,
+            lr_translation: t.adam.lr_translation,
+            constant_velocity: c.constant_velocity,
+            lr_final_ratio: t.lr_final_ratio,
+            warmup_iterations: t.warmup_iterations as u32,
+            resample_rays: t.resample_rays,
+            refined_motion_model: c.refined_motion_model,
+            observed_only: t.observed_only,
         }
     }
 }
@@ -461,27 +497,31 @@ pub struct MappingConfig {
 }
 
 impl Default for MappingConfig {
+    /// The core's defaults, but for the sizes a desktop affords and the
+    /// first-frame iterations.
     fn default() -> Self {
+        let c = SlamConfig::default();
+        let (b, grid) = (c.bundle, c.rates.grid);
         Self {
             // Below METHOD.md's 200-1000 so that the first frame is tracked
-            // within ~7 s on 2 cores (33 s with 500); on real 7-Scenes frames
-            // the ATE stays within the seed spread of 500 (docs/RESULTS.md).
+            // within seconds on 2 cores; on real 7-Scenes frames the ATE stays
+            // within the seed spread of 500 (docs/RESULTS.md).
             first_iterations: 100,
-            first_rays: 2048,
-            iterations: 10,
-            rays: 2048,
-            every: 5,
-            keyframe_every: 5,
-            keyframe_pixel_fraction: 0.05,
-            keyframe_capacity: 4_000_000,
-            max_keyframes: 512,
-            lr: 1e-2,
-            lr_pose: 1e-3,
-            adam_beta1: 0.9,
-            adam_beta2: 0.99,
-            pose_step_every: 5,
-            min_current_rays: 128,
-            convergence_threshold: 2e-4,
+            first_rays: b.rays as u32,
+            iterations: b.iterations as u32,
+            rays: b.rays as u32,
+            every: c.keyframe_every,
+            keyframe_every: c.keyframe_every,
+            keyframe_pixel_fraction: c.keyframes.pixel_fraction,
+            keyframe_capacity: KeyframeStoreConfig::DESKTOP.max_rays as u32,
+            max_keyframes: KeyframeStoreConfig::DESKTOP.max_keyframes as u32,
+            lr: grid.lr,
+            lr_pose: b.pose_adam.lr_translation,
+            adam_beta1: grid.beta1,
+            adam_beta2: grid.beta2,
+            pose_step_every: b.pose_every as u32,
+            min_current_rays: b.min_current_rays as u32,
+            convergence_threshold: c.tracking.converged_rgb,
         }
     }
 }
@@ -545,121 +585,27 @@ impl Default for EvalConfig {
 }
 
 impl Config {
-    /// A built-in preset (see [`PRESETS`]).
+    /// A built-in preset (see [`PRESETS`]): the defaults overlaid with the
+    /// preset's file from `std-runtime/presets/`.
     pub fn preset(name: &str) -> Result<Self> {
-        let mut c = Self {
-            preset: Some(name.to_string()),
-            ..Self::default()
+        let Some(text) = preset_text(name) else {
+            return Err(Error::Config {
+                path: PathBuf::from("<command line>"),
+                msg: format!(
+                    "unknown preset `{name}` (expected one of {})",
+                    PRESETS.join(", ")
+                ),
+            });
         };
-        match name {
-            // NICE-SLAM Replica, 1200x680; bound of room0 (override per scene).
-            "replica" => {
-                c.dataset.format = Some(Format::Replica);
-                c.bound = BoundConfig {
-                    min: [-2.9, -3.2, -3.5],
-                    max: [8.9, 5.5, 3.3],
-                    ..BoundConfig::default()
-                };
-                c.rendering.far = 5.0;
-            }
-            // TUM RGB-D 640x480; bound of fr1/desk (override per scene).
-            "tum" => {
-                c.dataset.format = Some(Format::Tum);
-                c.dataset.crop = 8;
-                c.bound = BoundConfig {
-                    min: [-3.5, -3.0, -3.0],
-                    max: [3.0, 3.0, 3.0],
-                    ..BoundConfig::default()
-                };
-                c.rendering.far = 5.0;
-            }
-            // ICL-NUIM 640x480 (rendered, so no black border to crop); the
-            // living-room and office sequences differ: bound from the first frame.
-            "icl" => {
-                c.dataset.format = Some(Format::Icl);
-                c.bound = BoundConfig {
-                    min: [-3.0, -3.0, -3.0],
-                    max: [3.0, 3.0, 3.0],
-                    auto: true,
-                    margin: 1.5,
-                };
-                c.rendering.far = 5.0;
-            }
-            // ScanNet: large rooms, bigger hash tables; bound of scene0000_00.
-            "scannet" => {
-                c.dataset.format = Some(Format::Scannet);
-                c.dataset.crop = 10;
-                c.encoding.hash_log2_table_size = 19;
-                c.bound = BoundConfig {
-                    min: [-0.1, -0.1, -0.3],
-                    max: [8.6, 8.9, 3.3],
-                    ..BoundConfig::default()
-                };
-                c.rendering.far = 8.0;
-            }
-            // 7-Scenes RedKitchen-like scenes.
-            "7scenes" => {
-                c.dataset.format = Some(Format::SevenScenes);
-                // Scenes differ widely: estimate the bound from the first frame.
-                c.bound = BoundConfig {
-                    min: [-3.0, -3.0, -3.0],
-                    max: [3.0, 3.0, 3.0],
-                    auto: true,
-                    margin: 1.5,
-                };
-                c.rendering.far = 4.0;
-            }
-            // The `qqslam synth` room.
-            "synthetic" => {
-                c.rendering.far = 6.0;
-                // Noise-free (or Kinect-like) synthetic depth supports a band half
-                // as wide as METHOD's 0.1 m, and the narrow band removes a 1.8%
-                // scale drift of the whole trajectory: ATE 1.95 -> 0.90 cm on the
-                // 300-frame room (README, "Scale drift").
-                c.rendering.truncation = 0.05;
-            }
-            // A microcontroller-class target: the whole SLAM arena (map, optimiser
-            // state, keyframes, scratch) within 512 KiB; see `qqslam budget`.
-            "mcu" => {
-                c.encoding.hash_levels = 8;
-                c.encoding.hash_log2_table_size = 10;
-                c.encoding.voxel = 0.08;
-                c.codebook.dim = 16;
-                c.codebook.size = 64;
-                c.tsdf.resolution = 16;
-                c.tsdf.truncation_voxels = 2.0;
-                c.network.sdf_hidden = 16;
-                c.network.color_hidden = 16;
-                c.rendering.far = 6.0;
-                c.rendering.stratified_samples = 16;
-                c.rendering.surface_samples = 4;
-                c.rendering.chunk_rays = 1;
-                c.tracking.rays = 96;
-                c.tracking.border = 4;
-                c.mapping.first_iterations = 100;
-                c.mapping.first_rays = 192;
-                c.mapping.rays = 192;
-                c.mapping.keyframe_capacity = 2048;
-                c.mapping.max_keyframes = 16;
-            }
-            // A desktop: METHOD.md's large-scene settings (2^19 hash table, 256^3
-            // TSDF, 4 M keyframe rays) with the bound estimated from the first frame.
-            "desktop" => {
-                c.encoding.hash_log2_table_size = 19;
-                c.bound.auto = true;
-                c.bound.margin = 1.0;
-                c.rendering.far = 8.0;
-            }
-            _ => {
-                return Err(Error::Config {
-                    path: PathBuf::from("<command line>"),
-                    msg: format!(
-                        "unknown preset `{name}` (expected one of {})",
-                        PRESETS.join(", ")
-                    ),
-                })
-            }
-        }
+        let preset_err = |e: toml::de::Error| Error::Config {
+            path: PathBuf::from(format!("<preset {name}>")),
+            msg: e.to_string(),
+        };
+        let table: toml::Table = toml::from_str(text).map_err(preset_err)?;
+        let mut value = toml::Value::try_from(Self::default()).expect("config serialises");
+        merge(&mut value, toml::Value::Table(table));
+        let mut c: Self = value.try_into().map_err(preset_err)?;
+        c.preset = Some(name.to_string());
         Ok(c)
     }
 
@@ -809,10 +755,23 @@ impl Config {
         })
     }
 
-    /// The first setting out of range, if any (see [`OutOfRange`]). Besides the
-    /// runtime's own rules this builds the core configuration over
-    /// `bound.min`/`max`, so that whatever `qqslam config` accepts a run accepts.
+    /// The first setting out of range, if any (see [`OutOfRange`]): the
+    /// runtime's own rules ([`Self::check_runtime_keys`]), then the core's
+    /// ([`qqslam_core::slam::SlamConfig::validate`]) on the configuration built
+    /// over `bound.min`/`max`, so that whatever `qqslam config` accepts a run
+    /// accepts.
     pub fn check(&self) -> std::result::Result<(), OutOfRange> {
+        self.check_runtime_keys()?;
+        let b = &self.bound;
+        let bound = qqslam_core::encoding::SceneBound::new(b.min, b.max);
+        slam::core_config(self, bound)
+            .validate()
+            .map_err(|e| slam::out_of_range(self, e))
+    }
+
+    /// The rules of the keys the core does not see (datasets, meshes,
+    /// evaluation, threads) or sees only through a derived value.
+    pub fn check_runtime_keys(&self) -> std::result::Result<(), OutOfRange> {
         let d = &self.dataset;
         at_least("dataset.downscale", d.downscale, 1)?;
         at_least("dataset.stride", d.stride, 1)?;
@@ -821,23 +780,6 @@ impl Config {
             positive("dataset.depth_scale", s, "raw units per metre")?;
         }
         let b = &self.bound;
-        for (key, v) in [("bound.min", b.min), ("bound.max", b.max)] {
-            if v.iter().any(|x| !x.is_finite()) {
-                return Err(OutOfRange::new(
-                    key,
-                    format!("{v:?}"),
-                    "finite on every axis",
-                ));
-            }
-        }
-        if (0..3).any(|i| b.min[i] >= b.max[i]) {
-            return Err(OutOfRange::new(
-                "bound",
-                format!("min {:?}, max {:?}", b.min, b.max),
-                "min below max on every axis",
-            )
-            .related(&["bound.min", "bound.max"]));
-        }
         if !(b.margin.is_finite() && b.margin >= 0.0) {
             return Err(OutOfRange::new(
                 "bound.margin",
@@ -846,34 +788,14 @@ impl Config {
             ));
         }
         let e = &self.encoding;
+        // The finest hash grid resolution is the bound's extent over this.
         positive("encoding.voxel", e.voxel, "m")?;
-        let max_levels = qqslam_core::encoding::hashgrid::MAX_LEVELS as u32;
-        in_range("encoding.hash_levels", e.hash_levels, 1, max_levels)?;
-        in_range(
-            "encoding.hash_log2_table_size",
-            e.hash_log2_table_size,
-            1,
-            26,
-        )?;
-        at_least("encoding.hash_base_resolution", e.hash_base_resolution, 1)?;
-        non_negative("encoding.hash_init_range", e.hash_init_range)?;
         if e.hash_features_per_level != 2 {
             return Err(OutOfRange::new(
                 "encoding.hash_features_per_level",
                 e.hash_features_per_level,
                 "2 (the only supported width)",
             ));
-        }
-        if self.codebook.dim != e.hash_levels * e.hash_features_per_level {
-            return Err(OutOfRange::new(
-                "codebook.dim",
-                self.codebook.dim,
-                &format!(
-                    "encoding.hash_levels * encoding.hash_features_per_level = {}",
-                    e.hash_levels * e.hash_features_per_level
-                ),
-            )
-            .related(&["encoding.hash_levels", "encoding.hash_features_per_level"]));
         }
         if self.network.color_hidden_layers != 2 {
             return Err(OutOfRange::new(
@@ -882,69 +804,6 @@ impl Config {
                 "2 (the colour network's fixed depth)",
             ));
         }
-        let width = qqslam_core::nn::MAX_WIDTH as u32;
-        let n = &self.network;
-        in_range("network.sdf_hidden", n.sdf_hidden, 1, width)?;
-        in_range("network.color_hidden", n.color_hidden, 1, width)?;
-        in_range(
-            "network.geometry_features",
-            n.geometry_features,
-            0,
-            width - 1,
-        )?;
-        let c = &self.codebook;
-        in_range(
-            "codebook.size",
-            c.size,
-            1,
-            qqslam_core::encoding::codebook::MAX_CODES as u32,
-        )?;
-        non_negative("codebook.commitment", c.commitment)?;
-        in_range("tsdf.resolution", self.tsdf.resolution, 2, 2048)?;
-        positive(
-            "tsdf.truncation_voxels",
-            self.tsdf.truncation_voxels,
-            "voxels",
-        )?;
-        let r = &self.rendering;
-        if !(r.near.is_finite() && r.near >= 0.0) {
-            return Err(OutOfRange::new(
-                "rendering.near",
-                r.near,
-                "finite and >= 0 m",
-            ));
-        }
-        if !(r.far.is_finite() && r.far > r.near) {
-            return Err(OutOfRange::new(
-                "rendering.far",
-                r.far,
-                &format!("finite and > rendering.near = {} m", r.near),
-            )
-            .related(&["rendering.near"]));
-        }
-        positive("rendering.truncation", r.truncation, "m")?;
-        let max_samples = qqslam_core::render::MAX_SAMPLES as u32;
-        in_range(
-            "rendering.stratified_samples",
-            r.stratified_samples,
-            1,
-            max_samples,
-        )?;
-        let per_ray = r.stratified_samples.saturating_add(r.surface_samples);
-        if per_ray > max_samples {
-            return Err(OutOfRange::new(
-                "rendering.surface_samples",
-                r.surface_samples,
-                &format!(
-                    "at most {} (stratified + surface samples <= {max_samples} per ray)",
-                    max_samples - r.stratified_samples
-                ),
-            )
-            .related(&["rendering.stratified_samples"]));
-        }
-        non_negative("rendering.surface_range", r.surface_range)?;
-        non_negative("rendering.depth_margin", r.depth_margin)?;
-        in_range("rendering.chunk_rays", r.chunk_rays, 1, 4096)?;
         let m = &self.mesh;
         positive("mesh.voxel", m.voxel, "m")?;
         positive("mesh.preview_voxel", m.preview_voxel, "m")?;
@@ -956,25 +815,9 @@ impl Config {
             1,
             64,
         )?;
-        let t = &self.tracking;
-        let max_iterations = qqslam_core::slam::MAX_TRACKING_ITERATIONS as u32;
-        in_range("tracking.iterations", t.iterations, 1, max_iterations)?;
-        if !(t.iterations..=max_iterations).contains(&t.warmup_iterations) {
-            return Err(OutOfRange::new(
-                "tracking.warmup_iterations",
-                t.warmup_iterations,
-                &format!("tracking.iterations ({})..={max_iterations}", t.iterations),
-            )
-            .related(&["tracking.iterations"]));
-        }
-        at_least("tracking.rays", t.rays, 1)?;
-        non_negative("tracking.lr_rotation", t.lr_rotation)?;
-        non_negative("tracking.lr_translation", t.lr_translation)?;
-        positive("tracking.lr_final_ratio", t.lr_final_ratio, "")?;
         let mp = &self.mapping;
+        // 0 would mean "as many as `mapping.rays`" to the core.
         at_least("mapping.first_rays", mp.first_rays, 1)?;
-        at_least("mapping.rays", mp.rays, 1)?;
-        at_least("mapping.keyframe_every", mp.keyframe_every, 1)?;
         if mp.every != mp.keyframe_every {
             return Err(OutOfRange::new(
                 "mapping.every",
@@ -986,49 +829,30 @@ impl Config {
             )
             .related(&["mapping.keyframe_every"]));
         }
-        at_least("mapping.keyframe_capacity", mp.keyframe_capacity, 1)?;
-        in_range(
-            "mapping.max_keyframes",
-            mp.max_keyframes,
-            2,
-            u32::from(u16::MAX) - 1,
-        )?;
-        let f = mp.keyframe_pixel_fraction;
-        if !(f > 0.0 && f <= 1.0) {
-            return Err(OutOfRange::new(
-                "mapping.keyframe_pixel_fraction",
-                f,
-                "0 < fraction <= 1",
-            ));
-        }
-        positive("mapping.lr", mp.lr, "")?;
-        non_negative("mapping.lr_pose", mp.lr_pose)?;
-        for (key, beta) in [
-            ("mapping.adam_beta1", mp.adam_beta1),
-            ("mapping.adam_beta2", mp.adam_beta2),
-        ] {
-            if !(0.0..1.0).contains(&beta) {
-                return Err(OutOfRange::new(key, beta, "0 <= beta < 1"));
-            }
-        }
-        if !mp.convergence_threshold.is_finite() {
-            return Err(OutOfRange::new(
-                "mapping.convergence_threshold",
-                mp.convergence_threshold,
-                "finite",
-            ));
-        }
         positive("eval.threshold", self.eval.threshold, "m")?;
         positive("eval.max_dt", self.eval.max_dt, "s")?;
-        // Anything else the core refuses (hash grid and sampling sizes).
-        let bound = qqslam_core::encoding::SceneBound::new(b.min, b.max);
-        crate::config::slam::slam_config(self, bound).map_err(|e| OutOfRange {
-            key: CORE_RULE,
-            related: &[],
-            value: String::new(),
-            allowed: format!("{e:#}"),
-        })?;
         Ok(())
+    }
+
+    /// The value of the dotted `key` as the configuration holds it (a table as
+    /// `k = v` pairs).
+    #[must_use]
+    pub fn value_text(&self, key: &str) -> String {
+        let mut v = toml::Value::try_from(self).expect("config serialises");
+        for part in key.split('.') {
+            match v.get(part) {
+                Some(inner) => v = inner.clone(),
+                None => return String::new(),
+            }
+        }
+        match v {
+            toml::Value::Table(t) => t
+                .iter()
+                .map(|(k, v)| format!("{k} = {v}"))
+                .collect::<Vec<_>>()
+                .join(", "),
+            v => v.to_string(),
+        }
     }
 
     /// The configuration as TOML text.
@@ -1078,6 +902,16 @@ impl OutOfRange {
         }
     }
 
+    /// A rule of the core that names no key, in the core's words.
+    pub(crate) fn core(text: String) -> Self {
+        Self {
+            key: CORE_RULE,
+            related: &[],
+            value: String::new(),
+            allowed: text,
+        }
+    }
+
     fn related(mut self, keys: &'static [&'static str]) -> Self {
         self.related = keys;
         self
@@ -1118,13 +952,6 @@ where
         format!("finite and > 0 {unit}")
     };
     Err(OutOfRange::new(key, v, &allowed))
-}
-
-fn non_negative(key: &'static str, v: f32) -> std::result::Result<(), OutOfRange> {
-    if v.is_finite() && v >= 0.0 {
-        return Ok(());
-    }
-    Err(OutOfRange::new(key, v, "finite and >= 0"))
 }
 
 fn at_least<T>(key: &'static str, v: T, min: T) -> std::result::Result<(), OutOfRange>
@@ -1215,6 +1042,41 @@ mod tests {
             e.contains("iterationz") && e.contains("<command line>"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn preset_files_hold_only_known_keys() {
+        for p in PRESETS {
+            let text = preset_text(p).unwrap();
+            // A strict parse of the file alone: an unknown key fails with its line.
+            let alone: Config = toml::from_str(text).unwrap_or_else(|e| panic!("{p}: {e}"));
+            assert_ne!(alone, Config::default(), "{p} changes nothing");
+        }
+        assert!(preset_text("nope").is_none());
+    }
+
+    #[test]
+    fn core_rules_name_the_toml_key_and_its_value() {
+        for (set, want) in [
+            (
+                "tracking.iterations=0",
+                "key `tracking.iterations` = 0: must be in 1..=64",
+            ),
+            (
+                "mapping.max_keyframes=1",
+                "key `mapping.max_keyframes` = 1: must be in 2..=65534",
+            ),
+            (
+                "codebook.dim=30",
+                "key `codebook.dim` = 30: must be twice the hash grid levels",
+            ),
+            ("rendering.far=-1", "key `rendering.far` = -1"),
+        ] {
+            let e = Config::resolve(None, None, &[set.into()])
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(want) && e.contains(set), "{set}: {e}");
+        }
     }
 
     #[test]

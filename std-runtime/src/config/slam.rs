@@ -1,8 +1,9 @@
-//! The runtime's TOML [`Config`] turned into the core's [`SlamConfig`], with every
-//! setting the core cannot honour reported by its key.
+//! The runtime's TOML [`Config`] turned into the core's [`SlamConfig`], and the
+//! core's validation ([`SlamConfig::validate`]) reported by the TOML key that
+//! sets the refused value.
 
-use crate::config::Config;
-use anyhow::{bail, Result};
+use crate::config::{Config, OutOfRange};
+use anyhow::Result;
 use qqslam_core::encoding::{CodeInit, HashGridConfig, QueryConfig, SceneBound, TsdfMode};
 use qqslam_core::optim::AdamConfig;
 use qqslam_core::render::{LossWeights, SamplingConfig};
@@ -10,20 +11,23 @@ use qqslam_core::scene::{MapLearningRates, SceneConfig};
 use qqslam_core::slam::{
     BundleConfig, KeyframeStoreConfig, PoseAdamConfig, SlamConfig, TrackingConfig,
 };
+use qqslam_core::slam::{ConfigError, ConfigField};
 use qqslam_core::tsdf::{TsdfConfig, TsdfStorage};
 
-/// The core configuration for `cfg` over `bound`.
+/// The core configuration for `cfg` over `bound`, validated by the core; a
+/// refusal names the TOML key.
 pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
+    cfg.check_runtime_keys()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let slam = core_config(cfg, bound);
+    slam.validate()
+        .map_err(|e| anyhow::anyhow!("{}", out_of_range(cfg, e)))?;
+    Ok(slam)
+}
+
+/// The core configuration for `cfg` over `bound`, not validated.
+pub(crate) fn core_config(cfg: &Config, bound: SceneBound) -> SlamConfig {
     let e = &cfg.encoding;
-    if e.hash_features_per_level != 2 {
-        bail!("key `encoding.hash_features_per_level`: only 2 features per level are supported");
-    }
-    if cfg.network.color_hidden_layers != 2 {
-        bail!("key `network.color_hidden_layers`: the colour network has exactly 2 hidden layers");
-    }
-    if cfg.mapping.every != cfg.mapping.keyframe_every {
-        bail!("key `mapping.every`: bundle adjustment runs at keyframes, so it must equal `mapping.keyframe_every`");
-    }
     let mut query = QueryConfig::for_bound(bound, e.voxel);
     query.coord_resolution = e.quantization_resolution;
     query.quantize_coords = e.quantize_coordinates;
@@ -59,7 +63,6 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
         storage: TsdfStorage::Fixed,
         ..TsdfConfig::default()
     };
-    query.seed = cfg.seed ^ 0x5EED_0001;
     let r = &cfg.rendering;
     let scene = SceneConfig {
         query,
@@ -84,7 +87,6 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
         geo_features: cfg.network.geometry_features as usize,
         rgb_hidden: cfg.network.color_hidden as usize,
         chunk_rays: r.chunk_rays as usize,
-        seed: cfg.seed ^ 0x51A4_0001,
         ..SceneConfig::default()
     };
     let t = &cfg.tracking;
@@ -129,7 +131,7 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
         networks: adam,
         ..MapLearningRates::default()
     };
-    let slam = SlamConfig {
+    SlamConfig {
         scene,
         tracking,
         bundle,
@@ -147,14 +149,94 @@ pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
         refuse_tsdf: cfg.tsdf.refuse_with_refined_poses,
         optimize_keyframe_poses: m.pose_step_every > 0,
         refined_motion_model: t.refined_motion_model,
-        seed: cfg.seed,
         ..SlamConfig::default()
-    };
-    if let Err(e) = slam.scene.validate() {
-        bail!("configuration rejected by the core: {e}");
     }
-    if !slam.tracking.is_valid() {
-        bail!("key `tracking`: iterations must be 1..=64, warmup_iterations iterations..=64, rays > 0, learning rates finite");
+    .with_seed(cfg.seed)
+}
+/// A refusal of the core as the runtime's [`OutOfRange`]: the TOML key that
+/// sets the field and its value, or (for a field no key sets, or a rule of the
+/// model as a whole) the core's own words under [`super::CORE_RULE`].
+pub(crate) fn out_of_range(cfg: &Config, e: ConfigError) -> OutOfRange {
+    match e {
+        ConfigError::OutOfRange { field, allowed } => match toml_key(field) {
+            Some((key, related)) => OutOfRange {
+                key,
+                related,
+                value: cfg.value_text(key),
+                allowed: allowed.to_string(),
+            },
+            None => OutOfRange::core(format!(
+                "core setting `{}`, which no key sets, must be {allowed}",
+                field.path()
+            )),
+        },
+        ConfigError::Scene(_) => OutOfRange::core(e.to_string()),
     }
-    Ok(slam)
+}
+
+/// The TOML key that sets a core field, and the keys it is computed with;
+/// `None` for fields the runtime fixes.
+#[must_use]
+pub fn toml_key(field: ConfigField) -> Option<(&'static str, &'static [&'static str])> {
+    use ConfigField as F;
+    Some(match field {
+        F::Bound => ("bound", &["bound.min", "bound.max"]),
+        F::CoordResolution => ("encoding.quantization_resolution", &[]),
+        F::OneblobBins => ("encoding.oneblob_bins", &[]),
+        F::HashLevels => ("encoding.hash_levels", &[]),
+        F::HashLog2TableSize => ("encoding.hash_log2_table_size", &[]),
+        F::HashBaseResolution => ("encoding.hash_base_resolution", &[]),
+        F::HashPerLevelScale => (
+            "encoding.voxel",
+            &[
+                "encoding.hash_levels",
+                "encoding.hash_base_resolution",
+                "bound",
+            ],
+        ),
+        F::HashInitRange => ("encoding.hash_init_range", &[]),
+        F::CodebookCodes => ("codebook.size", &[]),
+        F::CodebookDim => ("codebook.dim", &["encoding.hash_levels"]),
+        F::CodebookLambda => ("codebook.commitment", &[]),
+        F::TsdfResolution => ("tsdf.resolution", &[]),
+        F::TsdfTruncationVoxels => ("tsdf.truncation_voxels", &[]),
+        F::StratifiedSamples => ("rendering.stratified_samples", &[]),
+        F::SurfaceSamples => (
+            "rendering.surface_samples",
+            &["rendering.stratified_samples"],
+        ),
+        F::Near => ("rendering.near", &[]),
+        F::Far => ("rendering.far", &["rendering.near"]),
+        F::SurfaceRange => ("rendering.surface_range", &[]),
+        F::DepthMargin => ("rendering.depth_margin", &[]),
+        F::Truncation => ("rendering.truncation", &[]),
+        F::LossWeight => ("loss", &[]),
+        F::SdfHidden => ("network.sdf_hidden", &[]),
+        F::GeoFeatures => ("network.geometry_features", &[]),
+        F::RgbHidden => ("network.color_hidden", &[]),
+        F::ChunkRays => ("rendering.chunk_rays", &[]),
+        F::TrackingIterations => ("tracking.iterations", &[]),
+        F::TrackingWarmupIterations => ("tracking.warmup_iterations", &["tracking.iterations"]),
+        F::TrackingRays => ("tracking.rays", &[]),
+        F::TrackingLrRotation => ("tracking.lr_rotation", &[]),
+        F::TrackingLrTranslation => ("tracking.lr_translation", &[]),
+        F::TrackingConvergedRgb => ("mapping.convergence_threshold", &[]),
+        F::TrackingLrFinalRatio => ("tracking.lr_final_ratio", &[]),
+        F::BundleRays => ("mapping.rays", &["mapping.first_rays"]),
+        F::BundleLrPose => ("mapping.lr_pose", &[]),
+        F::KeyframeMaxRays => ("mapping.keyframe_capacity", &[]),
+        F::MaxKeyframes => ("mapping.max_keyframes", &[]),
+        F::KeyframePixelFraction => ("mapping.keyframe_pixel_fraction", &[]),
+        F::RatesGrid | F::RatesNetworks => {
+            ("mapping.lr", &["mapping.adam_beta1", "mapping.adam_beta2"])
+        }
+        F::KeyframeEvery => ("mapping.keyframe_every", &[]),
+        F::InitRays => ("mapping.first_rays", &["mapping.rays"]),
+        F::TsdfEmptyValue
+        | F::TrackingAdamMoments
+        | F::TrackingMinValidDepth
+        | F::BundleAdamMoments
+        | F::RatesCodes
+        | F::DivergenceRatio => return None,
+    })
 }
