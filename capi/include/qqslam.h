@@ -154,6 +154,17 @@ int qqslam_config_default(struct qqslam_config *cfg);
 // `cfg` must be NULL or point to a readable `qqslam_config`.
 size_t qqslam_required_bytes(const struct qqslam_config *cfg);
 
+// The name of the first field of `cfg` that makes it invalid, as a static
+// NUL-terminated string (`"tracking_iterations"`), or NULL when `cfg` is valid
+// (or NULL). `"(a setting the C ABI fixes)"` means no field of
+// `qqslam_config` sets the core setting at fault, `"(the settings together)"`
+// that each field is in range but the model cannot be built from them, and
+// `"sizes"` that the memory they need overflows.
+//
+// # Safety
+// `cfg` must be NULL or point to a readable `qqslam_config`.
+const char *qqslam_config_invalid_field(const struct qqslam_config *cfg);
+
 // Creates a system inside `mem` (`len` bytes, at least `qqslam_required_bytes`)
 // and stores its handle in `*out` (NULL on failure). The handle lives in `mem`:
 // keep the block alive and unmoved while using it, free it to discard it.

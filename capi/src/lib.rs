@@ -29,7 +29,8 @@ use qqslam_core::persist::{self, PersistError};
 use qqslam_core::render::SamplingConfig;
 use qqslam_core::scene::{SceneConfig, SceneError};
 use qqslam_core::slam::{
-    BundleConfig, KeyframeStoreConfig, SerialEvaluator, SlamConfig, SlamSystem, TrackingConfig,
+    BundleConfig, ConfigError, ConfigField, KeyframeStoreConfig, SerialEvaluator, SlamConfig,
+    SlamSystem, TrackingConfig,
 };
 use qqslam_core::tsdf::{TsdfConfig, TsdfStorage};
 use qqslam_core::{Arena, ArenaPlan, Budget};
@@ -265,17 +266,34 @@ struct Layout {
     arena: ArenaPlan,
 }
 
+/// The first field of a `qqslam_config` that makes it invalid.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum ConfigFault {
+    /// A C field of its own (image size, intrinsics, voxel).
+    Field(&'static core::ffi::CStr),
+    /// A rule of the core ([`SlamConfig::validate`]).
+    Core(ConfigError),
+    /// The sizes add up to more than the address space.
+    TooLarge,
+}
+
 impl Layout {
-    fn new(c: &qqslam_config) -> Option<Self> {
-        let k = Intrinsics::new(c.fx, c.fy, c.cx, c.cy, c.width, c.height).ok()?;
-        let pixels = (c.width as usize).checked_mul(c.height as usize)?;
+    fn new(c: &qqslam_config) -> Result<Self, ConfigFault> {
+        let k = Intrinsics::new(c.fx, c.fy, c.cx, c.cy, c.width, c.height)
+            .map_err(|_| ConfigFault::Field(intrinsics_field(c)))?;
+        let pixels = (c.width as usize)
+            .checked_mul(c.height as usize)
+            .ok_or(ConfigFault::TooLarge)?;
         let slam = slam_config(c)?;
+        slam.validate().map_err(ConfigFault::Core)?;
         let staging = if c.depth_u16 != 0 { pixels } else { 0 };
-        let arena = Budget::plan(&slam).ok()?.with::<f32>(staging);
+        let arena = Budget::plan(&slam)
+            .map_err(|e| ConfigFault::Core(ConfigError::Scene(e)))?
+            .with::<f32>(staging);
         if arena.bytes() == usize::MAX {
-            return None;
+            return Err(ConfigFault::TooLarge);
         }
-        Some(Self {
+        Ok(Self {
             slam,
             k,
             staging,
@@ -291,21 +309,42 @@ impl Layout {
     }
 }
 
-/// The core configuration of a C configuration (the runtime's mapping, same seeds).
-fn slam_config(c: &qqslam_config) -> Option<SlamConfig> {
-    let bound = SceneBound::new(c.bound_min, c.bound_max);
-    bound.validate().ok()?;
-    if !(c.voxel.is_finite() && c.voxel > 0.0) {
-        return None;
+/// Which intrinsics field `Intrinsics::new` refused (the first that is wrong).
+fn intrinsics_field(c: &qqslam_config) -> &'static core::ffi::CStr {
+    let focal = |f: f32| f.is_finite() && f > 0.0;
+    if c.width == 0 {
+        c"width"
+    } else if c.height == 0 {
+        c"height"
+    } else if !focal(c.fx) {
+        c"fx"
+    } else if !focal(c.fy) {
+        c"fy"
+    } else if !c.cx.is_finite() {
+        c"cx"
+    } else {
+        c"cy"
     }
+}
+
+/// The core configuration of a C configuration, not yet validated (the
+/// runtime's mapping; the same seeds).
+fn slam_config(c: &qqslam_config) -> Result<SlamConfig, ConfigFault> {
+    let bound = SceneBound::new(c.bound_min, c.bound_max);
+    bound
+        .validate()
+        .map_err(|_| ConfigFault::Field(c"bound_min"))?;
     let finest = bound.max_extent() / c.voxel;
-    if !finest.is_finite() {
-        return None;
+    if !(c.voxel.is_finite() && c.voxel > 0.0 && finest.is_finite()) {
+        return Err(ConfigFault::Field(c"voxel"));
     }
     let mut query = QueryConfig::for_bound(bound, c.voxel);
     query.grid = HashGridConfig::with_finest(c.hash_levels, c.hash_log2_table_size, 16, finest);
     query.codebook.codes = c.codebook_size;
-    query.codebook.dim = c.hash_levels.checked_mul(2)?;
+    query.codebook.dim = c
+        .hash_levels
+        .checked_mul(2)
+        .ok_or(ConfigFault::Field(c"hash_levels"))?;
     query.tsdf = if c.tsdf_enabled != 0 {
         TsdfMode::Quantized
     } else {
@@ -317,7 +356,6 @@ fn slam_config(c: &qqslam_config) -> Option<SlamConfig> {
         storage: TsdfStorage::Fixed,
         ..TsdfConfig::default()
     };
-    query.seed = c.seed ^ 0x5EED_0001;
     let scene = SceneConfig {
         query,
         sampling: SamplingConfig {
@@ -330,10 +368,9 @@ fn slam_config(c: &qqslam_config) -> Option<SlamConfig> {
         sdf_hidden: c.sdf_hidden as usize,
         rgb_hidden: c.color_hidden as usize,
         chunk_rays: c.chunk_rays as usize,
-        seed: c.seed ^ 0x51A4_0001,
         ..SceneConfig::default()
     };
-    let slam = SlamConfig {
+    Ok(SlamConfig {
         scene,
         tracking: TrackingConfig {
             iterations: c.tracking_iterations as usize,
@@ -356,20 +393,63 @@ fn slam_config(c: &qqslam_config) -> Option<SlamConfig> {
         init_iterations: c.init_iterations as usize,
         init_rays: c.init_rays as usize,
         fuse_tsdf: c.tsdf_enabled != 0,
-        seed: c.seed,
         ..SlamConfig::default()
-    };
-    let kf = &slam.keyframes;
-    let kf_ok = kf.max_rays > 0
-        && kf.max_keyframes >= 2
-        && kf.pixel_fraction > 0.0
-        && kf.pixel_fraction <= 1.0;
-    (slam.scene.validate().is_ok()
-        && slam.tracking.is_valid()
-        && slam.keyframe_every > 0
-        && slam.bundle.rays > 0
-        && kf_ok)
-        .then_some(slam)
+    }
+    .with_seed(c.seed))
+}
+
+/// The `qqslam_config` field that sets a core field (for fields the C ABI
+/// fixes: the core's own path).
+fn c_field(field: ConfigField) -> &'static core::ffi::CStr {
+    use ConfigField as F;
+    match field {
+        F::Bound => c"bound_min",
+        F::HashLevels | F::CodebookDim => c"hash_levels",
+        F::HashLog2TableSize => c"hash_log2_table_size",
+        F::HashPerLevelScale => c"voxel",
+        F::CodebookCodes => c"codebook_size",
+        F::TsdfResolution => c"tsdf_resolution",
+        F::TsdfTruncationVoxels => c"tsdf_truncation_voxels",
+        F::StratifiedSamples => c"stratified_samples",
+        F::SurfaceSamples => c"surface_samples",
+        F::Near => c"near",
+        F::Far => c"far",
+        F::SdfHidden => c"sdf_hidden",
+        F::RgbHidden => c"color_hidden",
+        F::ChunkRays => c"chunk_rays",
+        F::TrackingIterations => c"tracking_iterations",
+        F::TrackingWarmupIterations => c"tracking_iterations",
+        F::TrackingRays => c"tracking_rays",
+        F::BundleRays => c"mapping_rays",
+        F::KeyframeMaxRays => c"keyframe_capacity",
+        F::MaxKeyframes => c"max_keyframes",
+        F::KeyframePixelFraction => c"keyframe_pixel_fraction",
+        F::KeyframeEvery => c"keyframe_every",
+        F::InitRays => c"init_rays",
+        F::CoordResolution
+        | F::OneblobBins
+        | F::HashBaseResolution
+        | F::HashInitRange
+        | F::CodebookLambda
+        | F::TsdfEmptyValue
+        | F::SurfaceRange
+        | F::DepthMargin
+        | F::Truncation
+        | F::LossWeight
+        | F::GeoFeatures
+        | F::TrackingLrRotation
+        | F::TrackingLrTranslation
+        | F::TrackingAdamMoments
+        | F::TrackingConvergedRgb
+        | F::TrackingMinValidDepth
+        | F::TrackingLrFinalRatio
+        | F::BundleLrPose
+        | F::BundleAdamMoments
+        | F::RatesGrid
+        | F::RatesNetworks
+        | F::RatesCodes
+        | F::DivergenceRatio => c"(a setting the C ABI fixes)",
+    }
 }
 
 fn default_config() -> qqslam_config {
@@ -386,7 +466,7 @@ fn default_config() -> qqslam_config {
         cy: 255.3,
         bound_min: b.min,
         bound_max: b.max,
-        voxel: 0.02,
+        voxel: QueryConfig::DEFAULT_VOXEL,
         hash_levels: q.grid.levels,
         hash_log2_table_size: q.grid.log2_table_size,
         codebook_size: q.codebook.codes,
@@ -408,8 +488,8 @@ fn default_config() -> qqslam_config {
         mapping_iterations: s.bundle.iterations as u32,
         mapping_rays: s.bundle.rays as u32,
         keyframe_every: s.keyframe_every,
-        keyframe_capacity: 4_000_000,
-        max_keyframes: 512,
+        keyframe_capacity: KeyframeStoreConfig::DESKTOP.max_rays as u32,
+        max_keyframes: KeyframeStoreConfig::DESKTOP.max_keyframes as u32,
         keyframe_pixel_fraction: s.keyframes.pixel_fraction,
         depth_u16: 1,
         seed: s.seed,
@@ -536,7 +616,32 @@ pub unsafe extern "C" fn qqslam_required_bytes(cfg: *const qqslam_config) -> usi
     }
     // SAFETY: non-NULL; unaligned reads are allowed.
     let c = unsafe { cfg.read_unaligned() };
-    Layout::new(&c).and_then(|l| l.bytes()).unwrap_or(0)
+    Layout::new(&c).ok().and_then(|l| l.bytes()).unwrap_or(0)
+}
+
+/// The name of the first field of `cfg` that makes it invalid, as a static
+/// NUL-terminated string (`"tracking_iterations"`), or NULL when `cfg` is valid
+/// (or NULL). `"(a setting the C ABI fixes)"` means no field of
+/// `qqslam_config` sets the core setting at fault, `"(the settings together)"`
+/// that each field is in range but the model cannot be built from them, and
+/// `"sizes"` that the memory they need overflows.
+///
+/// # Safety
+/// `cfg` must be NULL or point to a readable `qqslam_config`.
+#[no_mangle]
+pub unsafe extern "C" fn qqslam_config_invalid_field(cfg: *const qqslam_config) -> *const c_char {
+    if cfg.is_null() {
+        return ptr::null();
+    }
+    // SAFETY: non-NULL; unaligned reads are allowed.
+    let c = unsafe { cfg.read_unaligned() };
+    let name = match Layout::new(&c) {
+        Ok(l) if l.bytes().is_some() => return ptr::null(),
+        Ok(_) | Err(ConfigFault::TooLarge) => c"sizes",
+        Err(ConfigFault::Field(f)) => f,
+        Err(ConfigFault::Core(e)) => e.field().map_or(c"(the settings together)", c_field),
+    };
+    name.as_ptr()
 }
 
 /// Creates a system inside `mem` (`len` bytes, at least `qqslam_required_bytes`)
@@ -563,7 +668,7 @@ pub unsafe extern "C" fn qqslam_create(
     }
     // SAFETY: non-NULL; unaligned reads are allowed.
     let c = unsafe { cfg.read_unaligned() };
-    let Some(layout) = Layout::new(&c) else {
+    let Ok(layout) = Layout::new(&c) else {
         return QQSLAM_ERR_CONFIG;
     };
     let Some(needed) = layout.bytes() else {

@@ -133,18 +133,39 @@ static void check_errors_without_memory(const qqslam_config *good) {
   CHECK_CODE(qqslam_create(good, small, sizeof small, &h), QQSLAM_ERR_MEMORY);
   CHECK(h == NULL, "handle set although memory was too small");
 
+  CHECK(qqslam_config_invalid_field(good) == NULL, "valid config blamed: %s",
+        qqslam_config_invalid_field(good));
+  CHECK(qqslam_config_invalid_field(NULL) == NULL, "NULL config blamed");
   bad.width = 0;
   CHECK(qqslam_required_bytes(&bad) == 0, "zero width accepted");
   CHECK_CODE(qqslam_create(&bad, small, sizeof small, &h), QQSLAM_ERR_CONFIG);
+  CHECK(qqslam_config_invalid_field(&bad) != NULL &&
+            strcmp(qqslam_config_invalid_field(&bad), "width") == 0,
+        "invalid field: %s", qqslam_config_invalid_field(&bad));
   bad = *good;
   bad.fx = NAN;
   CHECK_CODE(qqslam_create(&bad, small, sizeof small, &h), QQSLAM_ERR_CONFIG);
+  CHECK(qqslam_config_invalid_field(&bad) != NULL &&
+            strcmp(qqslam_config_invalid_field(&bad), "fx") == 0,
+        "invalid field: %s", qqslam_config_invalid_field(&bad));
   bad = *good;
   bad.hash_levels = 1000;
   CHECK_CODE(qqslam_create(&bad, small, sizeof small, &h), QQSLAM_ERR_CONFIG);
+  CHECK(qqslam_config_invalid_field(&bad) != NULL &&
+            strcmp(qqslam_config_invalid_field(&bad), "hash_levels") == 0,
+        "invalid field: %s", qqslam_config_invalid_field(&bad));
   bad = *good;
   bad.tracking_iterations = 0;
   CHECK_CODE(qqslam_create(&bad, small, sizeof small, &h), QQSLAM_ERR_CONFIG);
+  CHECK(qqslam_config_invalid_field(&bad) != NULL &&
+            strcmp(qqslam_config_invalid_field(&bad), "tracking_iterations") == 0,
+        "invalid field: %s", qqslam_config_invalid_field(&bad));
+  bad = *good;
+  bad.max_keyframes = 1;
+  CHECK_CODE(qqslam_create(&bad, small, sizeof small, &h), QQSLAM_ERR_CONFIG);
+  CHECK(qqslam_config_invalid_field(&bad) != NULL &&
+            strcmp(qqslam_config_invalid_field(&bad), "max_keyframes") == 0,
+        "invalid field: %s", qqslam_config_invalid_field(&bad));
 
   CHECK_CODE(qqslam_last_error(NULL), QQSLAM_ERR_NULL);
   CHECK_CODE(qqslam_push_frame_f32(NULL, NULL, 0, NULL, 0, NULL),
