@@ -198,6 +198,7 @@ fn track_check_pulls_an_offset_pose_back_on_a_ground_truth_map() {
         source: qqslam::app::cli::ConfigSource {
             preset: Some("synthetic".into()),
             config: None,
+            method: None,
             set: set.iter().map(|s| s.to_string()).collect(),
         },
     };

@@ -55,9 +55,17 @@ pub struct AblateArgs {
     /// Reconstruction ablations with ground-truth poses (mesh metrics, depth L1).
     #[arg(long)]
     pub reconstruct: bool,
-    /// Also add the loss terms one by one (tracking ablation).
+    /// Also add the loss terms one by one, as the paper's table does.
     #[arg(long)]
     pub losses: bool,
+    /// Also the paper's method with each of qqslam's additions on its own, and
+    /// the observed-pixel mask removed from the full model.
+    #[arg(long)]
+    pub additions: bool,
+    /// Run every row with this many seeds (the configuration's seed, +1, ...)
+    /// and report mean and standard deviation.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
+    pub seeds: u32,
 }
 
 /// `qqslam bench`.
@@ -274,15 +282,25 @@ pub struct ConfigSource {
     /// TOML configuration file (may itself name a `preset`).
     #[arg(long, short)]
     pub config: Option<PathBuf>,
+    /// `paper`: the paper's method without qqslam's additions, on top of the
+    /// preset (the file's keys and `--set` still apply after it).
+    #[arg(long, value_enum)]
+    pub method: Option<crate::config::Method>,
     /// Override one key, e.g. `--set tracking.iterations=20` (value in TOML syntax).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
 }
 
 impl ConfigSource {
-    /// Resolves preset, file and overrides (see [`crate::config`]).
+    /// Resolves preset, method, file and overrides (see [`crate::config`]).
     pub fn resolve(&self) -> crate::Result<crate::config::Config> {
-        crate::config::Config::resolve(self.preset.as_deref(), self.config.as_deref(), &self.set)
+        let mut set = Vec::with_capacity(self.set.len() + 1);
+        if let Some(m) = self.method {
+            let name = toml::Value::try_from(m).expect("a method serialises");
+            set.push(format!("method={name}"));
+        }
+        set.extend(self.set.iter().cloned());
+        crate::config::Config::resolve(self.preset.as_deref(), self.config.as_deref(), &set)
     }
 }
 
@@ -346,7 +364,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             } else {
                 crate::engine::pipeline::Mode::Slam
             };
-            crate::app::ablate::run(&a.run, mode, a.losses, q).map(|_| ())
+            let rows = crate::app::ablate::Rows {
+                losses: a.losses,
+                additions: a.additions,
+            };
+            crate::app::ablate::run(&a.run, mode, rows, a.seeds, q).map(|_| ())
         }
         Command::FixedEval(a) => crate::app::fixed_eval::run(&a, q),
         Command::TrackCheck(a) => crate::app::track_check::run(&a),

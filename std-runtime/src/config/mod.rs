@@ -56,6 +56,12 @@ pub struct Config {
     /// selects the base that the file's keys override.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub preset: Option<String>,
+    /// `paper`: the method exactly as the paper describes it, none of qqslam's
+    /// additions (the overlay `std-runtime/presets/method-paper.toml`, applied
+    /// after the preset and before the file's other keys); absent: qqslam's
+    /// defaults.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub method: Option<Method>,
     /// Seed of every random choice (ray sampling, initialisation).
     pub seed: u64,
     /// Input data.
@@ -84,6 +90,27 @@ pub struct Config {
     pub eval: EvalConfig,
     /// How the runtime uses its threads.
     pub runtime: RuntimeConfig,
+}
+
+/// Which method a configuration starts from (see [`Config::method`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// qqslam's defaults, with its additions to the paper.
+    Qqslam,
+    /// The paper's method only.
+    Paper,
+}
+
+impl Method {
+    /// The overlay's TOML text (`None`: nothing changes).
+    #[must_use]
+    pub fn overlay(self) -> Option<&'static str> {
+        match self {
+            Self::Qqslam => None,
+            Self::Paper => Some(include_str!("../../presets/method-paper.toml")),
+        }
+    }
 }
 
 /// How tracking and mapping share the machine's threads (`qqslam run`).
@@ -280,6 +307,10 @@ pub struct TsdfConfig {
     /// Sample the prior at the continuous point instead of the quantized one
     /// (the paper's ablation "w/o TSDF1").
     pub continuous: bool,
+    /// Feed the prior to the SDF network (false: the paper's "w/o TSDF" while
+    /// the volume is still fused, for the observed-pixel mask and mesh culling;
+    /// `enabled = false` drops both).
+    pub network_input: bool,
     /// Re-fuse the TSDF with refined poses after bundle adjustment.
     pub refuse_with_refined_poses: bool,
 }
@@ -295,6 +326,7 @@ impl Default for TsdfConfig {
             truncation_voxels: q.tsdf_volume.truncation_voxels,
             tanh: q.tsdf_tanh,
             continuous: q.tsdf == TsdfMode::Continuous,
+            network_input: q.tsdf != TsdfMode::Off,
             refuse_with_refined_poses: c.refuse_tsdf,
         }
     }
@@ -421,7 +453,7 @@ pub struct TrackingConfig {
     /// fraction of `lr_*` (1: constant).
     pub lr_final_ratio: f32,
     /// Iterations for the second frame, which has no motion estimate yet
-    /// (`iterations..=64`).
+    /// (`iterations..=64`; 0: `iterations`).
     pub warmup_iterations: u32,
     /// Fresh pixels and sample depths every iteration (else one set per frame,
     /// re-cast from the current pose, so iterations' losses are comparable).
@@ -434,6 +466,10 @@ pub struct TrackingConfig {
     /// depth lands where no keyframe's TSDF reached is drawn again (up to 8
     /// times), because the map predicts nothing there yet.
     pub observed_only: bool,
+    /// A frame whose best loss exceeds 20 times the running average, or with
+    /// depth on fewer than 5% of its rays, is taken as diverged and keeps the
+    /// constant-velocity guess (false: it keeps its tracked pose).
+    pub divergence_fallback: bool,
 }
 
 impl Default for TrackingConfig {
@@ -453,6 +489,7 @@ impl Default for TrackingConfig {
             resample_rays: t.resample_rays,
             refined_motion_model: c.refined_motion_model,
             observed_only: t.observed_only,
+            divergence_fallback: true,
         }
     }
 }
@@ -656,6 +693,33 @@ impl Config {
             None => Self::default(),
         };
         let mut value = toml::Value::try_from(&base).expect("config serialises");
+        // The method: the last `--set method=...`, else the file's `method`.
+        let method_override = overrides.iter().rev().find_map(|o| {
+            o.split_once('=')
+                .filter(|(k, _)| k.trim() == "method")
+                .map(|(_, v)| v.trim().trim_matches('"').to_string())
+        });
+        let file_method = file_table
+            .as_ref()
+            .and_then(|(_, t)| t.get("method"))
+            .and_then(|v| v.as_str())
+            .map(str::to_string);
+        if let Some(name) = method_override.or(file_method) {
+            let method: Method =
+                toml::Value::String(name.clone())
+                    .try_into()
+                    .map_err(|_| Error::Config {
+                        path: file.map_or(cmdline.clone(), Path::to_path_buf),
+                        msg: format!("key `method` = \"{name}\": must be `qqslam` or `paper`"),
+                    })?;
+            if let Some(text) = method.overlay() {
+                let table: toml::Table = toml::from_str(text).map_err(|e| Error::Config {
+                    path: PathBuf::from(format!("<method {name}>")),
+                    msg: e.to_string(),
+                })?;
+                merge(&mut value, toml::Value::Table(table));
+            }
+        }
         if let Some((_, t)) = &file_table {
             merge(&mut value, toml::Value::Table(t.clone()));
         }
@@ -1018,6 +1082,7 @@ fn merge(base: &mut toml::Value, over: toml::Value) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use qqslam_core::encoding::SceneBound;
 
     #[test]
     fn presets_roundtrip_through_toml() {
@@ -1053,6 +1118,41 @@ mod tests {
             assert_ne!(alone, Config::default(), "{p} changes nothing");
         }
         assert!(preset_text("nope").is_none());
+    }
+
+    #[test]
+    fn method_paper_overlays_the_preset_and_yields_to_the_file() {
+        let _: Config = toml::from_str(Method::Paper.overlay().unwrap()).unwrap();
+        let paper = Config::resolve(Some("7scenes"), None, &["method=paper".into()]).unwrap();
+        assert_eq!(paper.method, Some(Method::Paper));
+        assert!(!paper.tracking.observed_only && paper.tracking.resample_rays);
+        assert!(!paper.tracking.divergence_fallback && !paper.tracking.refined_motion_model);
+        assert_eq!(paper.runtime.schedule, Schedule::RayParallel);
+        // The preset's own keys stay.
+        assert_eq!(paper.dataset.format, Some(Format::SevenScenes));
+        let core =
+            slam::slam_config(&paper, SceneBound::new(paper.bound.min, paper.bound.max)).unwrap();
+        assert_eq!(core.tracking.warmup_iterations, core.tracking.iterations);
+        assert!(core.divergence_ratio.is_infinite());
+        assert_eq!(core.tracking.min_valid_depth, 0.0);
+        // A file's keys, and `--set`, override the method's.
+        let file = "method = \"paper\"\n[tracking]\nobserved_only = true\n";
+        let c = Config::resolve_text(None, Some((Path::new("f.toml"), file)), &[]).unwrap();
+        assert!(c.tracking.observed_only && c.tracking.resample_rays);
+        let c = Config::resolve(
+            None,
+            None,
+            &["method=paper".into(), "tracking.resample_rays=false".into()],
+        )
+        .unwrap();
+        assert!(!c.tracking.resample_rays && !c.tracking.observed_only);
+        let e = Config::resolve(None, None, &["method=papr".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("method") && e.contains("papr"), "{e}");
+        // qqslam's method is the defaults.
+        let q = Config::resolve(Some("tum"), None, &["method=qqslam".into()]).unwrap();
+        assert_eq!(Config { method: None, ..q }, Config::preset("tum").unwrap());
     }
 
     #[test]

@@ -51,7 +51,10 @@ pub(crate) fn core_config(cfg: &Config, bound: SceneBound) -> SlamConfig {
     } else {
         CodeInit::Uniform
     };
-    query.tsdf = match (cfg.tsdf.enabled, cfg.tsdf.continuous) {
+    query.tsdf = match (
+        cfg.tsdf.enabled && cfg.tsdf.network_input,
+        cfg.tsdf.continuous,
+    ) {
         (false, _) => TsdfMode::Off,
         (true, false) => TsdfMode::Quantized,
         (true, true) => TsdfMode::Continuous,
@@ -102,10 +105,18 @@ pub(crate) fn core_config(cfg: &Config, bound: SceneBound) -> SlamConfig {
         },
         converged_rgb: m.convergence_threshold,
         lr_final_ratio: t.lr_final_ratio,
-        warmup_iterations: t.warmup_iterations as usize,
+        warmup_iterations: if t.warmup_iterations == 0 {
+            t.iterations
+        } else {
+            t.warmup_iterations
+        } as usize,
         resample_rays: t.resample_rays,
         observed_only: t.observed_only,
-        ..TrackingConfig::default()
+        min_valid_depth: if t.divergence_fallback {
+            TrackingConfig::default().min_valid_depth
+        } else {
+            0.0
+        },
     };
     let bundle = BundleConfig {
         iterations: m.iterations as usize,
@@ -149,6 +160,11 @@ pub(crate) fn core_config(cfg: &Config, bound: SceneBound) -> SlamConfig {
         refuse_tsdf: cfg.tsdf.refuse_with_refined_poses,
         optimize_keyframe_poses: m.pose_step_every > 0,
         refined_motion_model: t.refined_motion_model,
+        divergence_ratio: if t.divergence_fallback {
+            SlamConfig::default().divergence_ratio
+        } else {
+            f32::INFINITY
+        },
         ..SlamConfig::default()
     }
     .with_seed(cfg.seed)
