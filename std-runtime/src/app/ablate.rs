@@ -121,6 +121,8 @@ pub struct Row {
     pub overrides: Vec<String>,
     /// The seeds, one run each.
     pub seeds: Vec<u64>,
+    /// Each run's output folder, in the order of `seeds`.
+    pub outputs: Vec<PathBuf>,
     /// Each run's summary, in the order of `seeds`.
     pub runs: Vec<RunSummary>,
     /// Each run's mesh accuracy, completion (m) and completion ratio (%), when
@@ -139,6 +141,10 @@ pub fn run(a: &RunArgs, mode: Mode, groups: Rows, seeds: u32, quiet: bool) -> Re
     // Refused before the first variant runs, not after all of them.
     let table = out_root.join("ablation.json");
     crate::io::check_writable(&table, crate::io::Overwrite(a.force))?;
+    let figure = out_root.join("convergence_quantized_vs_coslam.png");
+    for f in [figure.clone(), figure.with_extension("json")] {
+        crate::io::check_writable(&f, crate::io::Overwrite(a.force))?;
+    }
     let mut variants: Vec<(&str, &[&str])> = VARIANTS.to_vec();
     if groups.losses {
         variants.extend_from_slice(LOSS_VARIANTS);
@@ -190,6 +196,7 @@ pub fn run(a: &RunArgs, mode: Mode, groups: Rows, seeds: u32, quiet: bool) -> Re
             name: name.to_string(),
             overrides: overrides.iter().map(|s| s.to_string()).collect(),
             seeds: Vec::new(),
+            outputs: Vec::new(),
             runs: Vec::new(),
             mesh: Vec::new(),
         };
@@ -215,6 +222,7 @@ pub fn run(a: &RunArgs, mode: Mode, groups: Rows, seeds: u32, quiet: bool) -> Re
                 None
             });
             row.seeds.push(cfg.seed);
+            row.outputs.push(dir);
             row.runs.push(summary);
         }
         rows.push(row);
@@ -225,9 +233,47 @@ pub fn run(a: &RunArgs, mode: Mode, groups: Rows, seeds: u32, quiet: bool) -> Re
         let note = crate::app::commands::no_ate_note(&a.dataset, s.ground_truth_poses);
         println!("{note}");
     }
+    if mode == Mode::Slam {
+        convergence_figure(&rows, &out_root, a.force)?;
+    }
     let json = serde_json::to_string_pretty(&rows)?;
     crate::io::write_bytes(&table, crate::io::Overwrite(a.force), json.as_bytes())?;
     Ok(rows)
+}
+
+/// The paper's convergence comparison, quantized queries against Co-SLAM's
+/// continuous ones: every seed's frames of the "Full Model" and "Co-SLAM" rows
+/// pooled per row, at the threshold they share (`convergence_quantized_vs_coslam.png`).
+fn convergence_figure(rows: &[Row], out_root: &Path, force: bool) -> Result<()> {
+    use crate::eval::convergence::{convergence, shared_threshold, LossCurves};
+    let pooled = |name: &str| -> Result<Option<LossCurves>> {
+        let Some(row) = rows.iter().find(|r| r.name == name) else {
+            return Ok(None);
+        };
+        let mut frames = Vec::new();
+        for dir in &row.outputs {
+            frames.extend(crate::app::convergence::read_curves(dir, name)?.frames);
+        }
+        Ok(Some(LossCurves {
+            label: name.to_string(),
+            frames,
+        }))
+    };
+    let (Some(ours), Some(coslam)) = (pooled("Full Model")?, pooled("Co-SLAM")?) else {
+        return Ok(());
+    };
+    let runs = [ours, coslam];
+    let Some(threshold) = shared_threshold(&runs) else {
+        return Ok(());
+    };
+    let stats: Vec<_> = runs.iter().map(|r| convergence(r, threshold)).collect();
+    println!();
+    crate::app::convergence::print_table(&stats, true);
+    crate::app::convergence::write(
+        &stats,
+        &out_root.join("convergence_quantized_vs_coslam.png"),
+        crate::io::Overwrite(force),
+    )
 }
 
 /// Mean and sample standard deviation of the values present (`None` when

@@ -44,6 +44,9 @@ pub enum Command {
     FixedEval(crate::app::fixed_eval::FixedEvalArgs),
     /// How precisely the tracker finds ground-truth poses on a saved map.
     TrackCheck(crate::app::track_check::TrackCheckArgs),
+    /// Tracking convergence of several runs side by side (iterations to a
+    /// colour-loss threshold and their integral over frames).
+    Convergence(crate::app::convergence::ConvergenceArgs),
 }
 
 /// `qqslam ablate`.
@@ -372,6 +375,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::FixedEval(a) => crate::app::fixed_eval::run(&a, q),
         Command::TrackCheck(a) => crate::app::track_check::run(&a),
+        Command::Convergence(a) => crate::app::convergence::run(&a),
         Command::Bench(a) => {
             // Refused before the measurements, not after them.
             if let Some(p) = &a.json {

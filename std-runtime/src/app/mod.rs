@@ -5,5 +5,6 @@ pub mod ablate;
 pub mod bench;
 pub mod cli;
 pub mod commands;
+pub mod convergence;
 pub mod fixed_eval;
 pub mod track_check;

@@ -796,6 +796,96 @@ pub fn convergence_plot(p: &ConvergencePlot<'_>) -> Res<RgbImage> {
     })
 }
 
+/// Colours of the compared runs in [`convergence_compare_plot`], in order.
+const RUN_COLOURS: [RGBColor; 4] = [EST, BLUE, GT, GREY];
+
+/// `convergence_compare.png`: for each run, the integral over frames of the
+/// iterations to the colour threshold (top), and the mean colour loss against
+/// the iteration within a frame (bottom, log scale).
+pub fn convergence_compare_plot(
+    runs: &[crate::eval::convergence::ConvergenceStats],
+) -> Res<RgbImage> {
+    render(WIDTH, 2 * CURVES_HEIGHT, |root| {
+        let (top, bottom) = root.split_vertically(CURVES_HEIGHT);
+        let legend: Vec<Entry> = runs
+            .iter()
+            .zip(RUN_COLOURS.iter().cycle())
+            .map(|(r, &c)| {
+                entry(
+                    format!("{}: {} of {} frames reach it", r.label, r.reached, r.frames),
+                    c,
+                    Mark::Line,
+                )
+            })
+            .collect();
+        let threshold = runs.first().map_or(f64::NAN, |r| r.threshold);
+        let title = format!("Integral over frames of the iterations to L_I <= {threshold:.3e}");
+        let body = header(&top, &title, 17, &legend)?;
+        let (pw, ph) = plotting_size(&body, &CHART_FRAME);
+        let n = runs.iter().map(|r| r.integral.len()).max().unwrap_or(0);
+        let x = frame_axis((0..n.max(1)).map(|i| i as f64), pw);
+        let hi = runs
+            .iter()
+            .filter_map(|r| r.integral.last())
+            .copied()
+            .max()
+            .unwrap_or(1) as f64;
+        let y = auto_axis(0.0..hi * 1.05 + 1.0, ph, 40, true);
+        let mut ch = chart(&body, &x, &y, "tracked frame", "iterations, summed")?;
+        for (r, &c) in runs.iter().zip(RUN_COLOURS.iter().cycle()) {
+            let pts: Vec<(f64, f64)> = r
+                .integral
+                .iter()
+                .enumerate()
+                .map(|(i, &v)| (i as f64, v as f64))
+                .collect();
+            curve(&mut ch, &pts, c, false)?;
+        }
+        let body = header(
+            &bottom,
+            "Mean colour loss L_I against the iteration within a frame",
+            17,
+            &[],
+        )?;
+        let (pw, _) = plotting_size(&body, &CHART_FRAME);
+        let its = runs
+            .iter()
+            .map(|r| r.mean_loss_per_iteration.len())
+            .max()
+            .unwrap_or(0);
+        let x = auto_axis(0.5..its.max(1) as f64 + 0.5, pw, 60, true);
+        let positive = || {
+            runs.iter()
+                .flat_map(|r| &r.mean_loss_per_iteration)
+                .copied()
+                .filter(|v| v.is_finite() && *v > 0.0)
+        };
+        let lo = positive().fold(f64::INFINITY, f64::min);
+        let hi = positive().fold(f64::NEG_INFINITY, f64::max);
+        if !lo.is_finite() {
+            let ch = chart(
+                &body,
+                &x,
+                &log_axis(0.01, 1.0),
+                "iteration",
+                "L_I (log scale)",
+            )?;
+            return note(&ch, "no frame was tracked");
+        }
+        let mut ch = chart(&body, &x, &log_axis(lo, hi), "iteration", "L_I (log scale)")?;
+        for (r, &c) in runs.iter().zip(RUN_COLOURS.iter().cycle()) {
+            let pts: Vec<(f64, f64)> = r
+                .mean_loss_per_iteration
+                .iter()
+                .enumerate()
+                .map(|(i, &v)| ((i + 1) as f64, if v > 0.0 { v.log10() } else { f64::NAN }))
+                .collect();
+            curve(&mut ch, &pts, c, true)?;
+        }
+        Ok(())
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -958,6 +1048,34 @@ mod tests {
         assert!(count(&img, 0..TITLE_BAND, ink) > 300, "no title text");
         assert_eq!(count(&img, BODY..CURVES_HEIGHT, is(EST)), 0);
         assert!(note_pixels(&img) > 200, "no note in the plotting area");
+    }
+
+    #[test]
+    fn convergence_compare_draws_each_run_in_both_panels() {
+        use crate::eval::convergence::{convergence, LossCurves};
+        let curves = |label: &str, rate: f32| LossCurves {
+            label: label.into(),
+            frames: (0..40)
+                .map(|f| {
+                    (0..10)
+                        .map(|i| 0.01 * rate.powi(i) * (1.0 + f as f32 / 80.0))
+                        .collect()
+                })
+                .collect(),
+        };
+        let stats = [
+            convergence(&curves("quantized", 0.8), 0.005),
+            convergence(&curves("continuous", 0.95), 0.005),
+        ];
+        let img = convergence_compare_plot(&stats).unwrap();
+        assert_eq!(img.dimensions(), (WIDTH, 2 * CURVES_HEIGHT));
+        for c in [EST, BLUE] {
+            assert!(count(&img, BODY..CURVES_HEIGHT, is(c)) > 200, "top {c:?}");
+            assert!(
+                count(&img, CURVES_HEIGHT + BODY..2 * CURVES_HEIGHT, is(c)) > 200,
+                "bottom {c:?}"
+            );
+        }
     }
 
     #[test]

@@ -8,7 +8,8 @@ use crate::report::summary::FrameRecord;
 use anyhow::{Context, Result};
 use std::path::Path;
 
-pub(crate) fn png(img: image::RgbImage, path: &Path, overwrite: Overwrite) -> Result<()> {
+/// Writes `img` as a PNG file.
+pub fn png(img: image::RgbImage, path: &Path, overwrite: Overwrite) -> Result<()> {
     let mut bytes = Vec::new();
     image::DynamicImage::ImageRgb8(img)
         .write_to(
