@@ -2,7 +2,8 @@
 //! network input `q~ = [p~, h(p~), e(p~), t(p~)]` of METHOD.md, with backward
 //! passes, allocation-free.
 //!
-//! - [`coord`]: scene bound and coordinate quantization (straight-through).
+//! - [`coord`]: coordinate quantization in the scene bound (straight-through);
+//!   [`SceneBound`] itself lives in [`crate::geometry`].
 //! - [`oneblob`]: one-blob encoding with tiny-cuda-nn's quartic kernel.
 //! - [`hashgrid`]: multiresolution hash grid (tiny-cuda-nn semantics) and the
 //!   unit-length feature normalisation.

@@ -10,6 +10,7 @@
 //! - [`budget`]: the arena bytes each part of a SLAM system needs.
 //! - [`camera`]: intrinsics, camera-to-world poses and borrowed RGB-D image views.
 //! - [`error`]: small `Copy` error enums, one per kind of operation.
+//! - [`geometry`]: the scene bound, shared by the encodings and the TSDF volume.
 //! - [`nn`]: dense layers for tiny MLPs (scalar reference + SIMD), backward passes,
 //!   fixed-point storage.
 //! - [`optim`]: Adam over flat parameter slices.
@@ -30,6 +31,7 @@ pub mod camera;
 pub mod encoding;
 pub mod error;
 pub mod fixed_map;
+pub mod geometry;
 pub(crate) mod math;
 pub mod nn;
 pub mod optim;

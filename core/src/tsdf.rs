@@ -23,8 +23,8 @@ use core::fmt;
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::camera::{DepthView, Intrinsics, Pose};
-use crate::encoding::SceneBound;
 use crate::error::{check_len, copy_exact, ArenaError, ShapeError};
+use crate::geometry::SceneBound;
 use crate::math;
 use crate::render::rays::{soa_rows, soa_rows_mut};
 use glam::Vec3;
@@ -262,7 +262,9 @@ impl<'a> TsdfVolume<'a> {
         arena: &mut Arena<'a>,
     ) -> Result<Self, TsdfError> {
         config.validate()?;
-        bound.validate().map_err(|_| TsdfError::BadBound)?;
+        if !bound.is_valid() {
+            return Err(TsdfError::BadBound);
+        }
         let n = config.voxel_count();
         let storage = match config.storage {
             TsdfStorage::F32 => Storage::F32 {
