@@ -21,6 +21,8 @@
 //! - [`render`]: ray sampling, volume rendering and the losses, with backward.
 //! - [`persist`]: map serialisation into caller buffers (checksummed, versioned).
 //! - [`fixed_map`]: the map in fixed point, queried and rendered without an FPU.
+//! - `simd` (crate-private): the shared 8-lane loads, stores, gathers and
+//!   prefetch, each instruction-set specific form beside its portable one.
 #![no_std]
 #![deny(missing_docs)]
 #![deny(unsafe_code)]
@@ -39,6 +41,7 @@ pub mod persist;
 pub mod render;
 pub mod rng;
 pub mod scene;
+pub(crate) mod simd;
 pub mod slam;
 pub mod tsdf;
 

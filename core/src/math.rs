@@ -128,30 +128,6 @@ pub fn ln_f64(x: f64) -> f64 {
     libm::log(x)
 }
 
-/// Asks the CPU to bring the cache line holding `v` closer (a hint: no effect on
-/// any result, and a no-op where the target has no prefetch instruction).
-#[inline(always)]
-pub fn prefetch<T>(v: &T) {
-    prefetch_at(core::slice::from_ref(v), 0);
-}
-
-/// [`prefetch`] of element `i` of `s` without a bounds check: an index past
-/// the end only names an address, which a prefetch may (it never faults).
-#[inline(always)]
-#[allow(unsafe_code)]
-pub fn prefetch_at<T>(s: &[T], i: usize) {
-    let p = s.as_ptr().wrapping_add(i);
-    #[cfg(all(target_arch = "x86_64", target_feature = "sse"))]
-    // SAFETY: `_mm_prefetch` is a hint: it does not fault on any address and
-    // reads nothing into the program.
-    unsafe {
-        use core::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-        _mm_prefetch::<_MM_HINT_T0>(p.cast::<i8>());
-    }
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "sse")))]
-    let _ = p;
-}
-
 #[cfg(test)]
 mod tests {
     fn same(v: f32) {

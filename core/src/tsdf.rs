@@ -27,6 +27,7 @@ use crate::error::{check_len, copy_exact, ArenaError, ShapeError};
 use crate::geometry::SceneBound;
 use crate::math;
 use crate::render::rays::{soa_rows, soa_rows_mut};
+use crate::simd;
 use glam::Vec3;
 use wide::f32x8;
 
@@ -703,13 +704,13 @@ impl<'a> TsdfVolume<'a> {
                 match &self.storage {
                     Storage::F32 { sum, count } => {
                         if let (Some(a), Some(b)) = (sum.get(i0 + off), count.get(i0 + off)) {
-                            math::prefetch(a);
-                            math::prefetch(b);
+                            simd::prefetch(a);
+                            simd::prefetch(b);
                         }
                     }
                     Storage::Fixed { value, .. } => {
                         if let Some(a) = value.get(i0 + off) {
-                            math::prefetch(a);
+                            simd::prefetch(a);
                         }
                     }
                 }
@@ -790,26 +791,18 @@ impl<'a> TsdfVolume<'a> {
             }
             // `i + lanes <= n`, the length of `out` and of each gradient row.
             if let Some(o) = out.get_mut(i..i + lanes) {
-                store8(o, t);
+                simd::store(o, t);
             }
             if let Some(gr) = grad.as_mut() {
                 for (row, gd) in gr.iter_mut().zip(&g) {
                     if let Some(s) = row.get_mut(i..i + lanes) {
-                        store8(s, *gd);
+                        simd::store(s, *gd);
                     }
                 }
             }
             i += lanes;
         }
         Ok(())
-    }
-}
-
-/// Stores the first `s.len()` lanes of `v`.
-#[inline(always)]
-fn store8(s: &mut [f32], v: f32x8) {
-    for (d, &x) in s.iter_mut().zip(v.as_array()) {
-        *d = x;
     }
 }
 

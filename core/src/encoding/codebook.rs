@@ -9,12 +9,12 @@
 // Index loops over lanes/corners read better than zipped iterators in these kernels.
 #![allow(clippy::needless_range_loop)]
 
-use super::oneblob::{load, store};
 use super::{at, at_mut, batch_len, part, part_mut, EncodingError};
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, copy_exact, ShapeError};
 use crate::math;
 use crate::rng::SplitMix64;
+use crate::simd::{load, store};
 use wide::f32x8;
 
 /// Most codes a codebook may have.

@@ -7,6 +7,7 @@
 
 use super::{batch_len, EncodingError};
 use crate::error::check_len;
+use crate::simd::{load, store};
 use wide::f32x8;
 
 pub use crate::geometry::SceneBound;
@@ -120,11 +121,10 @@ impl CoordQuantizer {
             let mut qc = dq.chunks_exact_mut(8);
             let mut uc = dst.chunks_exact(8);
             for (q, x) in (&mut qc).zip(&mut uc) {
-                let x = f32x8::new(x.try_into().unwrap_or([0.0; 8]));
                 // Divide (not multiply by 1/r) so that grid vertices k/(R-1) come out
                 // exactly as the f32 quotient.
-                let v = (x * rv).round() / rv;
-                q.copy_from_slice(v.as_array());
+                let v = (load(x) * rv).round() / rv;
+                store(q, v);
             }
             for (q, &x) in qc.into_remainder().iter_mut().zip(uc.remainder()) {
                 *q = self.quantize_scalar(x);

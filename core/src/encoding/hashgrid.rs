@@ -20,11 +20,11 @@
 // Index loops over lanes/corners read better than zipped iterators in these kernels.
 #![allow(clippy::needless_range_loop)]
 
-use super::oneblob::{load, store};
 use super::{batch_len, part, part_mut, EncodingError};
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, copy_exact};
 use crate::rng::SplitMix64;
+use crate::simd::{fused_mul_add, gather_pairs, load, prefetch_at, store};
 use wide::{f32x8, i32x8, u32x8};
 
 /// Most levels a grid may have.
@@ -237,36 +237,6 @@ struct Corners {
     frac: [f32x8; 3],
 }
 
-/// `a * b + c` with one rounding in every lane, as the scalar path's
-/// [`crate::math::fma`]: the grid position decides the cell, and a second
-/// rounding moves points across cell boundaries at the fine levels. `wide`
-/// fuses only where the target has the instruction (x86 FMA, AArch64 NEON);
-/// elsewhere each lane goes through the scalar fused operation.
-#[inline(always)]
-fn fused_mul_add(a: f32x8, b: f32x8, c: f32x8) -> f32x8 {
-    #[cfg(any(
-        all(
-            any(target_arch = "x86", target_arch = "x86_64"),
-            target_feature = "fma"
-        ),
-        all(target_arch = "aarch64", target_feature = "neon")
-    ))]
-    {
-        a.mul_add(b, c)
-    }
-    #[cfg(not(any(
-        all(
-            any(target_arch = "x86", target_arch = "x86_64"),
-            target_feature = "fma"
-        ),
-        all(target_arch = "aarch64", target_feature = "neon")
-    )))]
-    {
-        let (a, b, c) = (a.to_array(), b.to_array(), c.to_array());
-        f32x8::new(core::array::from_fn(|i| crate::math::fma(a[i], b[i], c[i])))
-    }
-}
-
 #[inline(always)]
 fn corners(level: &Level, u: [f32x8; 3], out: &mut Corners) {
     let s = f32x8::splat(level.scale);
@@ -343,7 +313,7 @@ fn block_corners(out: &mut Corners, level: &Level, u: &[f32], n: usize, i: usize
     if !level.dense {
         for row in &out.idx {
             for &e in &row[..lanes] {
-                crate::math::prefetch_at(lt, e as usize);
+                prefetch_at(lt, e as usize);
             }
         }
     }
@@ -393,38 +363,6 @@ impl CornerPair {
     #[inline(always)]
     fn advance(&mut self) {
         self.current ^= 1;
-    }
-}
-
-/// Both features of the 8 table entries at `idx`, as one vector per feature.
-///
-/// With AVX each entry is one 64-bit load and two shuffles split the features
-/// (half the loads and shuffles of assembling 16 floats one by one); the
-/// values and lane order are the same either way.
-#[inline(always)]
-fn gather_entries(lt: &[[f32; 2]], idx: &[u32; 8]) -> [f32x8; 2] {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
-    {
-        use safe_arch::{cast_to_m256_from_m256d, set_m256d, shuffle_m256};
-        let entry = |j: usize| f64::from_bits(bytemuck::cast(lt[idx[j] as usize]));
-        // 128-bit halves hold entries (0, 1 | 4, 5) and (2, 3 | 6, 7), so the
-        // in-half shuffles below leave every feature in lane order.
-        let a = cast_to_m256_from_m256d(set_m256d(entry(5), entry(4), entry(1), entry(0)));
-        let b = cast_to_m256_from_m256d(set_m256d(entry(7), entry(6), entry(3), entry(2)));
-        [
-            bytemuck::cast(shuffle_m256::<0b10_00_10_00>(a, b).0),
-            bytemuck::cast(shuffle_m256::<0b11_01_11_01>(a, b).0),
-        ]
-    }
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx")))]
-    {
-        let (mut f0, mut f1) = ([0.0f32; 8], [0.0f32; 8]);
-        for j in 0..8 {
-            let [x0, x1] = lt[idx[j] as usize];
-            f0[j] = x0;
-            f1[j] = x1;
-        }
-        [f32x8::new(f0), f32x8::new(f1)]
     }
 }
 
@@ -613,7 +551,7 @@ impl<'a> HashGrid<'a> {
                 let (mut a0, mut a1) = (f32x8::ZERO, f32x8::ZERO);
                 let mut feats = [[f32x8::ZERO; 8]; 2];
                 for k in 0..8 {
-                    let [f0, f1] = gather_entries(lt, &c.idx[k]);
+                    let [f0, f1] = gather_pairs(lt, &c.idx[k]);
                     a0 = w[k].mul_add(f0, a0);
                     a1 = w[k].mul_add(f1, a1);
                     feats[0][k] = f0;
@@ -746,7 +684,7 @@ impl<'a> HashGrid<'a> {
                     }
                     if want_du {
                         // dL/dfrac_d = sum_c (d w_c / d frac_d) (g . feat_c).
-                        let [f0, f1] = gather_entries(lt, row);
+                        let [f0, f1] = gather_pairs(lt, row);
                         let dot = g0.mul_add(f0, g1 * f1);
                         let (bx, by, bz) = (k & 1, (k >> 1) & 1, (k >> 2) & 1);
                         let sx = if bx == 1 { dot } else { -dot };
@@ -873,19 +811,5 @@ mod tests {
         c = HashGridConfig::with_finest(24, 40, 16, 100.0);
         assert_eq!(c.validate(), Err(EncodingError::BadGrid));
         let _ = HashGridConfig::with_finest(30, 16, u32::MAX, f32::MAX).param_count();
-    }
-
-    #[test]
-    fn entry_gather_returns_each_lanes_features_in_lane_order() {
-        let mut rng = SplitMix64::new(7);
-        let lt: [[f32; 2]; 97] = core::array::from_fn(|_| [rng.next_f32(), -rng.next_f32()]);
-        for _ in 0..200 {
-            let idx: [u32; 8] = core::array::from_fn(|_| rng.below(97));
-            let [f0, f1] = gather_entries(&lt, &idx);
-            let want0: [f32; 8] = core::array::from_fn(|j| lt[idx[j] as usize][0]);
-            let want1: [f32; 8] = core::array::from_fn(|j| lt[idx[j] as usize][1]);
-            assert_eq!(f0.to_array(), want0);
-            assert_eq!(f1.to_array(), want1);
-        }
     }
 }

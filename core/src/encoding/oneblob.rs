@@ -12,6 +12,7 @@
 
 use super::{batch_len, part, part_mut, EncodingError};
 use crate::error::check_len;
+use crate::simd::{load, store};
 use wide::f32x8;
 
 /// Largest supported bin count.
@@ -226,31 +227,6 @@ fn wrapped_pdf8(v: f32x8, n: f32x8) -> f32x8 {
 #[inline(always)]
 fn wrapped(v: f32x8, n: f32x8, f: fn(f32x8, f32x8) -> f32x8) -> f32x8 {
     f(v, n) + f(v - f32x8::ONE, n) + f(v + f32x8::ONE, n)
-}
-
-/// Loads up to 8 floats, zero-padding.
-#[inline(always)]
-pub(crate) fn load(s: &[f32]) -> f32x8 {
-    if let Ok(a) = <[f32; 8]>::try_from(s) {
-        return f32x8::new(a);
-    }
-    let mut a = [0.0f32; 8];
-    for (d, &x) in a.iter_mut().zip(s) {
-        *d = x;
-    }
-    f32x8::new(a)
-}
-
-/// Stores the first `s.len()` (at most 8) lanes.
-#[inline(always)]
-pub(crate) fn store(s: &mut [f32], v: f32x8) {
-    if let Ok(d) = <&mut [f32; 8]>::try_from(&mut *s) {
-        *d = v.to_array();
-        return;
-    }
-    for (d, &x) in s.iter_mut().zip(v.as_array()) {
-        *d = x;
-    }
 }
 
 #[cfg(test)]

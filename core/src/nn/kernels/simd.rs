@@ -10,52 +10,8 @@
 
 use super::{scalar, WeightView};
 use crate::nn::Activation;
+use crate::simd::{load_at, load_part, store_at, store_part, vectors, vectors_mut, LANES};
 use wide::f32x8;
-
-const LANES: usize = 8;
-
-/// The 8 floats of `s` from `at`.
-#[inline(always)]
-pub(crate) fn load(s: &[f32], at: usize) -> f32x8 {
-    // The slice bound is checked once; the array conversion then cannot fail.
-    let a: [f32; LANES] = s[at..at + LANES].try_into().unwrap_or([0.0; LANES]);
-    f32x8::new(a)
-}
-
-/// `s` as whole 8-float vectors (a ragged end is left out): a run of them is
-/// then one checked slice instead of one checked load per vector.
-#[inline(always)]
-pub(crate) fn vectors(s: &[f32]) -> &[[f32; LANES]] {
-    let whole = s.len() - s.len() % LANES;
-    bytemuck::try_cast_slice(&s[..whole]).unwrap_or(&[])
-}
-
-/// [`vectors`] of a mutable slice, with the ragged end (`len % 8` floats).
-#[inline(always)]
-fn vectors_mut(s: &mut [f32]) -> (&mut [[f32; LANES]], &mut [f32]) {
-    // `len - len % 8 <= len`: the split cannot fail (LLVM folds the check).
-    let (whole, tail) = s.split_at_mut(s.len() - s.len() % LANES);
-    (bytemuck::try_cast_slice_mut(whole).unwrap_or(&mut []), tail)
-}
-
-#[inline(always)]
-fn store(s: &mut [f32], at: usize, v: f32x8) {
-    s[at..at + LANES].copy_from_slice(v.as_array());
-}
-
-/// `lanes <= 8` floats from `at`, zero-padded (the ragged end of a batch).
-#[inline(always)]
-fn load_part(s: &[f32], at: usize, lanes: usize) -> f32x8 {
-    let mut a = [0.0f32; LANES];
-    a[..lanes].copy_from_slice(&s[at..at + lanes]);
-    f32x8::new(a)
-}
-
-/// The first `lanes <= 8` lanes of `v` to `at`.
-#[inline(always)]
-fn store_part(s: &mut [f32], at: usize, lanes: usize, v: f32x8) {
-    s[at..at + lanes].copy_from_slice(&v.as_array()[..lanes]);
-}
 
 /// Same contract as [`scalar::gemm`] (its arguments checked by the caller).
 #[allow(clippy::too_many_arguments)]
@@ -212,7 +168,7 @@ fn gemm_tile<const MO: usize, const V: usize>(
         let b = f32x8::splat(args.bias.map_or(0.0, |b| b[m0 + r]));
         core::array::from_fn(|v| {
             if args.accumulate {
-                b + load(y, (m0 + r) * n + i0 + v * LANES)
+                b + load_at(y, (m0 + r) * n + i0 + v * LANES)
             } else {
                 b
             }
@@ -221,7 +177,7 @@ fn gemm_tile<const MO: usize, const V: usize>(
     for k in 0..args.k_dim {
         // One bounds check per k for the V vectors of this row of x.
         let xr = &args.x[k * n + i0..k * n + i0 + V * LANES];
-        let xv: [f32x8; V] = core::array::from_fn(|v| load(xr, v * LANES));
+        let xv: [f32x8; V] = core::array::from_fn(|v| load_at(xr, v * LANES));
         for (row, w) in acc.iter_mut().zip(weights(k)) {
             let w = f32x8::splat(w);
             for (a, xv) in row.iter_mut().zip(xv.iter()) {
@@ -231,7 +187,7 @@ fn gemm_tile<const MO: usize, const V: usize>(
     }
     for (r, row) in acc.iter().enumerate() {
         for (v, a) in row.iter().enumerate() {
-            store(y, (m0 + r) * n + i0 + v * LANES, *a);
+            store_at(y, (m0 + r) * n + i0 + v * LANES, *a);
         }
     }
 }

@@ -7,6 +7,7 @@
 
 use super::{check_dims, simd, WeightView};
 use crate::error::{check_len, sub_slice, sub_slice_mut, ShapeError};
+use crate::simd::{load_at, load_part, store_at, vectors};
 use wide::f32x8;
 
 /// Widest layer output the sparse kernels handle (wider layers fall back to dense).
@@ -217,11 +218,11 @@ fn code_table<'s, const C: usize>(
         for (f, &v) in code.iter().enumerate() {
             let vv = f32x8::splat(v);
             for (k, a) in acc.iter_mut().enumerate() {
-                *a = vv.mul_add(simd::load(we, f * ps + 8 * k), *a);
+                *a = vv.mul_add(load_at(we, f * ps + 8 * k), *a);
             }
         }
         for (k, a) in acc.iter().enumerate() {
-            table[b * ps + 8 * k..b * ps + 8 * k + 8].copy_from_slice(a.as_array());
+            store_at(table, b * ps + 8 * k, *a);
         }
     }
     table
@@ -261,11 +262,9 @@ fn columns<const C: usize>(
                 return f32x8::ZERO;
             }
             if lanes == 8 {
-                simd::load(dz, o * n + i0)
+                load_at(dz, o * n + i0)
             } else {
-                let mut a = [0.0f32; 8];
-                a[..lanes].copy_from_slice(&dz[o * n + i0..o * n + i0 + lanes]);
-                f32x8::new(a)
+                load_part(dz, o * n + i0, lanes)
             }
         });
         let t = f32x8::transpose(rows);
@@ -326,7 +325,7 @@ fn forward_block<const C: usize>(
     let (wt, rest) = wt.split_at_mut(3 * blk.bins * ps);
     // Row `r` of the transposed block is its `C` vectors from float `8 C r`; as
     // vectors it is one checked slice `[C r, C (r + 1))` instead of `C` loads.
-    let wt = simd::vectors(wt);
+    let wt = vectors(wt);
     let table = match &blk.codes {
         Some(c) => code_table::<C>(w, in_dim, out_dim, c, rest),
         None => &[][..],
@@ -360,7 +359,7 @@ fn forward_block<const C: usize>(
             *a = core::array::from_fn(|c| l0[c] + l1[c] + l2[c]);
             if let Some(&id) = ids.get(i) {
                 for (c, a) in a.iter_mut().enumerate() {
-                    *a += simd::load(table, id as usize * ps + 8 * c);
+                    *a += load_at(table, id as usize * ps + 8 * c);
                 }
             }
         }
@@ -373,8 +372,8 @@ fn forward_block<const C: usize>(
                 }
                 let at = o * n + i0;
                 if lanes == 8 {
-                    let sum = simd::load(y, at) + *tv;
-                    y[at..at + 8].copy_from_slice(sum.as_array());
+                    let sum = load_at(y, at) + *tv;
+                    store_at(y, at, sum);
                 } else {
                     for (dst, &v) in y[at..at + lanes].iter_mut().zip(tv.as_array()) {
                         *dst += v;
@@ -452,7 +451,7 @@ fn backward_block<const C: usize>(
     transpose_block::<C>(w, in_dim, out_dim, blk, wt);
     // Row `r` of the transposed block is its `C` vectors from float `8 C r`; as
     // vectors it is one checked slice `[C r, C (r + 1))` instead of `C` loads.
-    let wt = simd::vectors(wt);
+    let wt = vectors(wt);
     let mut i0 = 0;
     while i0 < n {
         let lanes = (n - i0).min(8);
@@ -544,8 +543,8 @@ fn weight_grad_block<const C: usize>(
             if let Some(&id) = ids.get(i) {
                 for (c, gv) in gp.iter().enumerate() {
                     let at = id as usize * ps + 8 * c;
-                    let upd = simd::load(sums, at) + *gv;
-                    sums[at..at + 8].copy_from_slice(upd.as_array());
+                    let upd = load_at(sums, at) + *gv;
+                    store_at(sums, at, upd);
                 }
             }
         }
@@ -560,13 +559,13 @@ fn weight_grad_block<const C: usize>(
         // dW_e^T = sum_b code_b (sum of dz over b's points)^T.
         dwe.fill(0.0);
         for (b, code) in c.codes.chunks_exact(c.dim).enumerate() {
-            let s: [f32x8; C] = core::array::from_fn(|k| simd::load(sums, b * ps + 8 * k));
+            let s: [f32x8; C] = core::array::from_fn(|k| load_at(sums, b * ps + 8 * k));
             for (f, &v) in code.iter().enumerate() {
                 let vv = f32x8::splat(v);
                 for (k, sv) in s.iter().enumerate() {
                     let at = f * ps + 8 * k;
-                    let upd = vv.mul_add(*sv, simd::load(dwe, at));
-                    dwe[at..at + 8].copy_from_slice(upd.as_array());
+                    let upd = vv.mul_add(*sv, load_at(dwe, at));
+                    store_at(dwe, at, upd);
                 }
             }
         }
