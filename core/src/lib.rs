@@ -10,6 +10,7 @@
 //! - [`budget`]: the arena bytes each part of a SLAM system needs.
 //! - [`camera`]: intrinsics, camera-to-world poses and borrowed RGB-D image views.
 //! - [`error`]: small `Copy` error enums, one per kind of operation.
+//! - [`geometry`]: the scene bound, shared by the encodings and the TSDF volume.
 //! - [`nn`]: dense layers for tiny MLPs (scalar reference + SIMD), backward passes,
 //!   fixed-point storage.
 //! - [`optim`]: Adam over flat parameter slices.
@@ -20,6 +21,8 @@
 //! - [`render`]: ray sampling, volume rendering and the losses, with backward.
 //! - [`persist`]: map serialisation into caller buffers (checksummed, versioned).
 //! - [`fixed_map`]: the map in fixed point, queried and rendered without an FPU.
+//! - `simd` (crate-private): the shared 8-lane loads, stores, gathers and
+//!   prefetch, each instruction-set specific form beside its portable one.
 #![no_std]
 #![deny(missing_docs)]
 #![deny(unsafe_code)]
@@ -30,6 +33,7 @@ pub mod camera;
 pub mod encoding;
 pub mod error;
 pub mod fixed_map;
+pub mod geometry;
 pub(crate) mod math;
 pub mod nn;
 pub mod optim;
@@ -37,6 +41,7 @@ pub mod persist;
 pub mod render;
 pub mod rng;
 pub mod scene;
+pub(crate) mod simd;
 pub mod slam;
 pub mod tsdf;
 

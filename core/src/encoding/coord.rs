@@ -7,75 +7,19 @@
 
 use super::{batch_len, EncodingError};
 use crate::error::check_len;
+use crate::simd::{load, store};
 use wide::f32x8;
 
-/// Axis-aligned scene bound in world metres.
-#[derive(Clone, Copy, Debug, PartialEq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub struct SceneBound {
-    /// Minimum corner.
-    pub min: [f32; 3],
-    /// Maximum corner (strictly greater than `min` on every axis).
-    pub max: [f32; 3],
-}
-
-impl Default for SceneBound {
-    /// `[-6, 6]^3`, the bound of the reference benchmark.
-    fn default() -> Self {
-        Self {
-            min: [-6.0; 3],
-            max: [6.0; 3],
-        }
-    }
-}
+pub use crate::geometry::SceneBound;
 
 impl SceneBound {
-    /// A bound from its two corners.
-    #[must_use]
-    pub const fn new(min: [f32; 3], max: [f32; 3]) -> Self {
-        Self { min, max }
-    }
-
-    /// Extent per axis.
-    #[inline]
-    #[must_use]
-    pub fn extent(&self) -> [f32; 3] {
-        [
-            self.max[0] - self.min[0],
-            self.max[1] - self.min[1],
-            self.max[2] - self.min[2],
-        ]
-    }
-
-    /// Largest extent over the three axes.
-    #[inline]
-    #[must_use]
-    pub fn max_extent(&self) -> f32 {
-        let e = self.extent();
-        e[0].max(e[1]).max(e[2])
-    }
-
     /// Checks that the bound is finite and non-empty on every axis.
     pub fn validate(&self) -> Result<(), EncodingError> {
-        for d in 0..3 {
-            let (lo, hi) = (self.min[d], self.max[d]);
-            if !(lo.is_finite() && hi.is_finite() && hi > lo && (hi - lo).is_finite()) {
-                return Err(EncodingError::BadBound);
-            }
+        if self.is_valid() {
+            Ok(())
+        } else {
+            Err(EncodingError::BadBound)
         }
-        Ok(())
-    }
-
-    /// World point to normalised `[0, 1]^3` coordinates (not clamped).
-    #[inline]
-    #[must_use]
-    pub fn normalize(&self, p: [f32; 3]) -> [f32; 3] {
-        let e = self.extent();
-        [
-            (p[0] - self.min[0]) / e[0],
-            (p[1] - self.min[1]) / e[1],
-            (p[2] - self.min[2]) / e[2],
-        ]
     }
 }
 
@@ -177,11 +121,10 @@ impl CoordQuantizer {
             let mut qc = dq.chunks_exact_mut(8);
             let mut uc = dst.chunks_exact(8);
             for (q, x) in (&mut qc).zip(&mut uc) {
-                let x = f32x8::new(x.try_into().unwrap_or([0.0; 8]));
                 // Divide (not multiply by 1/r) so that grid vertices k/(R-1) come out
                 // exactly as the f32 quotient.
-                let v = (x * rv).round() / rv;
-                q.copy_from_slice(v.as_array());
+                let v = (load(x) * rv).round() / rv;
+                store(q, v);
             }
             for (q, &x) in qc.into_remainder().iter_mut().zip(uc.remainder()) {
                 *q = self.quantize_scalar(x);
