@@ -4,6 +4,7 @@
 /// Axis-aligned scene bound in world metres.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct SceneBound {
     /// Minimum corner.
     pub min: [f32; 3],

@@ -9,6 +9,7 @@ use core::fmt;
 /// Hyper-parameters of Adam (PyTorch `torch.optim.Adam` semantics).
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct AdamConfig {
     /// Learning rate.
     pub lr: f32,

@@ -55,6 +55,7 @@ pub(crate) fn average_q(sum: i32, count: u16) -> i16 {
 /// How the per-vertex sums are stored.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub enum TsdfStorage {
     /// f32 sum + f32 count (8 bytes per vertex).
     F32,
@@ -67,6 +68,7 @@ pub enum TsdfStorage {
 /// TSDF volume parameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct TsdfConfig {
     /// Vertices per axis (256).
     pub resolution: u32,

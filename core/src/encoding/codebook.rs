@@ -25,6 +25,7 @@ pub const MAX_CODE_DIM: usize = 64;
 /// How codes are initialised.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub enum CodeInit {
     /// Entries Bernoulli(0.5) in {0, 1}, then unit length (the paper's choice).
     Bernoulli,
@@ -35,6 +36,7 @@ pub enum CodeInit {
 /// Codebook hyper-parameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct CodebookConfig {
     /// Number of codes B (128; ablations 64, 256).
     pub codes: u32,

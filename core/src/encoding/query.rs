@@ -30,6 +30,7 @@ pub const INPUT_DIM: usize = 81;
 /// Where the TSDF prior is sampled.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub enum TsdfMode {
     /// No prior: the `t` row is zero (ablation "w/o TSDF").
     Off,
@@ -42,6 +43,7 @@ pub enum TsdfMode {
 /// Every parameter and ablation switch of the quantized query.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct QueryConfig {
     /// Scene bound (world metres).
     pub bound: SceneBound,

@@ -15,6 +15,7 @@ use crate::error::{check_len, ShapeError};
 /// Which kernel implementation to run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub enum Backend {
     /// Plain loops: the reference the SIMD path is tested against.
     Scalar,

@@ -27,6 +27,7 @@ use crate::error::ShapeError;
 /// Weights of the loss terms.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct LossWeights {
     /// Colour MSE `L_I` (1).
     pub rgb: f32,

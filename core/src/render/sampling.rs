@@ -35,6 +35,7 @@ impl core::error::Error for SamplingError {}
 /// How samples are placed along a ray.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct SamplingConfig {
     /// Stratified samples over `[near, far]` (32).
     pub stratified: usize,

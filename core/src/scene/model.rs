@@ -65,6 +65,7 @@ from_error!(ShapeError => Shape, ArenaError => Arena, EncodingError => Encoding,
 /// Everything that shapes the scene model.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct SceneConfig {
     /// The quantized query (bound, hash grid, codebook, ablation switches).
     pub query: QueryConfig,

@@ -12,6 +12,7 @@ use crate::rng::SplitMix64;
 /// Adam settings per parameter group.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct MapLearningRates {
     /// Hash table (lr 1e-2, betas (0.9, 0.99), eps 1e-15 as tiny-cuda-nn).
     pub grid: AdamConfig,

@@ -20,6 +20,7 @@ use crate::scene::{
 /// Bundle-adjustment settings (METHOD.md: 10 iterations on 2048 rays, pose step every 5).
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct BundleConfig {
     /// Iterations per call.
     pub iterations: usize,

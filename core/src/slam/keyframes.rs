@@ -34,6 +34,7 @@ pub struct KeyframeRay {
 /// Capacities and the sampling share.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct KeyframeStoreConfig {
     /// Rays the store holds.
     pub max_rays: usize,

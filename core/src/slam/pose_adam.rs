@@ -11,6 +11,7 @@ use crate::math;
 /// Learning rates and moments of the pose optimiser.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct PoseAdamConfig {
     /// Learning rate of the rotation (radians per step scale, 1e-3).
     pub lr_rotation: f32,

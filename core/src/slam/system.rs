@@ -30,6 +30,7 @@ use crate::scene::{MapLearningRates, SceneConfig, SceneError, SceneModel};
 /// Every setting of the SLAM loop.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct SlamConfig {
     /// Scene model.
     pub scene: SceneConfig,

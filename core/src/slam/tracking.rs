@@ -18,6 +18,7 @@ pub const MAX_TRACKING_ITERATIONS: usize = 64;
 /// Tracking settings (METHOD.md: 10 iterations on 1024 rays, 20 px border, lr 1e-3).
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct TrackingConfig {
     /// Iterations per frame (at most [`MAX_TRACKING_ITERATIONS`]).
     pub iterations: usize,

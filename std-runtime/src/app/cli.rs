@@ -313,6 +313,10 @@ pub struct ConfigArgs {
     /// Preset, file and overrides.
     #[command(flatten)]
     pub source: ConfigSource,
+    /// Print the core's configuration that the runtime's turns into (derived
+    /// sizes, per-level scale, seeds) instead of the runtime's keys.
+    #[arg(long)]
+    pub core: bool,
     /// Write the resolved configuration here instead of printing it.
     #[arg(long)]
     pub out: Option<PathBuf>,

@@ -63,7 +63,21 @@ pub fn eval(a: &EvalArgs, quiet: bool) -> anyhow::Result<()> {
 /// `qqslam config`.
 pub fn config(a: &ConfigArgs) -> anyhow::Result<()> {
     let c = a.source.resolve()?;
-    let text = c.to_toml();
+    let text = if a.core {
+        let bound = qqslam_core::encoding::SceneBound::new(c.bound.min, c.bound.max);
+        let slam = crate::config::slam::slam_config(&c, bound)?;
+        let note = if c.bound.auto {
+            "# over bound.min / bound.max; a run estimates the bound from its first frame\n"
+        } else {
+            ""
+        };
+        format!(
+            "# The core's SlamConfig (qqslam_core::slam), as the run passes it\n{note}{}",
+            toml::to_string(&slam)?
+        )
+    } else {
+        c.to_toml()
+    };
     match &a.out {
         Some(p) => {
             write_bytes(p, Overwrite(a.force), text.as_bytes())?;

@@ -1156,6 +1156,20 @@ mod tests {
     }
 
     #[test]
+    fn the_core_configuration_round_trips_through_toml() {
+        for p in PRESETS {
+            for method in ["qqslam", "paper"] {
+                let c = Config::resolve(Some(p), None, &[format!("method={method}")]).unwrap();
+                let bound = SceneBound::new(c.bound.min, c.bound.max);
+                let core = slam::slam_config(&c, bound).unwrap();
+                let text = toml::to_string(&core).unwrap();
+                let back: SlamConfig = toml::from_str(&text).unwrap();
+                assert_eq!(back, core, "{p} / {method}");
+            }
+        }
+    }
+
+    #[test]
     fn core_rules_name_the_toml_key_and_its_value() {
         for (set, want) in [
             (

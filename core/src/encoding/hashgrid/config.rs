@@ -11,6 +11,7 @@ pub const FEATURES_PER_LEVEL: usize = 2;
 /// Hash grid hyper-parameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct HashGridConfig {
     /// Number of levels (METHOD.md: 16).
     pub levels: u32,
