@@ -212,3 +212,25 @@ fn eval_of_real_tum_pair_prints_evo_figure() {
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert!((v["ate"]["rmse"].as_f64().unwrap() - 0.008119).abs() < 1e-5);
 }
+
+#[test]
+fn fusing_every_frame_in_the_concurrent_schedule_is_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let fixture = concat!(env!("CARGO_MANIFEST_DIR"), "/../fixtures/synthetic-tum");
+    let (ok, _, err) = qqslam(&[
+        "run",
+        fixture,
+        "-q",
+        "--out",
+        s(&out),
+        "--set",
+        "tsdf.fuse_every_frame=true",
+    ]);
+    assert!(!ok, "accepted");
+    assert!(
+        err.contains("tsdf.fuse_every_frame") && err.contains("ray-parallel"),
+        "{err}"
+    );
+    assert!(!out.exists(), "outputs were started");
+}

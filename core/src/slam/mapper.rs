@@ -111,6 +111,21 @@ impl<'a> Mapper<'a> {
         self.last_keyframe
     }
 
+    /// Fuses `frame`'s depth into the TSDF prior at `pose` without making it a
+    /// keyframe.
+    pub fn fuse_frame(
+        &mut self,
+        frame: &FrameView<'_>,
+        k: &Intrinsics,
+        pose: &Pose,
+    ) -> Result<(), SceneError> {
+        if !pose.is_finite() {
+            return Err(SceneError::BadConfig);
+        }
+        self.model.tsdf_mut().fuse(&frame.depth, k, pose)?;
+        Ok(())
+    }
+
     /// Stores frame `index` as a keyframe at `pose`, fuses it, runs bundle
     /// adjustment as `kind` says and re-fuses it at the refined pose.
     #[allow(clippy::too_many_arguments)]

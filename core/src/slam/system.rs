@@ -10,10 +10,11 @@
 //! runtime may drive the halves on separate threads instead (the tracker then
 //! reads a snapshot of the map, see [`SceneModel::copy_from`]).
 //!
-//! Only keyframes enter the TSDF: it is a prior for the networks, and fusing a
-//! 256^3 volume for every frame would cost more than tracking. Older keyframes
-//! are not re-fused when later bundle adjustments move them again (that would
-//! need their depth images kept).
+//! By default only keyframes enter the TSDF: it is a prior for the networks, and
+//! fusing a 256^3 volume for every frame costs more than tracking it.
+//! `fuse_every_frame` fuses every other frame too, at its tracked pose, as the
+//! paper does. Older keyframes are not re-fused when later bundle adjustments
+//! move them again (that would need their depth images kept).
 
 use super::bundle::{BundleConfig, BundleReport};
 use super::frontend::TrackingFrontEnd;
@@ -54,6 +55,9 @@ pub struct SlamConfig {
     pub fuse_tsdf: bool,
     /// Re-fuse each keyframe at its bundle-adjusted pose.
     pub refuse_tsdf: bool,
+    /// Fuse every frame, not only keyframes, into the TSDF (at its tracked or
+    /// known pose); with `fuse_tsdf`.
+    pub fuse_every_frame: bool,
     /// Optimise keyframe poses in bundle adjustment.
     pub optimize_keyframe_poses: bool,
     /// When bundle adjustment moves a keyframe, move the motion model's
@@ -80,6 +84,7 @@ impl Default for SlamConfig {
             constant_velocity: true,
             fuse_tsdf: true,
             refuse_tsdf: true,
+            fuse_every_frame: false,
             optimize_keyframe_poses: true,
             refined_motion_model: true,
             divergence_ratio: 20.0,
@@ -227,6 +232,7 @@ impl<'a> SlamSystem<'a> {
             report.fell_back = t.fell_back;
             tracked = Some(t.pose);
             if !self.front.is_keyframe(index) {
+                self.fuse_other_frame(frame, k, &t.pose)?;
                 t.pose
             } else if let Some(known) = known_keyframe {
                 let kind = KeyframeKind::KnownPose;
@@ -282,9 +288,25 @@ impl<'a> SlamSystem<'a> {
         } else if self.front.is_keyframe(index) {
             let kind = KeyframeKind::KnownPose;
             self.keyframe(frame, k, pose, index, kind, eval, &mut report)?;
+        } else {
+            self.fuse_other_frame(frame, k, &pose)?;
         }
         self.front.finish(pose);
         Ok(report)
+    }
+
+    /// Fuses a frame that is not a keyframe, when `fuse_every_frame` asks.
+    fn fuse_other_frame(
+        &mut self,
+        frame: &FrameView<'_>,
+        k: &Intrinsics,
+        pose: &Pose,
+    ) -> Result<(), SceneError> {
+        let c = *self.config();
+        if c.fuse_tsdf && c.fuse_every_frame {
+            self.mapper.fuse_frame(frame, k, pose)?;
+        }
+        Ok(())
     }
 
     fn empty_report(&self, index: u32) -> FrameReport {

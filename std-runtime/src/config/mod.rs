@@ -313,6 +313,9 @@ pub struct TsdfConfig {
     pub network_input: bool,
     /// Re-fuse the TSDF with refined poses after bundle adjustment.
     pub refuse_with_refined_poses: bool,
+    /// Fuse every frame at its tracked pose, as the paper does (false: only
+    /// keyframes); `qqslam run` then needs `runtime.schedule = "ray-parallel"`.
+    pub fuse_every_frame: bool,
 }
 
 impl Default for TsdfConfig {
@@ -328,6 +331,7 @@ impl Default for TsdfConfig {
             continuous: q.tsdf == TsdfMode::Continuous,
             network_input: q.tsdf != TsdfMode::Off,
             refuse_with_refined_poses: c.refuse_tsdf,
+            fuse_every_frame: c.fuse_every_frame,
         }
     }
 }
@@ -1128,6 +1132,7 @@ mod tests {
         assert!(!paper.tracking.observed_only && paper.tracking.resample_rays);
         assert!(!paper.tracking.divergence_fallback && !paper.tracking.refined_motion_model);
         assert_eq!(paper.runtime.schedule, Schedule::RayParallel);
+        assert!(paper.tsdf.fuse_every_frame);
         // The preset's own keys stay.
         assert_eq!(paper.dataset.format, Some(Format::SevenScenes));
         let core =

@@ -158,6 +158,7 @@ pub(crate) fn core_config(cfg: &Config, bound: SceneBound) -> SlamConfig {
         constant_velocity: t.constant_velocity,
         fuse_tsdf: cfg.tsdf.enabled,
         refuse_tsdf: cfg.tsdf.refuse_with_refined_poses,
+        fuse_every_frame: cfg.tsdf.fuse_every_frame,
         optimize_keyframe_poses: m.pose_step_every > 0,
         refined_motion_model: t.refined_motion_model,
         divergence_ratio: if t.divergence_fallback {

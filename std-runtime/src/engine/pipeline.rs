@@ -110,6 +110,16 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
         bail!("a given first pose is for SLAM only, without --identity-start or --gt-keyframes");
     }
     // Refused before anything is written or computed.
+    if mode == Mode::Slam
+        && !opts.gt_keyframes
+        && cfg.tsdf.fuse_every_frame
+        && cfg.runtime.schedule == Schedule::Concurrent
+    {
+        bail!(
+            "key `tsdf.fuse_every_frame` = true needs `runtime.schedule = \"ray-parallel\"` \
+             (`--schedule ray-parallel`): the concurrent schedule fuses keyframes only"
+        );
+    }
     let needs_gt = match mode {
         Mode::Reconstruct => Some(
             "`qqslam reconstruct` maps at known poses (`qqslam run` tracks the camera instead)",
