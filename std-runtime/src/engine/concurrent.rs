@@ -29,12 +29,10 @@ use crate::engine::parallel::{ThreadedEvaluator, WorkerMemory};
 use crate::report::summary::ConcurrentStats;
 use anyhow::{anyhow, Context, Result};
 use qqslam_core::camera::{Intrinsics, Pose};
-use qqslam_core::render::{LossNormalizers, LossTerms};
 use qqslam_core::rng::SplitMix64;
-use qqslam_core::scene::{MapOptimizer, ModelGrads, Ray, SceneError, SceneModel};
+use qqslam_core::scene::{SceneError, SceneModel};
 use qqslam_core::slam::{
-    FrameReport, GradientRequest, KeyframeKind, KeyframeOutcome, Mapper, RayEvaluator, SlamConfig,
-    TrackingFrontEnd,
+    FrameReport, KeyframeKind, KeyframeOutcome, Mapper, RayEvaluator, SlamConfig, TrackingFrontEnd,
 };
 use qqslam_core::{Arena, ArenaPlan};
 use std::collections::HashMap;
@@ -47,64 +45,6 @@ use std::time::Instant;
 pub fn map_for_frame(t: u32, keyframe_every: u32) -> u32 {
     let ke = keyframe_every.max(1);
     (ke * (t.saturating_sub(1) / ke)).saturating_sub(ke)
-}
-
-/// Wraps an evaluator and accumulates its wall time per kind of request.
-pub(crate) struct TimedEvaluator<'e, E: RayEvaluator> {
-    pub inner: &'e mut E,
-    pub tracking: f64,
-    pub mapping: f64,
-    pub tracking_calls: usize,
-    pub mapping_calls: usize,
-}
-
-impl<'e, E: RayEvaluator> TimedEvaluator<'e, E> {
-    pub fn new(inner: &'e mut E) -> Self {
-        Self {
-            inner,
-            tracking: 0.0,
-            mapping: 0.0,
-            tracking_calls: 0,
-            mapping_calls: 0,
-        }
-    }
-}
-
-impl<E: RayEvaluator> RayEvaluator for TimedEvaluator<'_, E> {
-    fn evaluate(
-        &mut self,
-        model: &SceneModel<'_>,
-        rays: &[Ray],
-        z: &[f32],
-        norm: &LossNormalizers,
-        request: GradientRequest<'_, '_>,
-    ) -> Result<LossTerms, SceneError> {
-        let map = matches!(request, GradientRequest::Map { .. });
-        let t = Instant::now();
-        let r = self.inner.evaluate(model, rays, z, norm, request);
-        let dt = t.elapsed().as_secs_f64();
-        if map {
-            self.mapping += dt;
-            self.mapping_calls += 1;
-        } else {
-            self.tracking += dt;
-            self.tracking_calls += 1;
-        }
-        r
-    }
-
-    fn zero_grads(&mut self, grads: &mut ModelGrads<'_>) {
-        self.inner.zero_grads(grads);
-    }
-
-    fn optimizer_step(
-        &mut self,
-        optimizer: &mut MapOptimizer<'_>,
-        model: &mut SceneModel<'_>,
-        grads: &ModelGrads<'_>,
-    ) -> Result<(), SceneError> {
-        self.inner.optimizer_step(optimizer, model, grads)
-    }
 }
 
 /// A keyframe for the mapping thread.
@@ -161,9 +101,8 @@ pub fn run(
     // Keyframes handed to the mapper and not yet mapped: while there are any, the
     // tracker keeps to its own thread; otherwise it borrows the mapper's idle core.
     let mapping_jobs = AtomicUsize::new(0);
-    let mut track_threaded =
+    let mut track_eval =
         ThreadedEvaluator::new(&cfg.scene, &mut track_memory)?.lend_while_idle(&mapping_jobs);
-    let mut track_eval = TimedEvaluator::new(&mut track_threaded);
     // Separate streams: what each thread draws cannot depend on the other's timing.
     let mut track_rng = SplitMix64::new(cfg.seed ^ 0x7EAC_0000_0000_0001);
     let mut stats = ConcurrentStats::default();
@@ -183,19 +122,17 @@ pub fn run(
                 .map(|_| WorkerMemory::new(&scene))
                 .collect::<Result<_, _>>()?;
             let mut init_eval = ThreadedEvaluator::new(&scene, &mut init_memory)?;
-            let mut init_timed = TimedEvaluator::new(&mut init_eval);
             let mut map_memory = vec![WorkerMemory::new(&scene)?];
             let mut map_eval = ThreadedEvaluator::new(&scene, &mut map_memory)?;
-            let mut map_timed = TimedEvaluator::new(&mut map_eval);
             let mut rng = SplitMix64::new(seed);
             for job in job_rx {
                 let t = Instant::now();
                 let outcome = match (shared.lock(), job.frame.view()) {
                     (Ok(mut m), Ok(view)) => {
                         let eval: &mut dyn RayEvaluator = if job.kind == KeyframeKind::Initial {
-                            &mut init_timed
+                            &mut init_eval
                         } else {
-                            &mut map_timed
+                            &mut map_eval
                         };
                         m.add_keyframe(&view, &k, job.pose, job.index, job.kind, &mut rng, eval)
                     }
@@ -212,9 +149,10 @@ pub fn run(
                     break;
                 }
             }
+            let (init, map) = (init_eval.times(), map_eval.times());
             Ok((
-                init_timed.mapping + map_timed.mapping,
-                init_timed.mapping_calls + map_timed.mapping_calls,
+                init.mapping_seconds + map.mapping_seconds,
+                init.mapping_calls + map.mapping_calls,
             ))
         });
 
@@ -366,10 +304,11 @@ pub fn run(
         tail?;
         joined
     })?;
-    stats.tracking_eval_seconds = track_eval.tracking;
-    stats.tracking_evaluations = track_eval.tracking_calls;
-    stats.tracking_single_thread_evaluations = if track_threaded.threads() > 1 {
-        track_threaded.single_thread_calls()
+    let track_times = track_eval.times();
+    stats.tracking_eval_seconds = track_times.tracking_seconds;
+    stats.tracking_evaluations = track_times.tracking_calls;
+    stats.tracking_single_thread_evaluations = if track_eval.threads() > 1 {
+        track_eval.single_thread_calls()
     } else {
         stats.tracking_evaluations
     };

@@ -17,6 +17,7 @@ use qqslam_core::slam::{evaluate_chunks, GradientRequest, PoseGroups, RayEvaluat
 use qqslam_core::Arena;
 use qqslam_core::ShapeError;
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
 
 /// Memory of one worker: owned bytes that its scratch and gradients are carved from.
 pub struct WorkerMemory {
@@ -41,13 +42,29 @@ struct Worker<'a> {
     chunk_results: Vec<(LossTerms, [f32; 6])>,
 }
 
+/// Wall time of an evaluator's batches per kind of request.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct EvalTimes {
+    /// Seconds evaluating tracking batches ([`GradientRequest::Pose`]).
+    pub tracking_seconds: f64,
+    /// Seconds evaluating mapping batches ([`GradientRequest::Map`]).
+    pub mapping_seconds: f64,
+    /// Tracking batches evaluated.
+    pub tracking_calls: usize,
+    /// Mapping batches evaluated.
+    pub mapping_calls: usize,
+}
+
 /// A [`RayEvaluator`] over `threads` threads (the calling thread is one of them).
+/// It times its own batches ([`Self::times`]), so no wrapper has to restate the
+/// trait's forwarding.
 pub struct ThreadedEvaluator<'a> {
     workers: Vec<Worker<'a>>,
     /// While nonzero, evaluate on the calling thread alone (another thread of
     /// the process, e.g. the mapper with keyframes to map, uses the other cores).
     busy: Option<&'a AtomicUsize>,
     single_thread_calls: usize,
+    times: EvalTimes,
 }
 
 impl<'a> ThreadedEvaluator<'a> {
@@ -72,6 +89,7 @@ impl<'a> ThreadedEvaluator<'a> {
             workers,
             busy: None,
             single_thread_calls: 0,
+            times: EvalTimes::default(),
         })
     }
 
@@ -93,6 +111,11 @@ impl<'a> ThreadedEvaluator<'a> {
     /// Evaluations that ran on one thread because the lender was busy.
     pub fn single_thread_calls(&self) -> usize {
         self.single_thread_calls
+    }
+
+    /// Wall time of the batches evaluated so far.
+    pub fn times(&self) -> EvalTimes {
+        self.times
     }
 
     /// A tracking batch (pose gradients of one group, no map gradients) on
@@ -169,153 +192,156 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
         norm: &LossNormalizers,
         request: GradientRequest<'_, '_>,
     ) -> Result<LossTerms, SceneError> {
-        let cfg = model.config();
-        let per_ray = cfg.sampling.per_ray();
-        let chunks = rays.len().div_ceil(cfg.chunk_rays);
-        let mut threads = self.workers.len().min(chunks.max(1));
-        if threads > 1 && self.busy.is_some_and(|b| b.load(Ordering::Relaxed) > 0) {
-            threads = 1;
-            self.single_thread_calls += 1;
-        }
-        let batch_points = z.len();
-        let (mut grads, mut poses) = match request {
-            GradientRequest::Pose(p) => (None, Some(p)),
-            GradientRequest::Map { grads, poses } => (Some(grads), poses),
-        };
-        if grads.is_none() && threads > 1 {
-            let one_pose = poses
-                .as_mut()
-                .filter(|p| p.groups.is_none() && p.grads.len() == 1);
-            if let Some(p) = one_pose {
-                let centres = p.centres;
-                return self.evaluate_tracking(model, rays, z, norm, centres, p.grads, threads);
+        let map = matches!(request, GradientRequest::Map { .. });
+        let t = Instant::now();
+        // The whole batch is timed, whichever way it returns.
+        let r = (|| -> Result<LossTerms, SceneError> {
+            let cfg = model.config();
+            let per_ray = cfg.sampling.per_ray();
+            let chunks = rays.len().div_ceil(cfg.chunk_rays);
+            let mut threads = self.workers.len().min(chunks.max(1));
+            if threads > 1 && self.busy.is_some_and(|b| b.load(Ordering::Relaxed) > 0) {
+                threads = 1;
+                self.single_thread_calls += 1;
             }
-        }
-        if threads <= 1 {
-            let request = match (grads, poses) {
-                (Some(g), p) => GradientRequest::Map { grads: g, poses: p },
-                (None, Some(p)) => GradientRequest::Pose(p),
-                (None, None) => return Err(SceneError::BadConfig),
+            let batch_points = z.len();
+            if threads <= 1 {
+                let chunk = &mut self.workers[0].chunk;
+                return evaluate_chunks(model, rays, z, norm, batch_points, chunk, request);
+            }
+            let (mut grads, mut poses) = match request {
+                GradientRequest::Pose(p) => (None, Some(p)),
+                GradientRequest::Map { grads, poses } => (Some(grads), poses),
             };
-            return evaluate_chunks(
-                model,
-                rays,
-                z,
-                norm,
-                batch_points,
-                &mut self.workers[0].chunk,
-                request,
-            );
-        }
-        let groups_len = poses.as_ref().map_or(0, |p| p.grads.len());
-        let group_ids = poses.as_ref().and_then(|p| p.groups);
-        let centres = poses.as_ref().map_or(&[][..], |p| p.centres);
-        // Contiguous runs of whole chunks.
-        let per_thread = chunks.div_ceil(threads) * cfg.chunk_rays;
-        let want_params = grads.is_some();
-        let want_poses = poses.is_some();
-        // The calling thread takes the first run and accumulates straight into the
-        // caller's gradients; the others into their own, summed afterwards.
-        let mut caller_grads = grads.as_deref_mut();
-        let jobs: Vec<_> = numbered(&mut self.workers, threads)
-            .map(|(t, w)| {
-                let core::ops::Range { start: lo, end: hi } =
-                    thread_span(t, per_thread, rays.len());
-                let target = if t == 0 { caller_grads.take() } else { None };
-                move || -> Result<LossTerms, SceneError> {
-                    let Worker {
-                        chunk,
-                        grads: own,
-                        pose_grads,
-                        ..
-                    } = w;
-                    pose_grads.clear();
-                    pose_grads.resize(groups_len, [0.0; 6]);
-                    let pg = want_poses.then(|| PoseGroups {
-                        groups: group_ids.map(|g| &g[lo.min(g.len())..hi.min(g.len())]),
-                        centres,
-                        grads: &mut pose_grads[..],
-                    });
-                    let (rays, zr) = (&rays[lo..hi], &z[lo * per_ray..hi * per_ray]);
-                    // Two arms: the caller's and a worker's gradients live in different arenas.
-                    match (want_params, target) {
-                        (true, Some(g)) => {
-                            let request = GradientRequest::Map {
-                                grads: g,
-                                poses: pg,
-                            };
-                            evaluate_chunks(model, rays, zr, norm, batch_points, chunk, request)
-                        }
-                        (true, None) => {
-                            own.zero();
-                            let request = GradientRequest::Map {
-                                grads: own,
-                                poses: pg,
-                            };
-                            evaluate_chunks(model, rays, zr, norm, batch_points, chunk, request)
-                        }
-                        (false, _) => match pg {
-                            Some(p) => evaluate_chunks(
-                                model,
-                                rays,
-                                zr,
-                                norm,
-                                batch_points,
-                                chunk,
-                                GradientRequest::Pose(p),
-                            ),
-                            None => Err(SceneError::BadConfig),
-                        },
-                    }
+            if grads.is_none() {
+                let one_pose = poses
+                    .as_mut()
+                    .filter(|p| p.groups.is_none() && p.grads.len() == 1);
+                if let Some(p) = one_pose {
+                    let centres = p.centres;
+                    return self.evaluate_tracking(model, rays, z, norm, centres, p.grads, threads);
                 }
-            })
-            .collect();
-        let results = run_jobs(jobs);
-        let mut terms = LossTerms::default();
-        for r in results {
-            terms.add(&r?);
-        }
-        if let Some(g) = grads {
-            // Elementwise, worker by worker in a fixed order: the same sums as a
-            // serial `g.add(w)` loop, with the hash table split across the threads.
-            let others: Vec<&[f32]> = self
-                .workers
-                .iter()
-                .take(threads)
-                .skip(1)
-                .map(|w| &*w.grads.table)
+            }
+            let groups_len = poses.as_ref().map_or(0, |p| p.grads.len());
+            let group_ids = poses.as_ref().and_then(|p| p.groups);
+            let centres = poses.as_ref().map_or(&[][..], |p| p.centres);
+            // Contiguous runs of whole chunks.
+            let per_thread = chunks.div_ceil(threads) * cfg.chunk_rays;
+            let want_params = grads.is_some();
+            let want_poses = poses.is_some();
+            // The calling thread takes the first run and accumulates straight into the
+            // caller's gradients; the others into their own, summed afterwards.
+            let mut caller_grads = grads.as_deref_mut();
+            let jobs: Vec<_> = numbered(&mut self.workers, threads)
+                .map(|(t, w)| {
+                    let core::ops::Range { start: lo, end: hi } =
+                        thread_span(t, per_thread, rays.len());
+                    let target = if t == 0 { caller_grads.take() } else { None };
+                    move || -> Result<LossTerms, SceneError> {
+                        let Worker {
+                            chunk,
+                            grads: own,
+                            pose_grads,
+                            ..
+                        } = w;
+                        pose_grads.clear();
+                        pose_grads.resize(groups_len, [0.0; 6]);
+                        let pg = want_poses.then(|| PoseGroups {
+                            groups: group_ids.map(|g| &g[lo.min(g.len())..hi.min(g.len())]),
+                            centres,
+                            grads: &mut pose_grads[..],
+                        });
+                        let (rays, zr) = (&rays[lo..hi], &z[lo * per_ray..hi * per_ray]);
+                        // Two arms: the caller's and a worker's gradients live in different arenas.
+                        match (want_params, target) {
+                            (true, Some(g)) => {
+                                let request = GradientRequest::Map {
+                                    grads: g,
+                                    poses: pg,
+                                };
+                                evaluate_chunks(model, rays, zr, norm, batch_points, chunk, request)
+                            }
+                            (true, None) => {
+                                own.zero();
+                                let request = GradientRequest::Map {
+                                    grads: own,
+                                    poses: pg,
+                                };
+                                evaluate_chunks(model, rays, zr, norm, batch_points, chunk, request)
+                            }
+                            (false, _) => match pg {
+                                Some(p) => evaluate_chunks(
+                                    model,
+                                    rays,
+                                    zr,
+                                    norm,
+                                    batch_points,
+                                    chunk,
+                                    GradientRequest::Pose(p),
+                                ),
+                                None => Err(SceneError::BadConfig),
+                            },
+                        }
+                    }
+                })
                 .collect();
-            for_each_part(g.table, threads, |lo, part| {
-                let len = part.len();
-                for o in &others {
-                    let src = o.get(lo..lo + len).unwrap_or(&[]);
-                    for (a, b) in part.iter_mut().zip(src) {
-                        *a += b;
+            let results = run_jobs(jobs);
+            let mut terms = LossTerms::default();
+            for r in results {
+                terms.add(&r?);
+            }
+            if let Some(g) = grads {
+                // Elementwise, worker by worker in a fixed order: the same sums as a
+                // serial `g.add(w)` loop, with the hash table split across the threads.
+                let others: Vec<&[f32]> = self
+                    .workers
+                    .iter()
+                    .take(threads)
+                    .skip(1)
+                    .map(|w| &*w.grads.table)
+                    .collect();
+                for_each_part(g.table, threads, |lo, part| {
+                    let len = part.len();
+                    for o in &others {
+                        let src = o.get(lo..lo + len).unwrap_or(&[]);
+                        for (a, b) in part.iter_mut().zip(src) {
+                            *a += b;
+                        }
                     }
-                }
-            });
-            for w in self.workers.iter().take(threads).skip(1) {
-                for (a, b) in [
-                    (&mut *g.codes, &*w.grads.codes),
-                    (&mut *g.sdf, &*w.grads.sdf),
-                    (&mut *g.rgb, &*w.grads.rgb),
-                ] {
-                    for (x, y) in a.iter_mut().zip(b) {
-                        *x += y;
+                });
+                for w in self.workers.iter().take(threads).skip(1) {
+                    for (a, b) in [
+                        (&mut *g.codes, &*w.grads.codes),
+                        (&mut *g.sdf, &*w.grads.sdf),
+                        (&mut *g.rgb, &*w.grads.rgb),
+                    ] {
+                        for (x, y) in a.iter_mut().zip(b) {
+                            *x += y;
+                        }
                     }
                 }
             }
-        }
-        if let Some(p) = poses {
-            for w in self.workers.iter().take(threads) {
-                for (a, b) in p.grads.iter_mut().zip(&w.pose_grads) {
-                    for j in 0..6 {
-                        a[j] += b[j];
+            if let Some(p) = poses {
+                for w in self.workers.iter().take(threads) {
+                    for (a, b) in p.grads.iter_mut().zip(&w.pose_grads) {
+                        for j in 0..6 {
+                            a[j] += b[j];
+                        }
                     }
                 }
             }
+            Ok(terms)
+        })();
+        let dt = t.elapsed().as_secs_f64();
+        let times = &mut self.times;
+        if map {
+            times.mapping_seconds += dt;
+            times.mapping_calls += 1;
+        } else {
+            times.tracking_seconds += dt;
+            times.tracking_calls += 1;
         }
-        Ok(terms)
+        r
     }
 
     fn zero_grads(&mut self, grads: &mut ModelGrads<'_>) {

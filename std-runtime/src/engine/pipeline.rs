@@ -7,7 +7,6 @@ use crate::config::slam::slam_config;
 use crate::config::{Config, Schedule};
 use crate::dataset::trajectory::{StampedPose, Trajectory};
 use crate::dataset::{Dataset, Frame};
-use crate::engine::concurrent::TimedEvaluator;
 use crate::engine::depth_eval::{depth_view_picks, mesh_depth_errors, preview_picks, previews};
 use crate::engine::extract::{cull_to_observed, extract_mesh};
 use crate::engine::outputs::{remove_stale_outputs, RUN_FILES};
@@ -384,8 +383,7 @@ fn run_frames(
     let mut worker_memory: Vec<WorkerMemory> = (0..threads)
         .map(|_| WorkerMemory::new(&slam_cfg.scene))
         .collect::<Result<_, _>>()?;
-    let mut threaded = ThreadedEvaluator::new(&slam_cfg.scene, &mut worker_memory)?;
-    let mut eval = TimedEvaluator::new(&mut threaded);
+    let mut eval = ThreadedEvaluator::new(&slam_cfg.scene, &mut worker_memory)?;
     std::thread::scope(|s| -> Result<()> {
         s.spawn(move || loader(tx));
         for (n, (i, frame)) in rx.iter().enumerate() {
@@ -432,13 +430,14 @@ fn run_frames(
         Ok(())
     })?;
     pb.finish_and_clear();
+    let eval_times = eval.times();
     let times = LoopTimes {
         loop_seconds: loop_start.elapsed().as_secs_f64(),
         first_tracked_seconds: first_tracked,
-        tracking_seconds: eval.tracking,
-        mapping_seconds: eval.mapping,
-        tracking_evaluations: eval.tracking_calls,
-        mapping_evaluations: eval.mapping_calls,
+        tracking_seconds: eval_times.tracking_seconds,
+        mapping_seconds: eval_times.mapping_seconds,
+        tracking_evaluations: eval_times.tracking_calls,
+        mapping_evaluations: eval_times.mapping_calls,
         schedule,
         concurrent: None,
     };
