@@ -6,41 +6,20 @@
 //!
 //! Run: `cargo bench -p qqslam-core --bench mapping`.
 
-use qqslam_core::camera::Pose;
 use qqslam_core::encoding::{QueryConfig, SceneBound};
 use qqslam_core::render::pose_gradient_about;
 use qqslam_core::rng::SplitMix64;
 use qqslam_core::scene::{
-    map_iteration_staged, sample_batch, ChunkScratch, MapLearningRates, MapOptimizer, MapScratch,
-    Ray, SceneConfig, SceneModel, Stage,
+    map_iteration_staged, sample_batch, synthetic_rays, ChunkScratch, MapLearningRates,
+    MapOptimizer, MapScratch, Ray, SceneConfig, SceneModel, Stage,
 };
 use qqslam_core::Arena;
 use std::time::Instant;
 
 fn rays(n: usize, rng: &mut SplitMix64) -> Vec<Ray> {
-    let pose = Pose::exp([0.2, -0.1, 0.3, 0.1, -0.2, 0.05]);
-    (0..n)
-        .map(|_| {
-            let u = rng.uniform(0.0, 640.0);
-            let v = rng.uniform(0.0, 480.0);
-            let dir = pose.transform_vector(qqslam_core::glam::Vec3::new(
-                (u - 320.0) / 600.0,
-                (v - 240.0) / 600.0,
-                1.0,
-            ));
-            let depth = if rng.next_f32() < 0.05 {
-                0.0
-            } else {
-                rng.uniform(0.5, 3.5)
-            };
-            Ray {
-                origin: pose.translation.into(),
-                dir: dir.into(),
-                rgb: [rng.next_f32(), rng.next_f32(), rng.next_f32()],
-                depth,
-            }
-        })
-        .collect()
+    let mut out = vec![Ray::default(); n];
+    synthetic_rays(rng, &mut out);
+    out
 }
 
 const STAGES: [Stage; 7] = [

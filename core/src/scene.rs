@@ -11,6 +11,7 @@
 mod grads;
 mod model;
 mod optimizer;
+mod synthetic;
 
 pub use grads::ModelGrads;
 pub use model::{ChunkScratch, Ray, SceneConfig, SceneError, SceneModel, Stage};
@@ -18,3 +19,4 @@ pub use optimizer::{
     map_iteration, map_iteration_staged, sample_batch, MapLearningRates, MapOptimizer, MapScratch,
     TableStep,
 };
+pub use synthetic::synthetic_rays;

@@ -11,7 +11,8 @@ use qqslam_core::encoding::{QueryConfig, SceneBound};
 use qqslam_core::glam::Vec3;
 use qqslam_core::rng::SplitMix64;
 use qqslam_core::scene::{
-    sample_batch, MapLearningRates, MapOptimizer, ModelGrads, Ray, SceneConfig, SceneModel,
+    sample_batch, synthetic_rays, MapLearningRates, MapOptimizer, ModelGrads, Ray, SceneConfig,
+    SceneModel,
 };
 use qqslam_core::slam::{GradientRequest, PoseAdam, PoseAdamConfig, PoseGroups, RayEvaluator};
 use qqslam_core::Arena;
@@ -30,25 +31,9 @@ pub struct StepTimes {
 }
 
 fn rays(n: usize, rng: &mut SplitMix64) -> Vec<Ray> {
-    let pose = Pose::exp([0.2, -0.1, 0.3, 0.1, -0.2, 0.05]);
-    (0..n)
-        .map(|_| {
-            let (u, v) = (rng.uniform(0.0, 640.0), rng.uniform(0.0, 480.0));
-            let dir =
-                pose.transform_vector(Vec3::new((u - 320.0) / 600.0, (v - 240.0) / 600.0, 1.0));
-            let depth = if rng.next_f32() < 0.05 {
-                0.0
-            } else {
-                rng.uniform(0.5, 3.5)
-            };
-            Ray {
-                origin: pose.translation.into(),
-                dir: dir.into(),
-                rgb: [rng.next_f32(), rng.next_f32(), rng.next_f32()],
-                depth,
-            }
-        })
-        .collect()
+    let mut out = vec![Ray::default(); n];
+    synthetic_rays(rng, &mut out);
+    out
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
