@@ -3,18 +3,28 @@
 //! threads, in the setting of `shared/bench/torch_step_bench.py` (bound
 //! [-6, 6]^3, finest hash resolution 400, 2^16 entries per level, 256^3 TSDF,
 //! 128 codes, 43 samples per ray, synthetic rays with 5% invalid depth).
+//!
+//! A mapping iteration is one iteration of the core's [`BundleAdjuster`], the
+//! code `qqslam run` maps with: rays drawn from a keyframe store of synthetic
+//! frames and from the current frame, keyframe pose gradients, the codebook's
+//! diversity loss, and the evaluator's threaded `zero_grads` and
+//! `optimizer_step`. Each timed call runs one iteration, so it leaves out the
+//! keyframe pose steps taken every `pose_every` iterations (a few 6-vector
+//! Adam updates).
 
 use crate::engine::parallel::{ThreadedEvaluator, WorkerMemory};
 use anyhow::Result;
-use qqslam_core::camera::Pose;
+use qqslam_core::camera::{DepthView, FrameView, Intrinsics, Pose, RgbView};
 use qqslam_core::encoding::{QueryConfig, SceneBound};
 use qqslam_core::glam::Vec3;
 use qqslam_core::rng::SplitMix64;
 use qqslam_core::scene::{
-    sample_batch, synthetic_rays, MapLearningRates, MapOptimizer, ModelGrads, Ray, SceneConfig,
-    SceneModel,
+    sample_batch, synthetic_rays, MapLearningRates, MapOptimizer, Ray, SceneConfig, SceneModel,
 };
-use qqslam_core::slam::{GradientRequest, PoseAdam, PoseAdamConfig, PoseGroups, RayEvaluator};
+use qqslam_core::slam::{
+    BundleAdjuster, BundleConfig, GradientRequest, KeyframeStore, KeyframeStoreConfig, PoseAdam,
+    PoseAdamConfig, PoseGroups, RayEvaluator,
+};
 use qqslam_core::Arena;
 use serde::Serialize;
 use std::time::Instant;
@@ -36,6 +46,28 @@ fn rays(n: usize, rng: &mut SplitMix64) -> Vec<Ray> {
     out
 }
 
+/// Keyframes in the mapping benchmark's store (the current frame is the last).
+const KEYFRAMES: u32 = 8;
+
+/// A 640 x 480 frame of random colours and of depths distributed as
+/// [`synthetic_rays`] draws them (uniform in `[0.5, 3.5)` m, 5% invalid).
+fn synthetic_frame(rng: &mut SplitMix64) -> (Vec<u8>, Vec<f32>) {
+    let (w, h) = (640, 480);
+    let depth = (0..w * h)
+        .map(|_| {
+            if rng.next_f32() < 0.05 {
+                0.0
+            } else {
+                rng.uniform(0.5, 3.5)
+            }
+        })
+        .collect();
+    let rgb = (0..3 * w * h)
+        .map(|_| (rng.next_u32() >> 24) as u8)
+        .collect();
+    (rgb, depth)
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
@@ -53,53 +85,61 @@ pub fn bench_config() -> SceneConfig {
 /// Times `iters` tracking and mapping iterations on `threads` threads.
 pub fn step_times(threads: usize, iters: usize) -> Result<StepTimes> {
     let cfg = bench_config();
+    let bundle_cfg = BundleConfig::default();
+    let store_cfg = KeyframeStoreConfig {
+        max_rays: 1 << 17,
+        max_keyframes: KEYFRAMES as usize,
+        ..KeyframeStoreConfig::default()
+    };
     let plan = SceneModel::plan(&cfg)?
         .then(MapOptimizer::plan(&cfg)?)
-        .then(ModelGrads::plan(&cfg)?);
+        .then(BundleAdjuster::plan(
+            &bundle_cfg,
+            &cfg,
+            store_cfg.max_keyframes,
+        )?)
+        .then(KeyframeStore::plan(&store_cfg));
     let mut buf = crate::engine::memory::arena_buffer(plan.bytes());
     let mut arena = Arena::new(&mut buf);
     let mut model = SceneModel::new(cfg, &mut arena)?;
     let mut opt = MapOptimizer::new(&cfg, MapLearningRates::default(), &mut arena)?;
-    let mut grads = ModelGrads::new(&cfg, &mut arena)?;
+    let mut bundle = BundleAdjuster::new(bundle_cfg, &cfg, store_cfg.max_keyframes, &mut arena)?;
+    let mut store = KeyframeStore::new(store_cfg, &mut arena)?;
     let mut mem: Vec<WorkerMemory> = (0..threads)
         .map(|_| WorkerMemory::new(&cfg))
         .collect::<Result<_, _>>()?;
     let mut eval = ThreadedEvaluator::new(&cfg, &mut mem)?;
     let mut rng = SplitMix64::new(1234);
     let per_ray = cfg.sampling.per_ray();
-    let map_batches: Vec<Vec<Ray>> = (0..4).map(|_| rays(2048, &mut rng)).collect();
     let track_batches: Vec<Vec<Ray>> = (0..4).map(|_| rays(1024, &mut rng)).collect();
-    let mut z = vec![0.0f32; 2048 * per_ray];
+    let mut z = vec![0.0f32; 1024 * per_ray];
 
+    let k = Intrinsics::new(600.0, 600.0, 320.0, 240.0, 640, 480)?;
+    let (rgb, depth) = synthetic_frame(&mut rng);
+    let frame = FrameView::new(
+        RgbView::new(k.width, k.height, &rgb)?,
+        DepthView::new(k.width, k.height, &depth)?,
+    )?;
+    let mut current = 0;
+    for i in 0..KEYFRAMES {
+        let s = i as f32 / KEYFRAMES as f32;
+        let pose = Pose::exp([0.2 * s, -0.1 * s, 0.3 * s, 0.1 * s, -0.2 * s, 0.05 * s]);
+        current = store.add(&frame, &k, &pose, i, &mut rng)?;
+    }
     let mut map_ms = Vec::new();
     for it in 0..iters + 2 {
-        let b = &map_batches[it % 4];
         let t = Instant::now();
-        let zb = &mut z[..b.len() * per_ray];
-        let norm = sample_batch(&cfg, b, zb, &mut rng)?;
-        eval.zero_grads(&mut grads);
-        let mut pose_g = [[0.0f32; 6]; 1];
-        let centres = [Vec3::ZERO];
-        let groups = vec![0u16; b.len()];
-        let poses = Some(PoseGroups {
-            groups: Some(&groups),
-            centres: &centres,
-            grads: &mut pose_g,
-        });
-        eval.evaluate(
-            &model,
-            b,
-            zb,
-            &norm,
-            GradientRequest::Map {
-                grads: &mut grads,
-                poses,
-            },
+        bundle.run(
+            &mut model,
+            &mut opt,
+            &mut store,
+            Some((&frame, &k, current)),
+            1,
+            bundle_cfg.rays,
+            true,
+            &mut rng,
+            &mut eval,
         )?;
-        model
-            .encoder()
-            .diversity_loss(-cfg.loss.diversity, Some(grads.codes))?;
-        eval.optimizer_step(&mut opt, &mut model, &grads)?;
         if it >= 2 {
             map_ms.push(t.elapsed().as_secs_f64() * 1e3);
         }
