@@ -19,7 +19,7 @@ pub mod tracking;
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::glam::Vec3;
-use crate::render::rays::soa_rows;
+use crate::render::rays::{pose_terms, soa_rows};
 use crate::render::{pose_gradient_about, LossNormalizers, LossTerms};
 use crate::scene::{
     ChunkScratch, MapOptimizer, ModelGrads, Ray, SceneConfig, SceneError, SceneModel,
@@ -181,22 +181,18 @@ pub fn evaluate_chunks(
                         continue;
                     };
                     let span = r * per_ray..(r + 1) * per_ray;
-                    fn row(s: &[f32], span: core::ops::Range<usize>) -> &[f32] {
-                        s.get(span).unwrap_or(&[])
+                    fn rows<'s>(
+                        s: [&'s [f32]; 3],
+                        span: &core::ops::Range<usize>,
+                    ) -> [&'s [f32]; 3] {
+                        s.map(|s| s.get(span.clone()).unwrap_or(&[]))
                     }
-                    let rows = |s| row(s, span.clone());
-                    let p_rows = rows(px).iter().zip(rows(py)).zip(rows(pz));
-                    let g_rows = rows(gx).iter().zip(rows(gy)).zip(rows(gz));
-                    for (((&x, &y), &z), ((&a, &b), &c)) in p_rows.zip(g_rows) {
-                        let p = Vec3::new(x, y, z) - centre;
-                        let gv = Vec3::new(a, b, c);
-                        let cr = p.cross(gv);
-                        o[0] += gv.x;
-                        o[1] += gv.y;
-                        o[2] += gv.z;
-                        o[3] += cr.x;
-                        o[4] += cr.y;
-                        o[5] += cr.z;
+                    let (ray_points, ray_grads) =
+                        (rows([px, py, pz], &span), rows([gx, gy, gz], &span));
+                    for t in pose_terms(ray_points, ray_grads, centre) {
+                        for (a, t) in o.iter_mut().zip(t) {
+                            *a += t;
+                        }
                     }
                 }
             }

@@ -31,23 +31,35 @@ pub fn pose_gradient_left(points: &[f32], grads: &[f32], n: usize) -> [f32; 6] {
 #[must_use]
 pub fn pose_gradient_about(points: &[f32], grads: &[f32], n: usize, centre: Vec3) -> [f32; 6] {
     let mut out = [0.0f64; 6];
-    let (Some([px, py, pz]), Some([gx, gy, gz])) = (soa_rows(points, n), soa_rows(grads, n)) else {
+    let (Some(p), Some(g)) = (soa_rows(points, n), soa_rows(grads, n)) else {
         return [0.0; 6];
     };
+    for t in pose_terms(p, g, centre) {
+        // f64 accumulation: tens of thousands of small terms.
+        for (o, t) in out.iter_mut().zip(t) {
+            *o += t as f64;
+        }
+    }
+    out.map(|v| v as f32)
+}
+
+/// The term of each sample in a pose gradient about `centre`,
+/// `[g_i, (p_i - centre) x g_i]`, from the rows of SoA points and their
+/// gradients (the one place it is computed; callers sum the terms).
+#[inline]
+pub(crate) fn pose_terms<'s>(
+    points: [&'s [f32]; 3],
+    grads: [&'s [f32]; 3],
+    centre: Vec3,
+) -> impl Iterator<Item = [f32; 6]> + 's {
+    let ([px, py, pz], [gx, gy, gz]) = (points, grads);
     let rows = px.iter().zip(py).zip(pz).zip(gx.iter().zip(gy).zip(gz));
-    for (((&x, &y), &z), ((&a, &b), &c)) in rows {
+    rows.map(move |(((&x, &y), &z), ((&a, &b), &c))| {
         let p = Vec3::new(x, y, z) - centre;
         let g = Vec3::new(a, b, c);
         let c = p.cross(g);
-        // f64 accumulation: tens of thousands of small terms.
-        out[0] += g.x as f64;
-        out[1] += g.y as f64;
-        out[2] += g.z as f64;
-        out[3] += c.x as f64;
-        out[4] += c.y as f64;
-        out[5] += c.z as f64;
-    }
-    out.map(|v| v as f32)
+        [g.x, g.y, g.z, c.x, c.y, c.z]
+    })
 }
 
 /// The three rows `[0, n)`, `[n, 2n)`, `[2n, 3n)` of an SoA `3 x n` buffer;
