@@ -16,6 +16,10 @@ use qqslam_core::tsdf::{TsdfConfig, TsdfVolume};
 use qqslam_core::Arena;
 
 const W: u32 = 32;
+/// Each frame's reported pose and whether it became a keyframe.
+type Reports = Vec<(Pose, bool)>;
+/// A volume's vertices (TSDF value, observation count).
+type Vertices = Vec<(f32, u32)>;
 const H: u32 = 24;
 
 fn config(every_frame: bool) -> SlamConfig {
@@ -58,7 +62,7 @@ fn run(
     frames: &[(Vec<u8>, Vec<f32>)],
     k: &Intrinsics,
     first: Pose,
-) -> (Vec<(Pose, bool)>, Vec<(f32, u32)>) {
+) -> (Reports, Vertices) {
     let plan = SlamSystem::plan(&cfg)
         .unwrap()
         .then(SerialEvaluator::plan(&cfg.scene).unwrap());
@@ -81,7 +85,7 @@ fn run(
     (reports, vertices(slam.model().tsdf()))
 }
 
-fn vertices(v: &TsdfVolume<'_>) -> Vec<(f32, u32)> {
+fn vertices(v: &TsdfVolume<'_>) -> Vertices {
     let n = v.config().resolution;
     let mut out = Vec::new();
     for z in 0..n {
@@ -101,7 +105,7 @@ fn from_scratch(
     k: &Intrinsics,
     poses: &[(Pose, bool)],
     take: impl Fn(usize, bool) -> bool,
-) -> Vec<(f32, u32)> {
+) -> Vertices {
     let q = &cfg.scene.query;
     let mut buf = vec![0u8; TsdfVolume::plan(&q.tsdf_volume).bytes()];
     let mut arena = Arena::new(&mut buf);
