@@ -5,14 +5,13 @@
 
 #[path = "common/room.rs"]
 mod room;
+#[path = "common/small_slam.rs"]
+mod small_slam;
 
 use qqslam_core::camera::{DepthView, FrameView, Intrinsics, Pose, RgbView};
-use qqslam_core::encoding::{QueryConfig, SceneBound};
 use qqslam_core::glam::{Quat, Vec3};
-use qqslam_core::slam::{
-    BundleConfig, KeyframeStoreConfig, SerialEvaluator, SlamConfig, SlamSystem, TrackingConfig,
-};
-use qqslam_core::tsdf::{TsdfConfig, TsdfVolume};
+use qqslam_core::slam::{SerialEvaluator, SlamConfig, SlamSystem};
+use qqslam_core::tsdf::TsdfVolume;
 use qqslam_core::Arena;
 
 const W: u32 = 32;
@@ -23,36 +22,10 @@ type Vertices = Vec<(f32, u32)>;
 const H: u32 = 24;
 
 fn config(every_frame: bool) -> SlamConfig {
-    let bound = SceneBound::new([-2.2, -1.7, -2.2], [2.2, 1.7, 2.7]);
-    let mut query = QueryConfig::for_bound(bound, 0.1);
-    query.grid.log2_table_size = 12;
-    query.tsdf_volume = TsdfConfig {
-        resolution: 24,
-        ..TsdfConfig::default()
-    };
-    let mut c = SlamConfig::default();
-    c.scene.query = query;
-    c.tracking = TrackingConfig {
-        iterations: 3,
-        rays: 64,
-        border: 2,
-        ..TrackingConfig::default()
-    };
-    c.bundle = BundleConfig {
-        iterations: 3,
-        rays: 96,
-        border: 2,
-        ..BundleConfig::default()
-    };
-    c.keyframes = KeyframeStoreConfig {
-        max_rays: 4096,
-        max_keyframes: 8,
-        pixel_fraction: 0.1,
-    };
-    c.init_iterations = 3;
-    c.keyframe_every = 2;
-    c.fuse_every_frame = every_frame;
-    c
+    SlamConfig {
+        fuse_every_frame: every_frame,
+        ..small_slam::config()
+    }
 }
 
 /// Runs 6 frames; returns each frame's reported pose, whether it was a

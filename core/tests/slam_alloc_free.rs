@@ -9,54 +9,21 @@ mod common;
 mod room;
 
 use qqslam_core::camera::{DepthView, FrameView, Intrinsics, Pose, RgbView};
-use qqslam_core::encoding::{QueryConfig, SceneBound};
 use qqslam_core::glam::Vec3;
 use qqslam_core::rng::SplitMix64;
 use qqslam_core::scene::{
     map_iteration, MapLearningRates, MapOptimizer, MapScratch, Ray, SceneModel,
 };
-use qqslam_core::slam::{
-    BundleConfig, KeyframeKind, KeyframeStoreConfig, Mapper, SerialEvaluator, SlamConfig,
-    SlamSystem, TrackingConfig, TrackingFrontEnd,
-};
-use qqslam_core::tsdf::TsdfConfig;
+use qqslam_core::slam::{KeyframeKind, Mapper, SerialEvaluator, SlamSystem, TrackingFrontEnd};
 use qqslam_core::Arena;
 #[path = "common/counting_alloc.rs"]
 mod counting_alloc;
+#[path = "common/small_slam.rs"]
+mod small_slam;
 
 use counting_alloc::counted;
 
-fn config() -> SlamConfig {
-    let bound = SceneBound::new([-2.2, -1.7, -2.2], [2.2, 1.7, 2.7]);
-    let mut query = QueryConfig::for_bound(bound, 0.1);
-    query.grid.log2_table_size = 12;
-    query.tsdf_volume = TsdfConfig {
-        resolution: 32,
-        ..TsdfConfig::default()
-    };
-    let mut c = SlamConfig::default();
-    c.scene.query = query;
-    c.tracking = TrackingConfig {
-        iterations: 3,
-        rays: 64,
-        border: 2,
-        ..TrackingConfig::default()
-    };
-    c.bundle = BundleConfig {
-        iterations: 3,
-        rays: 96,
-        border: 2,
-        ..BundleConfig::default()
-    };
-    c.keyframes = KeyframeStoreConfig {
-        max_rays: 4096,
-        max_keyframes: 8,
-        pixel_fraction: 0.1,
-    };
-    c.init_iterations = 3;
-    c.keyframe_every = 2;
-    c
-}
+use small_slam::config;
 
 #[test]
 fn counter_sees_allocations() {

@@ -63,15 +63,20 @@ pub fn shared_threshold(runs: &[LossCurves]) -> Option<f64> {
                 .min_by(f64::total_cmp)
         })
         .collect();
-    if minima.is_empty() {
+    median(&mut minima)
+}
+
+/// The median of `v` (sorted in place; `None` when empty).
+pub fn median(v: &mut [f64]) -> Option<f64> {
+    if v.is_empty() {
         return None;
     }
-    minima.sort_by(f64::total_cmp);
-    let n = minima.len();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
     Some(if n % 2 == 1 {
-        minima[n / 2]
+        v[n / 2]
     } else {
-        (minima[n / 2 - 1] + minima[n / 2]) / 2.0
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
     })
 }
 

@@ -728,16 +728,7 @@ pub fn losses_plot(frames: &[f64], first: &[f64], best: &[f64]) -> Res<RgbImage>
 }
 
 fn median(mut v: Vec<f64>) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    Some(if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    })
+    crate::eval::convergence::median(&mut v)
 }
 
 /// What `convergence.png` shows, per frame: 0-based iterations, NaN where a
