@@ -1,24 +1,23 @@
 //! A small deterministic random number generator (SplitMix64), so that every
 //! generated sequence and every sample set is reproducible from its seed.
 
-/// SplitMix64 generator.
+/// The core's SplitMix64, seeded apart from the core's own generators, with
+/// the f64 and normal draws the runtime needs.
 #[derive(Clone, Debug)]
-pub struct Rng(u64);
+pub struct Rng(qqslam_core::rng::SplitMix64);
 
 impl Rng {
     /// A generator from `seed`.
     #[must_use]
     pub fn new(seed: u64) -> Self {
-        Self(seed ^ 0x9E37_79B9_7F4A_7C15)
+        Self(qqslam_core::rng::SplitMix64::new(
+            seed ^ 0x9E37_79B9_7F4A_7C15,
+        ))
     }
 
     /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
 
     /// Uniform in [0, 1), f64.
@@ -28,7 +27,7 @@ impl Rng {
 
     /// Uniform in [0, 1), f32.
     pub fn uniform(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 * (1.0 / (1u64 << 24) as f32)
+        self.0.next_f32()
     }
 
     /// Standard normal (Box-Muller).

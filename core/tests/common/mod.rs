@@ -1,25 +1,21 @@
 //! Helpers shared by the core's integration tests.
 #![allow(dead_code)]
 
-/// A small deterministic PRNG (SplitMix64) so tests need no dependencies.
-pub struct TestRng(u64);
+/// The core's SplitMix64 with the helpers tests use.
+pub struct TestRng(qqslam_core::rng::SplitMix64);
 
 impl TestRng {
     pub fn new(seed: u64) -> Self {
-        Self(seed)
+        Self(qqslam_core::rng::SplitMix64::new(seed))
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
 
     /// Uniform in [0, 1).
     pub fn uniform(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
+        self.0.next_f32()
     }
 
     /// Uniform in [lo, hi).
