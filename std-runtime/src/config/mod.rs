@@ -884,8 +884,10 @@ impl Config {
             64,
         )?;
         let mp = &self.mapping;
-        // 0 would mean "as many as `mapping.rays`" to the core.
+        // The core sees only the larger of the two (its `bundle.rays`), and 0
+        // first rays would mean "as many as `mapping.rays`" to it.
         at_least("mapping.first_rays", mp.first_rays, 1)?;
+        at_least("mapping.rays", mp.rays, 1)?;
         if mp.every != mp.keyframe_every {
             return Err(OutOfRange::new(
                 "mapping.every",
