@@ -6,7 +6,6 @@ use qqslam::config::slam::slam_config;
 use qqslam::config::Config;
 use qqslam::dataset::{open, Dataset, LoadOptions};
 use qqslam_core::arena::ARENA_ALIGN;
-use qqslam_core::encoding::SceneBound;
 use qqslam_core::error::ArenaError;
 use qqslam_core::scene::SceneError;
 use qqslam_core::slam::{SerialEvaluator, SlamConfig, SlamSystem};
@@ -15,8 +14,7 @@ use std::path::Path;
 
 fn mcu() -> SlamConfig {
     let c = Config::preset("mcu").unwrap();
-    let bound = SceneBound::new(c.bound.min, c.bound.max);
-    slam_config(&c, bound).unwrap()
+    slam_config(&c, c.bound.configured()).unwrap()
 }
 
 fn fixture() -> Box<dyn Dataset> {

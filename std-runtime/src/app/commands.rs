@@ -64,8 +64,7 @@ pub fn eval(a: &EvalArgs, quiet: bool) -> anyhow::Result<()> {
 pub fn config(a: &ConfigArgs) -> anyhow::Result<()> {
     let c = a.source.resolve()?;
     let text = if a.core {
-        let bound = qqslam_core::encoding::SceneBound::new(c.bound.min, c.bound.max);
-        let slam = crate::config::slam::slam_config(&c, bound)?;
+        let slam = crate::config::slam::slam_config(&c, c.bound.configured())?;
         let note = if c.bound.auto {
             "# over bound.min / bound.max; a run estimates the bound from its first frame\n"
         } else {
@@ -92,8 +91,7 @@ pub fn config(a: &ConfigArgs) -> anyhow::Result<()> {
 /// an auto bound is estimated only at run time, and changes only the dense
 /// hash levels).
 pub fn config_budget(c: &crate::config::Config) -> anyhow::Result<qqslam_core::Budget> {
-    let bound = qqslam_core::encoding::SceneBound::new(c.bound.min, c.bound.max);
-    let slam = crate::config::slam::slam_config(c, bound)?;
+    let slam = crate::config::slam::slam_config(c, c.bound.configured())?;
     qqslam_core::Budget::for_config(&slam)
         .map_err(|e| anyhow::anyhow!("configuration rejected by the core: {e}"))
 }

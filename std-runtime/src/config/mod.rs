@@ -208,6 +208,15 @@ pub struct BoundConfig {
     pub margin: f32,
 }
 
+impl BoundConfig {
+    /// The box `min`..`max` (with `auto`, a run replaces it by the first
+    /// frame's).
+    #[must_use]
+    pub fn configured(&self) -> qqslam_core::encoding::SceneBound {
+        qqslam_core::encoding::SceneBound::new(self.min, self.max)
+    }
+}
+
 impl Default for BoundConfig {
     fn default() -> Self {
         // The synthetic room (qqslam synth) padded by 0.1 m.
@@ -638,14 +647,15 @@ impl Config {
                 ),
             });
         };
-        let preset_err = |e: toml::de::Error| Error::Config {
-            path: PathBuf::from(format!("<preset {name}>")),
-            msg: e.to_string(),
-        };
-        let table: toml::Table = toml::from_str(text).map_err(preset_err)?;
+        let origin = format!("<preset {name}>");
         let mut value = toml::Value::try_from(Self::default()).expect("config serialises");
-        merge(&mut value, toml::Value::Table(table));
-        let mut c: Self = value.try_into().map_err(preset_err)?;
+        overlay_builtin(&mut value, text, &origin)?;
+        let mut c: Self = value
+            .try_into()
+            .map_err(|e: toml::de::Error| Error::Config {
+                path: PathBuf::from(&origin),
+                msg: e.to_string(),
+            })?;
         c.preset = Some(name.to_string());
         Ok(c)
     }
@@ -697,31 +707,28 @@ impl Config {
             None => Self::default(),
         };
         let mut value = toml::Value::try_from(&base).expect("config serialises");
-        // The method: the last `--set method=...`, else the file's `method`.
+        // The method, and where it was given: the last `--set method=...`,
+        // else the file's `method`.
         let method_override = overrides.iter().rev().find_map(|o| {
             o.split_once('=')
                 .filter(|(k, _)| k.trim() == "method")
-                .map(|(_, v)| v.trim().trim_matches('"').to_string())
+                .map(|(_, v)| (v.trim().trim_matches('"').to_string(), cmdline.clone()))
         });
-        let file_method = file_table
-            .as_ref()
-            .and_then(|(_, t)| t.get("method"))
-            .and_then(|v| v.as_str())
-            .map(str::to_string);
-        if let Some(name) = method_override.or(file_method) {
+        let file_method = file_table.as_ref().and_then(|(path, t)| {
+            t.get("method")
+                .and_then(|v| v.as_str())
+                .map(|m| (m.to_string(), path.to_path_buf()))
+        });
+        if let Some((name, from)) = method_override.or(file_method) {
             let method: Method =
                 toml::Value::String(name.clone())
                     .try_into()
                     .map_err(|_| Error::Config {
-                        path: file.map_or(cmdline.clone(), Path::to_path_buf),
+                        path: from,
                         msg: format!("key `method` = \"{name}\": must be `qqslam` or `paper`"),
                     })?;
             if let Some(text) = method.overlay() {
-                let table: toml::Table = toml::from_str(text).map_err(|e| Error::Config {
-                    path: PathBuf::from(format!("<method {name}>")),
-                    msg: e.to_string(),
-                })?;
-                merge(&mut value, toml::Value::Table(table));
+                overlay_builtin(&mut value, text, &format!("<method {name}>"))?;
             }
         }
         if let Some((_, t)) = &file_table {
@@ -829,12 +836,7 @@ impl Config {
     /// over `bound.min`/`max`, so that whatever `qqslam config` accepts a run
     /// accepts.
     pub fn check(&self) -> std::result::Result<(), OutOfRange> {
-        self.check_runtime_keys()?;
-        let b = &self.bound;
-        let bound = qqslam_core::encoding::SceneBound::new(b.min, b.max);
-        slam::core_config(self, bound)
-            .validate()
-            .map_err(|e| slam::out_of_range(self, e))
+        slam::checked_slam_config(self, self.bound.configured()).map(drop)
     }
 
     /// The rules of the keys the core does not see (datasets, meshes,
@@ -1068,6 +1070,17 @@ fn table_has(table: &toml::Table, key: &str) -> bool {
     true
 }
 
+/// Overlays the built-in TOML `text` (a preset or a method) onto `value`;
+/// `origin` names it in errors.
+fn overlay_builtin(value: &mut toml::Value, text: &str, origin: &str) -> Result<()> {
+    let table: toml::Table = toml::from_str(text).map_err(|e| Error::Config {
+        path: PathBuf::from(origin),
+        msg: e.to_string(),
+    })?;
+    merge(value, toml::Value::Table(table));
+    Ok(())
+}
+
 /// Recursively overlays `over` onto `base` (tables merge, other values replace).
 fn merge(base: &mut toml::Value, over: toml::Value) {
     match (base, over) {
@@ -1088,7 +1101,6 @@ fn merge(base: &mut toml::Value, over: toml::Value) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use qqslam_core::encoding::SceneBound;
 
     #[test]
     fn presets_roundtrip_through_toml() {
@@ -1137,8 +1149,7 @@ mod tests {
         assert!(paper.tsdf.fuse_every_frame);
         // The preset's own keys stay.
         assert_eq!(paper.dataset.format, Some(Format::SevenScenes));
-        let core =
-            slam::slam_config(&paper, SceneBound::new(paper.bound.min, paper.bound.max)).unwrap();
+        let core = slam::slam_config(&paper, paper.bound.configured()).unwrap();
         assert_eq!(core.tracking.warmup_iterations, core.tracking.iterations);
         assert!(core.divergence_ratio.is_infinite());
         assert_eq!(core.tracking.min_valid_depth, 0.0);
@@ -1157,6 +1168,23 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("method") && e.contains("papr"), "{e}");
+        // Blamed where it was given: the command line, not the file beside it.
+        let e = Config::resolve_text(
+            None,
+            Some((Path::new("f.toml"), "[tracking]\niterations = 5\n")),
+            &["method=papr".into()],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("<command line>") && !e.contains("f.toml"), "{e}");
+        let e = Config::resolve_text(
+            None,
+            Some((Path::new("f.toml"), "method = \"papr\"\n")),
+            &[],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("f.toml") && e.contains("papr"), "{e}");
         // qqslam's method is the defaults.
         let q = Config::resolve(Some("tum"), None, &["method=qqslam".into()]).unwrap();
         assert_eq!(Config { method: None, ..q }, Config::preset("tum").unwrap());
@@ -1167,8 +1195,7 @@ mod tests {
         for p in PRESETS {
             for method in ["qqslam", "paper"] {
                 let c = Config::resolve(Some(p), None, &[format!("method={method}")]).unwrap();
-                let bound = SceneBound::new(c.bound.min, c.bound.max);
-                let core = slam::slam_config(&c, bound).unwrap();
+                let core = slam::slam_config(&c, c.bound.configured()).unwrap();
                 let text = toml::to_string(&core).unwrap();
                 let back: SlamConfig = toml::from_str(&text).unwrap();
                 assert_eq!(back, core, "{p} / {method}");

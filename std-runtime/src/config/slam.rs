@@ -17,16 +17,23 @@ use qqslam_core::tsdf::{TsdfConfig, TsdfStorage};
 /// The core configuration for `cfg` over `bound`, validated by the core; a
 /// refusal names the TOML key.
 pub fn slam_config(cfg: &Config, bound: SceneBound) -> Result<SlamConfig> {
-    cfg.check_runtime_keys()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    checked_slam_config(cfg, bound).map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+/// [`slam_config`] with the refusal as the runtime's [`OutOfRange`]: the
+/// runtime's own key rules first, then the core's.
+pub(crate) fn checked_slam_config(
+    cfg: &Config,
+    bound: SceneBound,
+) -> std::result::Result<SlamConfig, OutOfRange> {
+    cfg.check_runtime_keys()?;
     let slam = core_config(cfg, bound);
-    slam.validate()
-        .map_err(|e| anyhow::anyhow!("{}", out_of_range(cfg, e)))?;
+    slam.validate().map_err(|e| out_of_range(cfg, e))?;
     Ok(slam)
 }
 
 /// The core configuration for `cfg` over `bound`, not validated.
-pub(crate) fn core_config(cfg: &Config, bound: SceneBound) -> SlamConfig {
+fn core_config(cfg: &Config, bound: SceneBound) -> SlamConfig {
     let e = &cfg.encoding;
     let mut query = QueryConfig::for_bound(bound, e.voxel);
     query.coord_resolution = e.quantization_resolution;
@@ -170,10 +177,11 @@ pub(crate) fn core_config(cfg: &Config, bound: SceneBound) -> SlamConfig {
     }
     .with_seed(cfg.seed)
 }
+
 /// A refusal of the core as the runtime's [`OutOfRange`]: the TOML key that
 /// sets the field and its value, or (for a field no key sets, or a rule of the
 /// model as a whole) the core's own words under [`super::CORE_RULE`].
-pub(crate) fn out_of_range(cfg: &Config, e: ConfigError) -> OutOfRange {
+fn out_of_range(cfg: &Config, e: ConfigError) -> OutOfRange {
     match e {
         ConfigError::OutOfRange { field, allowed } => match toml_key(field) {
             Some((key, related)) => OutOfRange {

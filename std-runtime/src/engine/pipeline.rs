@@ -64,7 +64,7 @@ pub struct RunOptions {
 /// The bound: from the configuration, or estimated from `first` seen from `pose`.
 pub fn scene_bound(cfg: &Config, first: &Frame, k: &Intrinsics, pose: &Pose) -> Result<SceneBound> {
     if !cfg.bound.auto {
-        return Ok(SceneBound::new(cfg.bound.min, cfg.bound.max));
+        return Ok(cfg.bound.configured());
     }
     let mut lo = pose.translation;
     let mut hi = pose.translation;
