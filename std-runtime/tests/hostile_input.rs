@@ -274,6 +274,11 @@ fn config_rejects_bad_values_naming_key_value_range_and_origin() {
         ("codebook.size=0", "codebook.size", "0"),
         ("codebook.size=5000", "codebook.size", "5000"),
         ("codebook.commitment=-1", "codebook.commitment", "-1"),
+        (
+            "dataset.color_intrinsics=[0.0, 525.0, 320.0, 240.0]",
+            "dataset.color_intrinsics",
+            "0.0",
+        ),
     ] {
         let o = qqslam(&["config", "--set", set]);
         assert_error(&o, &[key, value, "--set", "must"]);

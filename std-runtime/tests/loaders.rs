@@ -221,6 +221,71 @@ fn real_7scenes_frames_if_present() {
         "65535 must be invalid, not 65.535 m"
     );
     assert!((f.gt_pose.unwrap().rotation.determinant() - 1.0).abs() < 1e-5);
+
+    // Colour comes resampled from the Kinect's wider colour camera (fx 525)
+    // into the depth camera's pixels: depth pixel u sees colour pixel
+    // 320 + (u - 320) 525 / 585, the centre stays where it is.
+    let stored = dataset::open(
+        &root,
+        LoadOptions {
+            register_color: false,
+            ..LoadOptions::default()
+        },
+    )
+    .unwrap()
+    .frame(0)
+    .unwrap();
+    let at = |rgb: &[u8], u: usize, v: usize| -> [f32; 3] {
+        let i = 3 * (v * 640 + u);
+        [0, 1, 2].map(|c| f32::from(rgb[i + c]))
+    };
+    assert_eq!(at(&f.rgb, 320, 240), at(&stored.rgb, 320, 240));
+    let mut moved = 0;
+    for (u, v) in [(40, 100), (600, 400), (100, 240), (500, 60)] {
+        let su = 320.0 + (u as f32 - 320.0) * 525.0 / 585.0;
+        let sv = 240.0 + (v as f32 - 240.0) * 525.0 / 585.0;
+        let (u0, v0) = (su.floor() as usize, sv.floor() as usize);
+        let (a, b) = (su - u0 as f32, sv - v0 as f32);
+        let (p00, p10) = (at(&stored.rgb, u0, v0), at(&stored.rgb, u0 + 1, v0));
+        let (p01, p11) = (at(&stored.rgb, u0, v0 + 1), at(&stored.rgb, u0 + 1, v0 + 1));
+        let got = at(&f.rgb, u, v);
+        for c in 0..3 {
+            let top = p00[c] * (1.0 - a) + p10[c] * a;
+            let bottom = p01[c] * (1.0 - a) + p11[c] * a;
+            let want = top * (1.0 - b) + bottom * b;
+            assert!(
+                (got[c] - want).abs() <= 1.0,
+                "pixel ({u}, {v}) channel {c}: {} vs {want}",
+                got[c]
+            );
+        }
+        moved += usize::from(got != at(&stored.rgb, u, v));
+    }
+    assert!(
+        moved >= 3,
+        "the edge pixels should differ from the stored ones"
+    );
+}
+
+#[test]
+fn a_7scenes_folder_with_its_own_camera_keeps_its_colour() {
+    // The synthetic folder names its own camera (not the Kinect's 585), and
+    // its colour is rendered registered to depth: nothing is resampled.
+    let path = fixture("synthetic-7scenes");
+    let kept = LoadOptions {
+        register_color: false,
+        ..LoadOptions::default()
+    };
+    let a = open(&path).frame(1).unwrap();
+    let b = dataset::open(&path, kept).unwrap().frame(1).unwrap();
+    assert_eq!(a.rgb, b.rgb);
+    // A colour camera given by hand is applied.
+    let named = LoadOptions {
+        color_intrinsics: Some([90.0, 90.0, 63.5, 47.5]),
+        ..LoadOptions::default()
+    };
+    let c = dataset::open(&path, named).unwrap().frame(1).unwrap();
+    assert_ne!(a.rgb, c.rgb);
 }
 
 // ---- bad inputs ------------------------------------------------------------

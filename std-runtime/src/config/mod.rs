@@ -169,6 +169,15 @@ pub struct DatasetConfig {
     pub skip_unassociated: bool,
     /// Undistort images whose lens distortion the layout knows (TUM freiburg 1 and 2).
     pub undistort: bool,
+    /// Colour camera intrinsics `[fx, fy, cx, cy]` (stored colour pixels) when
+    /// colour is not registered to depth: colour is resampled into the depth
+    /// camera's pixel grid on load. Absent: the layout's (7-Scenes: the Kinect's
+    /// colour camera, fx 525), else none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub color_intrinsics: Option<[f32; 4]>,
+    /// Resample colour into the depth camera when a colour camera is known
+    /// (`color_intrinsics` or the layout's); false keeps the stored colour.
+    pub register_color: bool,
     /// Use every n-th frame (1 = all).
     pub stride: usize,
     /// Stop after this many frames (0 = all).
@@ -187,6 +196,8 @@ impl Default for DatasetConfig {
             depth_scale: o.depth_scale,
             skip_unassociated: o.skip_unassociated,
             undistort: o.undistort,
+            color_intrinsics: o.color_intrinsics,
+            register_color: o.register_color,
             stride: 1,
             max_frames: 0,
         }
@@ -849,6 +860,16 @@ impl Config {
         if let Some(s) = d.depth_scale {
             positive("dataset.depth_scale", s, "raw units per metre")?;
         }
+        if let Some(c @ [fx, fy, cx, cy]) = d.color_intrinsics {
+            let focal_ok = fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0;
+            if !(focal_ok && cx.is_finite() && cy.is_finite()) {
+                return Err(OutOfRange::new(
+                    "dataset.color_intrinsics",
+                    format!("{c:?}"),
+                    "[fx, fy, cx, cy] in colour pixels: fx, fy finite and > 0, cx, cy finite",
+                ));
+            }
+        }
         let b = &self.bound;
         if !(b.margin.is_finite() && b.margin >= 0.0) {
             return Err(OutOfRange::new(
@@ -944,6 +965,8 @@ impl Config {
             depth_scale: self.dataset.depth_scale,
             skip_unassociated: self.dataset.skip_unassociated,
             undistort: self.dataset.undistort,
+            color_intrinsics: self.dataset.color_intrinsics,
+            register_color: self.dataset.register_color,
         }
     }
 }

@@ -145,6 +145,16 @@ pub struct LoadOptions {
     /// Undistort the images of layouts whose lens distortion is known (TUM
     /// freiburg 1 and 2, see [`tum`]).
     pub undistort: bool,
+    /// Intrinsics `[fx, fy, cx, cy]` of the colour camera, in the stored colour
+    /// image's pixels, when colour is not registered to depth: every colour
+    /// image is resampled into the depth camera's pixel grid (same centre and
+    /// orientation assumed). `None`: the layout's own (7-Scenes' Kinect colour
+    /// camera, see [`sevenscenes`]), else colour pixel `(u, v)` is depth pixel
+    /// `(u, v)`.
+    pub color_intrinsics: Option<[f32; 4]>,
+    /// Resample colour into the depth camera at all (`color_intrinsics` or the
+    /// layout's colour camera); off keeps the stored colour pixels.
+    pub register_color: bool,
 }
 
 impl Default for LoadOptions {
@@ -157,6 +167,8 @@ impl Default for LoadOptions {
             depth_scale: None,
             skip_unassociated: false,
             undistort: true,
+            color_intrinsics: None,
+            register_color: true,
         }
     }
 }
@@ -260,6 +272,8 @@ pub struct Sequence {
     resize_color: bool,
     /// The lens's undistortion map, when the layout knows the lens.
     undistorter: Option<undistort::Undistorter>,
+    /// The colour-to-depth resampling map ([`LoadOptions::color_intrinsics`]).
+    color_registration: Option<undistort::Undistorter>,
     options: LoadOptions,
 }
 
@@ -289,6 +303,21 @@ impl Sequence {
                 options.crop, k.width, k.height
             )));
         }
+        let color_registration = match options.color_intrinsics.filter(|_| options.register_color) {
+            Some([fx, fy, cx, cy]) => {
+                let color = Intrinsics::new(fx, fy, cx, cy, raw_intrinsics.width, raw_intrinsics.height)
+                    .map_err(|_| {
+                        Error::Invalid(format!(
+                            "dataset.color_intrinsics = [{fx}, {fy}, {cx}, {cy}]: the focal lengths must be finite and positive and the principal point finite"
+                        ))
+                    })?;
+                Some(undistort::Undistorter::reprojection(
+                    &raw_intrinsics,
+                    &color,
+                ))
+            }
+            None => None,
+        };
         Ok(Self {
             format,
             root: root.to_path_buf(),
@@ -298,6 +327,7 @@ impl Sequence {
             invalid_depth,
             resize_color,
             undistorter: None,
+            color_registration,
             options,
         })
     }
@@ -368,6 +398,9 @@ impl Dataset for Sequence {
             ));
         }
         let mut depth = depth_to_metres(&raw, self.depth_scale, &self.invalid_depth);
+        if let Some(r) = &self.color_registration {
+            rgb = r.rgb(&rgb);
+        }
         if let Some(u) = &self.undistorter {
             (rgb, depth) = (u.rgb(&rgb), u.depth(&depth));
         }

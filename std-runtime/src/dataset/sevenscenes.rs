@@ -3,7 +3,17 @@
 //! camera-to-world, slightly non-orthonormal: re-orthonormalised by SVD; optional,
 //! but then for every frame or for none).
 //! Intrinsics from `camera-intrinsics.txt` (3x3) if present, else fx = fy = 585,
-//! cx 320, cy 240 for 640x480 images (other sizes need the file). Colour is not exactly registered to depth in the real data.
+//! cx 320, cy 240 for 640x480 images (other sizes need the file).
+//!
+//! Colour is not registered to depth in the real data: the Kinect's colour
+//! camera sees a wider field (fx about 525) than its depth camera (585), so
+//! colour pixel `(u, v)` is not depth pixel `(u, v)` (36 px apart at the image
+//! edges). A folder with the published depth camera (640x480, fx = fy = 585, cx 320,
+//! cy 240) has its colour resampled into the depth camera's pixels with
+//! [`KINECT_COLOR`] (the colour intrinsics DSAC++ and others use for 7-Scenes;
+//! the two sensors' 2.5 cm offset is not known, so it is left out);
+//! `dataset.color_intrinsics` names another colour camera and
+//! `dataset.register_color = false` keeps the stored pixels.
 //! Timestamps: frame `N` at `N / 30` s.
 
 use super::{
@@ -15,6 +25,13 @@ use std::path::{Path, PathBuf};
 
 /// The image size of the published default intrinsics.
 const DEFAULT_SIZE: (u32, u32) = (640, 480);
+
+/// The published depth camera `[fx, fy, cx, cy]` at [`DEFAULT_SIZE`].
+const KINECT_DEPTH: [f32; 4] = [585.0, 585.0, 320.0, 240.0];
+
+/// The Kinect colour camera `[fx, fy, cx, cy]` assumed for folders with the
+/// published depth camera.
+pub const KINECT_COLOR: [f32; 4] = [525.0, 525.0, 320.0, 240.0];
 
 /// Up to twelve entry names of `dir` (sorted), for an error message.
 fn found_entries(dir: &Path) -> Result<String> {
@@ -91,7 +108,16 @@ pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
         let m = read_matrix(&kf, 3, 3)?;
         make_intrinsics(&kf, m[0], m[4], m[2], m[5], w, h)?
     } else if (w, h) == DEFAULT_SIZE {
-        make_intrinsics(root, 585.0, 585.0, 320.0, 240.0, w, h)?
+        let [fx, fy, cx, cy] = KINECT_DEPTH;
+        make_intrinsics(
+            root,
+            f64::from(fx),
+            f64::from(fy),
+            f64::from(cx),
+            f64::from(cy),
+            w,
+            h,
+        )?
     } else {
         // The published defaults are the Kinect's at 640x480; at another size
         // they would silently put the principal point off centre.
@@ -103,6 +129,11 @@ pub fn open(root: &Path, o: LoadOptions) -> Result<Sequence> {
                  this file"
             ),
         ));
+    };
+    let kinect = (k.width, k.height) == DEFAULT_SIZE && [k.fx, k.fy, k.cx, k.cy] == KINECT_DEPTH;
+    let o = LoadOptions {
+        color_intrinsics: o.color_intrinsics.or(kinect.then_some(KINECT_COLOR)),
+        ..o
     };
     Sequence::new(
         Format::SevenScenes,

@@ -73,6 +73,31 @@ impl Undistorter {
         }
     }
 
+    /// The map that resamples an image of camera `source` (the same centre and
+    /// orientation, another pinhole) into the pixel grid of camera `out`: how a
+    /// colour image is brought onto an unregistered depth image when the two
+    /// sensors' offset is not known (the baseline is left out).
+    #[must_use]
+    pub fn reprojection(out: &Intrinsics, source: &Intrinsics) -> Self {
+        let (w, h) = (out.width as usize, out.height as usize);
+        let mut map = Vec::with_capacity(w * h);
+        for v in 0..h {
+            for u in 0..w {
+                let x = (u as f64 - f64::from(out.cx)) / f64::from(out.fx);
+                let y = (v as f64 - f64::from(out.cy)) / f64::from(out.fy);
+                map.push((
+                    (f64::from(source.fx) * x + f64::from(source.cx)) as f32,
+                    (f64::from(source.fy) * y + f64::from(source.cy)) as f32,
+                ));
+            }
+        }
+        Self {
+            width: w,
+            height: h,
+            source: map,
+        }
+    }
+
     /// Source pixel of output pixel `(u, v)`.
     #[must_use]
     pub fn source(&self, u: usize, v: usize) -> Option<(f32, f32)> {
@@ -164,6 +189,43 @@ mod tests {
         assert_eq!(checked, 442);
         // OpenCV computes in double and stores f32, as here.
         assert!(worst < 2e-3, "largest difference from OpenCV: {worst} px");
+    }
+
+    /// A colour camera of wider view (fx 525) resampled into a depth camera of
+    /// fx 585 (7-Scenes' Kinect): every output pixel shows the scene along its
+    /// own ray. The colour image is rendered as a smooth function of the ray
+    /// (the normalised image coordinates), so the check needs no second tool.
+    #[test]
+    fn reprojection_shows_each_depth_pixel_its_own_ray() {
+        let depth_k = Intrinsics::new(585.0, 585.0, 320.0, 240.0, 640, 480).unwrap();
+        let color_k = Intrinsics::new(525.0, 530.0, 316.0, 243.0, 640, 480).unwrap();
+        let shade = |x: f64, y: f64| [(128.0 + 200.0 * x), (128.0 + 200.0 * y), 90.0];
+        let mut rgb = vec![0u8; 640 * 480 * 3];
+        for v in 0..480 {
+            for u in 0..640 {
+                let x = (u as f64 - 316.0) / 525.0;
+                let y = (v as f64 - 243.0) / 530.0;
+                for (c, s) in shade(x, y).iter().enumerate() {
+                    rgb[3 * (v * 640 + u) + c] = s.round().clamp(0.0, 255.0) as u8;
+                }
+            }
+        }
+        let map = Undistorter::reprojection(&depth_k, &color_k);
+        let out = map.rgb(&rgb);
+        let mut worst = 0.0f64;
+        for v in (0..480).step_by(7) {
+            for u in (0..640).step_by(5) {
+                let want = shade((u as f64 - 320.0) / 585.0, (v as f64 - 240.0) / 585.0);
+                for c in 0..3 {
+                    let got = f64::from(out[3 * (v * 640 + u) + c]);
+                    worst = worst.max((got - want[c].clamp(0.0, 255.0)).abs());
+                }
+            }
+        }
+        // Rounding to u8 twice and the bilinear blend of a linear ramp.
+        assert!(worst <= 1.0, "largest colour error {worst}");
+        // The same camera is the identity.
+        assert_eq!(Undistorter::reprojection(&color_k, &color_k).rgb(&rgb), rgb);
     }
 
     #[test]
