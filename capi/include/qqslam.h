@@ -181,6 +181,18 @@ int qqslam_create(const struct qqslam_config *cfg, void *mem, size_t len, struct
 // `h` must be NULL or a live handle; `pose` NULL or readable.
 int qqslam_set_first_pose(struct qqslam *h, const struct qqslam_pose *pose);
 
+// Sets the time in seconds between the next frame and the one before it (from
+// the camera's timestamps). The next frame's tracking then scales its learning
+// rates by `(seconds * 30)^2` and its iterations by `seconds * 30` (the
+// configuration is set for 30 Hz; intervals within 10% of 1/30 s change
+// nothing), so a camera at another rate, or a dropped frame, tracks as well as
+// 30 Hz input. It holds for one frame; without it the configured rates are used.
+// `QQSLAM_ERR_ARGUMENT` for a value that is not finite and above 0.
+//
+// # Safety
+// `h` must be NULL or a live handle.
+int qqslam_set_frame_interval(struct qqslam *h, float seconds);
+
 // Tracks and maps one frame: `rgb` is `3 * width * height` bytes (RGB, row-major),
 // `depth` `width * height` raw values, metres = raw / `depth_scale` (0 = invalid;
 // e.g. 5000 for TUM, 1000 for millimetres). Needs `depth_u16 = 1` in the

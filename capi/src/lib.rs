@@ -443,6 +443,8 @@ fn c_field(field: ConfigField) -> &'static core::ffi::CStr {
         | F::TrackingConvergedRgb
         | F::TrackingMinValidDepth
         | F::TrackingLrFinalRatio
+        | F::TrackingReferenceInterval
+        | F::TrackingMaxLrScale
         | F::BundleLrPose
         | F::BundleAdamMoments
         | F::RatesGrid
@@ -736,6 +738,30 @@ pub unsafe extern "C" fn qqslam_set_first_pose(h: *mut qqslam, pose: *const qqsl
             // SAFETY: non-NULL; unaligned reads are allowed.
             let p = pose.read_unaligned();
             s.first_pose = Some(pose_from_c(&p)?);
+            Ok(())
+        })
+    }
+}
+
+/// Sets the time in seconds between the next frame and the one before it (from
+/// the camera's timestamps). The next frame's tracking then scales its learning
+/// rates by `(seconds * 30)^2` and its iterations by `seconds * 30` (the
+/// configuration is set for 30 Hz; intervals within 10% of 1/30 s change
+/// nothing), so a camera at another rate, or a dropped frame, tracks as well as
+/// 30 Hz input. It holds for one frame; without it the configured rates are used.
+/// `QQSLAM_ERR_ARGUMENT` for a value that is not finite and above 0.
+///
+/// # Safety
+/// `h` must be NULL or a live handle.
+#[no_mangle]
+pub unsafe extern "C" fn qqslam_set_frame_interval(h: *mut qqslam, seconds: f32) -> c_int {
+    // SAFETY: forwarded contract.
+    unsafe {
+        with_handle(h, |s| {
+            if !(seconds.is_finite() && seconds > 0.0) {
+                return Err(QQSLAM_ERR_ARGUMENT);
+            }
+            s.slam.set_frame_interval(seconds);
             Ok(())
         })
     }

@@ -197,3 +197,53 @@ fn tracking_rays_land_on_surfaces_the_map_observed() {
         "masked sampling kept unobserved rays ({masked})"
     );
 }
+
+#[test]
+fn a_longer_frame_interval_scales_the_tracking_steps_for_that_frame_only() {
+    let pose0 = pose0();
+    let k = intrinsics();
+    // 10 cm of motion the guess (frame 0's pose) does not predict: more than
+    // the warm-up's iterations at the configured rate can travel.
+    let pose1 = Pose {
+        translation: pose0.translation + Vec3::new(0.08, -0.03, 0.05),
+        ..pose0
+    };
+    let (rgb1, depth1) = render(&pose1);
+    let error = |p: &Pose| (p.translation - pose1.translation).length();
+
+    let mut buf_a = Vec::new();
+    let (mut a, mut eval_a, _) = initialised(&mut buf_a, pose0);
+    let ra = a
+        .process_frame(&view(&rgb1, &depth1), &k, None, &mut eval_a)
+        .unwrap();
+    let mut buf_b = Vec::new();
+    let (mut b, mut eval_b, _) = initialised(&mut buf_b, pose0);
+    b.set_frame_interval(2.0 / 30.0);
+    let rb = b
+        .process_frame(&view(&rgb1, &depth1), &k, None, &mut eval_b)
+        .unwrap();
+    let (ta, tb) = (ra.tracking.unwrap(), rb.tracking.unwrap());
+    eprintln!(
+        "error {:.4} m at scale {}, {:.4} m at scale {}",
+        error(&ra.pose),
+        ta.lr_scale,
+        error(&rb.pose),
+        tb.lr_scale
+    );
+    assert_eq!(ta.lr_scale, 1.0);
+    assert!((tb.lr_scale - 4.0).abs() < 1e-4, "{}", tb.lr_scale);
+    // The warm-up frame: its 30 iterations, or twice the 20 if that is more.
+    assert_eq!((ta.iterations, tb.iterations), (30, 40));
+    assert!(
+        error(&rb.pose) < 0.7 * error(&ra.pose),
+        "twice the interval should track the unpredicted motion further: {} vs {}",
+        error(&rb.pose),
+        error(&ra.pose)
+    );
+    // The interval holds for one frame.
+    let rb2 = b
+        .process_frame(&view(&rgb1, &depth1), &k, None, &mut eval_b)
+        .unwrap();
+    let t2 = rb2.tracking.unwrap();
+    assert_eq!((t2.lr_scale, t2.iterations), (1.0, 20));
+}

@@ -200,6 +200,10 @@ static void check_handle_errors(qqslam *h, const sequence *s) {
                                    NULL),
              QQSLAM_ERR_ARGUMENT);
   CHECK_CODE(qqslam_set_first_pose(h, NULL), QQSLAM_ERR_NULL);
+  CHECK_CODE(qqslam_set_frame_interval(NULL, 0.1f), QQSLAM_ERR_NULL);
+  CHECK_CODE(qqslam_set_frame_interval(h, 0.0f), QQSLAM_ERR_ARGUMENT);
+  CHECK_CODE(qqslam_set_frame_interval(h, -1.0f), QQSLAM_ERR_ARGUMENT);
+  CHECK_CODE(qqslam_set_frame_interval(h, NAN), QQSLAM_ERR_ARGUMENT);
   CHECK_CODE(qqslam_get_pose_matrix(h, m, 15), QQSLAM_ERR_SIZE);
   CHECK_CODE(qqslam_query(h, bad_pts, 2, sdf, NULL), QQSLAM_ERR_ARGUMENT);
   CHECK_CODE(qqslam_query(h, NULL, 2, sdf, NULL), QQSLAM_ERR_NULL);
@@ -282,6 +286,9 @@ int main(int argc, char **argv) {
   for (uint32_t i = 0; i < frames; i++) {
     qqslam_frame_info info;
     qqslam_pose p;
+    /* The fixture is 30 Hz: its interval keeps the configured tracking. */
+    if (i > 0)
+      CHECK_CODE(qqslam_set_frame_interval(h, 1.0f / 30.0f), QQSLAM_OK);
     CHECK_CODE(qqslam_push_frame_u16(h, s.rgb + i * 3 * px, 3 * px,
                                      s.depth + i * px, px, s.depth_scale,
                                      &info),

@@ -34,6 +34,7 @@ pub struct TrackingFrontEnd<'a> {
     prev: Pose,
     prev2: Pose,
     loss_average: f64,
+    interval: Option<f32>,
 }
 
 impl<'a> TrackingFrontEnd<'a> {
@@ -58,6 +59,7 @@ impl<'a> TrackingFrontEnd<'a> {
             prev: Pose::IDENTITY,
             prev2: Pose::IDENTITY,
             loss_average: f64::NAN,
+            interval: None,
         })
     }
 
@@ -74,6 +76,17 @@ impl<'a> TrackingFrontEnd<'a> {
     pub fn is_keyframe(&self, index: u32) -> bool {
         // `keyframe_every >= 1` (`new`); checked_rem drops the divide-by-zero path.
         index.checked_rem(self.config.keyframe_every) == Some(0)
+    }
+
+    /// Sets the time (s) between the next frame and the previous one, which
+    /// scales the tracking learning rates and iterations
+    /// ([`TrackingConfig::lr_scale`], [`TrackingConfig::iterations_for`]); it
+    /// holds for the next frame only. Without it the configured ones are used.
+    ///
+    /// [`TrackingConfig::lr_scale`]: super::tracking::TrackingConfig::lr_scale
+    /// [`TrackingConfig::iterations_for`]: super::tracking::TrackingConfig::iterations_for
+    pub fn set_interval(&mut self, seconds: f32) {
+        self.interval = Some(seconds);
     }
 
     /// Tracks the next frame (index [`Self::frames`], at least 1) against `model`
@@ -94,14 +107,17 @@ impl<'a> TrackingFrontEnd<'a> {
             return Err(SceneError::BadConfig);
         }
         let guess = self.guess();
+        let tracking = &self.config.tracking;
+        let iterations = tracking.iterations_for(self.interval);
         let iterations = if index == 1 {
-            self.config.tracking.warmup_iterations
+            tracking.warmup_iterations.max(iterations)
         } else {
-            self.config.tracking.iterations
+            iterations
         };
+        let lr_scale = tracking.lr_scale(self.interval);
         let t = self
             .tracker
-            .track_for(model, frame, k, guess, iterations, rng, eval)?;
+            .track_for(model, frame, k, guess, iterations, lr_scale, rng, eval)?;
         let too_high = self.loss_average.is_finite()
             && t.best_loss > f64::from(self.config.divergence_ratio) * self.loss_average;
         let diverged = t.diverged || too_high || !t.pose.is_finite();
@@ -135,6 +151,7 @@ impl<'a> TrackingFrontEnd<'a> {
     /// the caller has: the bundle-adjusted pose when mapping ran in step, the
     /// tracked pose when it runs behind), which the motion model extrapolates.
     pub fn finish(&mut self, pose: Pose) {
+        self.interval = None;
         self.prev2 = if self.frames == 0 { pose } else { self.prev };
         self.prev = pose;
         self.frames = self.frames.saturating_add(1);

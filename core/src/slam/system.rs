@@ -209,6 +209,14 @@ impl<'a> SlamSystem<'a> {
         self.step(frame, k, Some(known), Some(known), eval)
     }
 
+    /// Sets the time (s) between the next frame and the previous one, which
+    /// scales the next frame's tracking learning rates and iterations
+    /// ([`super::TrackingConfig::lr_scale`], [`super::TrackingConfig::iterations_for`]);
+    /// without it the configured ones are used.
+    pub fn set_frame_interval(&mut self, seconds: f32) {
+        self.front.set_interval(seconds);
+    }
+
     fn step(
         &mut self,
         frame: &FrameView<'_>,

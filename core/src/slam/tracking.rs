@@ -53,6 +53,19 @@ pub struct TrackingConfig {
     /// Sample only pixels whose surface the map's TSDF has observed (see
     /// [`sample_frame_rays`]).
     pub observed_only: bool,
+    /// Frame interval (s) the learning rates `adam.lr_*` are set for. Tracking
+    /// starts from the constant-velocity guess, whose error (the unmodelled
+    /// acceleration) grows with the square of the time since the previous
+    /// frame, so a frame that came `dt` after it runs with the rates scaled by
+    /// `(dt / reference_interval)^2` (see [`Self::lr_scale`]). 0: no scaling.
+    pub reference_interval: f32,
+    /// Bound on that scale: within `1 / max_lr_scale ..= max_lr_scale` (at least 1).
+    pub max_lr_scale: f32,
+    /// Also scale the iterations by `dt / reference_interval` (within
+    /// `1..=MAX_TRACKING_ITERATIONS`): the same tracking work per second of
+    /// input, so a camera at a third of the rate gets three times the
+    /// iterations per frame (see [`Self::iterations_for`]).
+    pub scale_iterations: bool,
 }
 
 impl Default for TrackingConfig {
@@ -68,6 +81,9 @@ impl Default for TrackingConfig {
             warmup_iterations: 30,
             resample_rays: false,
             observed_only: true,
+            reference_interval: 1.0 / 30.0,
+            max_lr_scale: 16.0,
+            scale_iterations: true,
         }
     }
 }
@@ -84,6 +100,58 @@ impl TrackingConfig {
             && (0.0..=1.0).contains(&self.min_valid_depth)
             && self.lr_final_ratio.is_finite()
             && self.lr_final_ratio > 0.0
+            && self.reference_interval.is_finite()
+            && self.reference_interval >= 0.0
+            && self.max_lr_scale.is_finite()
+            && self.max_lr_scale >= 1.0
+    }
+
+    /// The interval over the reference interval, or `None` when the
+    /// configured rates and iterations hold: no or a bad interval, no
+    /// reference, or within 10% of it (timestamp jitter of a camera at its
+    /// nominal rate).
+    fn interval_ratio(&self, interval: Option<f32>) -> Option<f32> {
+        let dt = interval?;
+        if !(dt.is_finite() && dt > 0.0 && self.reference_interval > 0.0) {
+            return None;
+        }
+        let ratio = dt / self.reference_interval;
+        (ratio.is_finite() && !(0.9..=1.1).contains(&ratio)).then_some(ratio)
+    }
+
+    /// Tracking iterations for a frame that came `interval` seconds after the
+    /// previous one: `iterations * interval / reference_interval`, rounded,
+    /// within `1..=MAX_TRACKING_ITERATIONS`, with `scale_iterations`; else
+    /// (and whenever [`Self::lr_scale`] keeps the rates) `iterations`.
+    #[must_use]
+    pub fn iterations_for(&self, interval: Option<f32>) -> usize {
+        match self.interval_ratio(interval) {
+            Some(ratio) if self.scale_iterations => {
+                let n = libm::roundf(self.iterations as f32 * ratio);
+                // `as` saturates; NaN cannot occur (finite ratio, finite count).
+                (n as usize).clamp(1, MAX_TRACKING_ITERATIONS)
+            }
+            _ => self.iterations,
+        }
+    }
+
+    /// The learning-rate scale for a frame that came `interval` seconds after
+    /// the previous one: `(interval / reference_interval)^2` within
+    /// `1 / max_lr_scale ..= max_lr_scale`. An interval within 10% of the
+    /// reference (timestamp jitter of a camera at its nominal rate) keeps the
+    /// configured rates exactly, as do an unknown (`None`), non-positive or
+    /// non-finite interval and `reference_interval == 0`.
+    #[must_use]
+    pub fn lr_scale(&self, interval: Option<f32>) -> f32 {
+        let Some(ratio) = self.interval_ratio(interval) else {
+            return 1.0;
+        };
+        let max = if self.max_lr_scale.is_finite() {
+            self.max_lr_scale.max(1.0)
+        } else {
+            1.0
+        };
+        (ratio * ratio).clamp(1.0 / max, max)
     }
 }
 
@@ -106,6 +174,8 @@ pub struct TrackResult {
     pub iterations: usize,
     /// Share of sampled rays with valid depth (first iteration).
     pub valid_depth: f32,
+    /// The factor the learning rates were multiplied by.
+    pub lr_scale: f32,
     /// Too few valid depths or a non-finite loss/pose: the caller should fall back.
     pub diverged: bool,
 }
@@ -248,11 +318,12 @@ impl<'a> Tracker<'a> {
         eval: &mut dyn RayEvaluator,
     ) -> Result<TrackResult, SceneError> {
         let iterations = self.config.iterations;
-        self.track_for(model, frame, k, initial, iterations, rng, eval)
+        self.track_for(model, frame, k, initial, iterations, 1.0, rng, eval)
     }
 
     /// Tracks `frame` starting from `initial` for `iterations` iterations
-    /// (clamped to `1..=MAX_TRACKING_ITERATIONS`).
+    /// (clamped to `1..=MAX_TRACKING_ITERATIONS`), with the learning rates
+    /// multiplied by `lr_scale` (a non-finite or non-positive scale counts as 1).
     #[allow(clippy::too_many_arguments)]
     pub fn track_for(
         &mut self,
@@ -261,13 +332,21 @@ impl<'a> Tracker<'a> {
         k: &Intrinsics,
         initial: Pose,
         iterations: usize,
+        lr_scale: f32,
         rng: &mut SplitMix64,
         eval: &mut dyn RayEvaluator,
     ) -> Result<TrackResult, SceneError> {
-        let cfg = TrackingConfig {
+        let lr_scale = if lr_scale.is_finite() && lr_scale > 0.0 {
+            lr_scale
+        } else {
+            1.0
+        };
+        let mut cfg = TrackingConfig {
             iterations: iterations.clamp(1, MAX_TRACKING_ITERATIONS),
             ..self.config
         };
+        cfg.adam.lr_rotation *= lr_scale;
+        cfg.adam.lr_translation *= lr_scale;
         let scene = model.config();
         let mut pose = initial;
         let mut adam = PoseAdam::new();
@@ -280,6 +359,7 @@ impl<'a> Tracker<'a> {
             rgb_losses: [0.0; MAX_TRACKING_ITERATIONS],
             iterations: 0,
             valid_depth: 0.0,
+            lr_scale,
             diverged: false,
         };
         let mut norm = LossNormalizers::default();
@@ -346,5 +426,55 @@ impl<'a> Tracker<'a> {
             }
         }
         Ok(result)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::TrackingConfig;
+
+    #[test]
+    fn the_learning_rate_scale_grows_with_the_square_of_the_interval() {
+        let c = TrackingConfig::default();
+        let r = c.reference_interval;
+        assert_eq!(c.lr_scale(None), 1.0);
+        assert_eq!(c.lr_scale(Some(r)), 1.0);
+        // Timestamp jitter of a camera at its nominal rate changes nothing.
+        assert_eq!(c.lr_scale(Some(1.08 * r)), 1.0);
+        assert_eq!(c.lr_scale(Some(0.92 * r)), 1.0);
+        assert!((c.lr_scale(Some(3.0 * r)) - 9.0).abs() < 1e-4);
+        assert!((c.lr_scale(Some(0.5 * r)) - 0.25).abs() < 1e-6);
+        // Bounded both ways.
+        assert_eq!(c.lr_scale(Some(100.0 * r)), c.max_lr_scale);
+        assert_eq!(c.lr_scale(Some(1e-3 * r)), 1.0 / c.max_lr_scale);
+        for bad in [0.0, -1.0, f32::NAN, f32::INFINITY] {
+            assert_eq!(c.lr_scale(Some(bad)), 1.0, "{bad}");
+        }
+        let off = TrackingConfig {
+            reference_interval: 0.0,
+            ..c
+        };
+        assert_eq!(off.lr_scale(Some(3.0 * r)), 1.0);
+    }
+
+    #[test]
+    fn the_iterations_grow_with_the_interval_when_asked_to() {
+        let c = TrackingConfig::default();
+        let r = c.reference_interval;
+        assert_eq!(c.iterations_for(None), c.iterations);
+        assert_eq!(c.iterations_for(Some(1.05 * r)), c.iterations);
+        assert_eq!(c.iterations_for(Some(3.0 * r)), 3 * c.iterations);
+        assert_eq!(c.iterations_for(Some(0.5 * r)), c.iterations / 2);
+        assert_eq!(
+            c.iterations_for(Some(1e3 * r)),
+            super::MAX_TRACKING_ITERATIONS
+        );
+        assert_eq!(c.iterations_for(Some(1e-6 * r)), 1);
+        assert_eq!(c.iterations_for(Some(f32::NAN)), c.iterations);
+        let fixed = TrackingConfig {
+            scale_iterations: false,
+            ..c
+        };
+        assert_eq!(fixed.iterations_for(Some(3.0 * r)), c.iterations);
     }
 }

@@ -55,6 +55,8 @@ pub enum ConfigField {
     TrackingConvergedRgb,
     TrackingMinValidDepth,
     TrackingLrFinalRatio,
+    TrackingReferenceInterval,
+    TrackingMaxLrScale,
     BundleRays,
     BundleLrPose,
     BundleAdamMoments,
@@ -109,6 +111,8 @@ impl ConfigField {
             Self::TrackingConvergedRgb => "tracking.converged_rgb",
             Self::TrackingMinValidDepth => "tracking.min_valid_depth",
             Self::TrackingLrFinalRatio => "tracking.lr_final_ratio",
+            Self::TrackingReferenceInterval => "tracking.reference_interval",
+            Self::TrackingMaxLrScale => "tracking.max_lr_scale",
             Self::BundleRays => "bundle.rays",
             Self::BundleLrPose => "bundle.pose_adam",
             Self::BundleAdamMoments => "bundle.pose_adam.beta",
@@ -417,6 +421,16 @@ impl SlamConfig {
             positive(tr.lr_final_ratio),
             F::TrackingLrFinalRatio,
             Allowed::Positive,
+        )?;
+        check(
+            non_negative(tr.reference_interval),
+            F::TrackingReferenceInterval,
+            Allowed::NonNegative,
+        )?;
+        check(
+            tr.max_lr_scale.is_finite() && tr.max_lr_scale >= 1.0,
+            F::TrackingMaxLrScale,
+            Allowed::Rule("finite and at least 1"),
         )?;
 
         let b = &self.bundle;

@@ -93,6 +93,14 @@ pub const ADDITIONS: &[(&str, &[&str])] = &[
         &["method=paper", "tracking.refined_motion_model=true"],
     ),
     (
+        "paper + frame-interval steps",
+        &[
+            "method=paper",
+            "tracking.reference_interval=0.033333335",
+            "tracking.scale_iterations=true",
+        ],
+    ),
+    (
         "paper + concurrent schedule",
         &["method=paper", "runtime.schedule=\"concurrent\""],
     ),

@@ -476,6 +476,18 @@ pub struct TrackingConfig {
     /// The step size decays geometrically over a frame's iterations to this
     /// fraction of `lr_*` (1: constant).
     pub lr_final_ratio: f32,
+    /// Frame interval (s) `lr_*` are set for: a frame `dt` after the previous
+    /// one (dataset timestamps) tracks with the rates times
+    /// `(dt / reference_interval)^2`, within `1 / max_lr_scale ..= max_lr_scale`
+    /// (intervals within 10% of it keep the rates; 0: no scaling). The error of
+    /// the constant-velocity guess grows as dt^2, so 10 Hz and 30 Hz input run
+    /// with the same configuration.
+    pub reference_interval: f32,
+    /// Bound on the learning-rate scale of `reference_interval` (at least 1).
+    pub max_lr_scale: f32,
+    /// Also scale `iterations` by `dt / reference_interval` (at most 64): the
+    /// same tracking work per second of input.
+    pub scale_iterations: bool,
     /// Iterations for the second frame, which has no motion estimate yet
     /// (`iterations..=64`; 0: `iterations`).
     pub warmup_iterations: u32,
@@ -509,6 +521,9 @@ impl Default for TrackingConfig {
             lr_translation: t.adam.lr_translation,
             constant_velocity: c.constant_velocity,
             lr_final_ratio: t.lr_final_ratio,
+            reference_interval: t.reference_interval,
+            max_lr_scale: t.max_lr_scale,
+            scale_iterations: t.scale_iterations,
             warmup_iterations: t.warmup_iterations as u32,
             resample_rays: t.resample_rays,
             refined_motion_model: c.refined_motion_model,
@@ -1168,6 +1183,8 @@ mod tests {
         assert_eq!(paper.method, Some(Method::Paper));
         assert!(!paper.tracking.observed_only && paper.tracking.resample_rays);
         assert!(!paper.tracking.divergence_fallback && !paper.tracking.refined_motion_model);
+        assert_eq!(paper.tracking.reference_interval, 0.0);
+        assert!(!paper.tracking.scale_iterations);
         assert_eq!(paper.runtime.schedule, Schedule::RayParallel);
         assert!(paper.tsdf.fuse_every_frame);
         // The preset's own keys stay.

@@ -119,6 +119,9 @@ fn core_config(cfg: &Config, bound: SceneBound) -> SlamConfig {
         } as usize,
         resample_rays: t.resample_rays,
         observed_only: t.observed_only,
+        reference_interval: t.reference_interval,
+        max_lr_scale: t.max_lr_scale,
+        scale_iterations: t.scale_iterations,
         min_valid_depth: if t.divergence_fallback {
             TrackingConfig::default().min_valid_depth
         } else {
@@ -247,6 +250,8 @@ pub fn toml_key(field: ConfigField) -> Option<(&'static str, &'static [&'static 
         F::TrackingLrTranslation => ("tracking.lr_translation", &[]),
         F::TrackingConvergedRgb => ("mapping.convergence_threshold", &[]),
         F::TrackingLrFinalRatio => ("tracking.lr_final_ratio", &[]),
+        F::TrackingReferenceInterval => ("tracking.reference_interval", &[]),
+        F::TrackingMaxLrScale => ("tracking.max_lr_scale", &[]),
         F::BundleRays => ("mapping.rays", &["mapping.first_rays"]),
         F::BundleLrPose => ("mapping.lr_pose", &[]),
         F::KeyframeMaxRays => ("mapping.keyframe_capacity", &[]),

@@ -187,9 +187,13 @@ pub fn run(
 
         let mut have: Option<u32> = None;
         let (mut last_kf, mut last_kf_pose) = (0u32, first_pose);
+        let mut previous_timestamp: Option<f64> = None;
         let tracking = (|| -> Result<()> {
             for (n, (i, frame)) in frames.iter().enumerate() {
                 let frame = frame?;
+                if let Some(t) = previous_timestamp.replace(frame.timestamp) {
+                    front.set_interval((frame.timestamp - t) as f32);
+                }
                 let n = u32::try_from(n).context("too many frames")?;
                 let t0 = Instant::now();
                 let mut report = FrameReport {

@@ -396,9 +396,13 @@ fn run_frames(
     let mut eval = ThreadedEvaluator::new(&slam_cfg.scene, &mut worker_memory)?;
     std::thread::scope(|s| -> Result<()> {
         s.spawn(move || loader(tx));
+        let mut previous_timestamp: Option<f64> = None;
         for (n, (i, frame)) in rx.iter().enumerate() {
             stop_if_interrupted(|| format!("at frame {} of {}", n + 1, indices.len()))?;
             let frame = frame?;
+            if let Some(t) = previous_timestamp.replace(frame.timestamp) {
+                system.set_frame_interval((frame.timestamp - t) as f32);
+            }
             let view = frame
                 .view()
                 .with_context(|| format!("frame {i} of {}", dataset_path.display()))?;

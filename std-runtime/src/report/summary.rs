@@ -35,6 +35,9 @@ pub struct FrameRecord {
     pub losses: Vec<f32>,
     /// Colour loss per iteration.
     pub rgb_losses: Vec<f32>,
+    /// Factor the tracking learning rates were scaled by for this frame's
+    /// interval (`tracking.reference_interval`; 1 when not tracked).
+    pub lr_scale: f32,
     /// Tracking diverged and the constant-velocity pose was used.
     pub fell_back: bool,
     /// This frame became a keyframe.
@@ -78,6 +81,7 @@ impl FrameRecord {
             converged_at,
             losses,
             rgb_losses,
+            lr_scale: report.tracking.map_or(1.0, |t| t.lr_scale),
             fell_back: report.fell_back,
             keyframe: report.keyframe.is_some(),
             no_valid_depth: !frame.has_valid_depth(),
