@@ -167,7 +167,8 @@ done
 
 # ---------------------------------------------------------------- tables
 echo
-echo "CPU: $(awk -F': ' '/model name/{print $2; exit}' /proc/cpuinfo), $(nproc) cores"
+# getconf, not nproc: nproc reports OMP_NUM_THREADS, which is 1 here.
+echo "CPU: $(awk -F': ' '/model name/{print $2; exit}' /proc/cpuinfo), $(getconf _NPROCESSORS_ONLN) cores"
 printf '%-26s | %-7s | %5s | %4s | %6s | %8s | %9s | %8s | %8s\n' dataset method rate seed frames "evo cm" "qqslam cm" "Sim3 sc" "frames/s"
 printf -- '---------------------------+---------+-------+------+--------+----------+-----------+----------+---------\n'
 for r in "${ROWS[@]}"; do
