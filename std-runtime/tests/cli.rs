@@ -234,3 +234,167 @@ fn fusing_every_frame_in_the_concurrent_schedule_is_refused_before_any_work() {
     );
     assert!(!out.exists(), "outputs were started");
 }
+
+/// Overrides that make a cell take seconds: the table's mechanics are under
+/// test here, not its figures.
+const SMALL_CELL: [&str; 10] = [
+    "--set",
+    "mapping.first_iterations=5",
+    "--set",
+    "mapping.first_rays=256",
+    "--set",
+    "mapping.rays=256",
+    "--set",
+    "mapping.iterations=2",
+    "--set",
+    "tracking.iterations=3",
+];
+
+fn metrics_ate(dir: &Path) -> f64 {
+    let text = std::fs::read_to_string(dir.join("metrics.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["ate"]["rmse"].as_f64().unwrap()
+}
+
+#[test]
+fn ablate_jobs_run_from_anywhere_and_collect_into_the_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let (ok, _, err) = qqslam(&[
+        "synth",
+        "-q",
+        "--out",
+        s(&data),
+        "--layout",
+        "tum",
+        "--frames",
+        "4",
+        "--width",
+        "64",
+        "--height",
+        "48",
+        "--gt-voxel",
+        "0.1",
+        "--gt-samples",
+        "2000",
+        "--speed",
+        "3",
+    ]);
+    assert!(ok, "{err}");
+    let root = dir.path().join("table");
+    let jobs = dir.path().join("jobs.txt");
+    let mut args = vec![
+        "ablate",
+        "-q",
+        s(&data),
+        "-o",
+        s(&root),
+        "--seeds",
+        "2",
+        "--jobs",
+        s(&jobs),
+    ];
+    args.extend(SMALL_CELL);
+    let (ok, stdout, err) = qqslam(&args);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("20 commands"), "{stdout}");
+    assert!(
+        !root.join("full_model/seed-0/metrics.json").exists(),
+        "--jobs ran a cell"
+    );
+    let lines: Vec<String> = std::fs::read_to_string(&jobs)
+        .unwrap()
+        .lines()
+        .map(str::to_string)
+        .collect();
+    assert_eq!(lines.len(), 20, "10 rows x 2 seeds");
+    let cell_line = |cell: &str| -> &String {
+        let config = root.join(cell).join("config.toml");
+        lines
+            .iter()
+            .find(|l| l.contains(s(&config)))
+            .unwrap_or_else(|| panic!("no job line reads {}", config.display()))
+    };
+    // Each line runs on its own, from another directory.
+    let elsewhere = dir.path().join("elsewhere");
+    std::fs::create_dir_all(&elsewhere).unwrap();
+    for cell in [
+        "full_model/seed-0",
+        "full_model/seed-1",
+        "co_slam/seed-0",
+        "co_slam/seed-1",
+    ] {
+        let out = Command::new("sh")
+            .arg("-c")
+            .arg(cell_line(cell))
+            .current_dir(&elsewhere)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{cell}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    // A cell's configuration file is the table's variant: the same run as
+    // `qqslam run` with the same settings (the table turns mesh culling off).
+    let direct = dir.path().join("direct");
+    let mut args = vec![
+        "run",
+        "-q",
+        s(&data),
+        "--out",
+        s(&direct),
+        "--no-mesh",
+        "--no-map",
+        "--set",
+        "mesh.cull=false",
+    ];
+    args.extend(SMALL_CELL);
+    let (ok, _, err) = qqslam(&args);
+    assert!(ok, "{err}");
+    let trajectory = |d: &Path| std::fs::read_to_string(d.join("trajectory.txt")).unwrap();
+    assert_eq!(
+        trajectory(&direct),
+        trajectory(&root.join("full_model/seed-0")),
+        "the job line's run differs from qqslam run with the same settings"
+    );
+
+    let (ok, stdout, err) = qqslam(&["ablate", "--collect", s(&root)]);
+    assert!(ok, "{err}");
+    assert!(err.contains("16 of 20 cells"), "{err}");
+    assert!(err.contains(s(&root.join("w_o_gridcor/seed-0"))), "{err}");
+    assert!(stdout.contains("Full Model"), "{stdout}");
+    let table: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("ablation.json")).unwrap())
+            .unwrap();
+    let rows = table.as_array().unwrap();
+    assert_eq!(rows.len(), 10);
+    for row in rows {
+        let name = row["name"].as_str().unwrap();
+        let finished = matches!(name, "Full Model" | "Co-SLAM");
+        let runs = row["runs"].as_array().unwrap();
+        assert_eq!(runs.len(), 2, "{name}");
+        for (run, output) in runs.iter().zip(row["outputs"].as_array().unwrap()) {
+            if finished {
+                let ate = run["ate"]["rmse"].as_f64().unwrap();
+                assert_eq!(
+                    ate,
+                    metrics_ate(Path::new(output.as_str().unwrap())),
+                    "{name}"
+                );
+            } else {
+                assert!(run.is_null(), "{name}: {run}");
+            }
+        }
+    }
+    // The table is not replaced without --force.
+    let (ok, _, err) = qqslam(&["ablate", "--collect", s(&root)]);
+    assert!(
+        !ok && err.contains("ablation.json") && err.contains("--force"),
+        "{err}"
+    );
+    // The plan fixes the table: options of a new plan are refused.
+    let (ok, _, err) = qqslam(&["ablate", "--collect", s(&root), "--seeds", "3"]);
+    assert!(!ok && err.contains("--seeds"), "{err}");
+}

@@ -796,3 +796,31 @@ fn ablate_refuses_a_later_variants_existing_outputs_before_the_first_runs() {
     );
     assert!(!out.join("full_model").exists());
 }
+
+#[test]
+fn ablate_collect_names_a_missing_plan_and_a_broken_cell() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = qqslam(&["ablate", "--collect", s(dir.path())]);
+    assert_error(&o, &["ablation-plan.json", "not an output root planned"]);
+
+    let root = dir.path().join("table");
+    let o = qqslam_within(
+        &[
+            "ablate",
+            s(&common::fixture("synthetic-tum")),
+            "-o",
+            s(&root),
+            "--jobs",
+            s(&dir.path().join("jobs.txt")),
+        ],
+        Duration::from_secs(60),
+    );
+    assert_eq!(o.code, Some(0), "{}", o.stderr);
+    let o = qqslam(&["ablate", "--collect", s(&root)]);
+    assert_error(&o, &["none of the 10 cells has finished"]);
+    let broken = root.join("full_model").join("metrics.json");
+    std::fs::write(&broken, "{ not json").unwrap();
+    let o = qqslam(&["ablate", "--collect", s(&root)]);
+    assert_error(&o, &[s(&broken), "not a qqslam metrics.json"]);
+    assert!(!root.join("ablation.json").exists());
+}

@@ -5,11 +5,11 @@
 
 use crate::app::cli::RunArgs;
 use crate::engine::outputs::existing_run_output;
-use crate::engine::pipeline::{self, Mode, RunOptions};
+use crate::engine::pipeline::{self, RunOptions};
 use crate::eval::compare::{evaluate, EvalRequest};
-use crate::report::summary::RunSummary;
-use anyhow::Result;
-use serde::Serialize;
+use crate::report::summary::Mode;
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The paper's ablation table (its Table "Ablation study"), row for row: name
@@ -120,6 +120,74 @@ pub struct Rows {
     pub additions: bool,
 }
 
+/// The plan's file in the output root: rows, cells and the dataset, written
+/// before the first cell runs and read by `--collect`.
+pub const PLAN_FILE: &str = "ablation-plan.json";
+
+/// The resolved configuration of one cell, in the cell's own folder.
+pub const CELL_CONFIG: &str = "config.toml";
+
+/// Everything needed to run the table's cells anywhere and to collect them:
+/// [`PLAN_FILE`] in the output root.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Plan {
+    /// `qqslam run` (tracking rows) or `qqslam reconstruct` (mapping rows).
+    pub mode: Mode,
+    /// The dataset every cell runs on (absolute).
+    pub dataset: PathBuf,
+    /// The rows in table order.
+    pub rows: Vec<PlannedRow>,
+}
+
+/// One row of the plan: a variant and its cells, one per seed.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct PlannedRow {
+    /// Variant.
+    pub name: String,
+    /// Overrides on the resolved configuration.
+    pub overrides: Vec<String>,
+    /// One cell per seed.
+    pub cells: Vec<Cell>,
+}
+
+/// One cell: a variant at one seed, in its own folder.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Cell {
+    /// The seed of this run.
+    pub seed: u64,
+    /// The cell's folder, relative to the plan's folder (so that a copied or
+    /// moved output root still collects).
+    pub dir: PathBuf,
+}
+
+/// The figures of one finished cell, read from its `metrics.json`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CellFigures {
+    /// ATE, when the dataset has ground truth.
+    pub ate: Option<AteFigures>,
+    /// Mean iteration at which a frame's loss covers 90% of its drop.
+    pub mean_iteration_to_90_percent: Option<f64>,
+    /// Share of tracked frames that reached the colour-loss threshold.
+    pub converged_share: Option<f64>,
+    /// Frames per second over the whole loop (`None` when not a number).
+    pub fps: Option<f64>,
+    /// Depth L1 (m) at held-out views.
+    pub depth_l1: Option<f64>,
+    /// Depth L1 (m) over surface pixels at held-out views.
+    pub surface_depth_l1: Option<f64>,
+    /// Processed frames with a ground-truth pose.
+    pub ground_truth_poses: usize,
+}
+
+/// The ATE figures the table shows.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+pub struct AteFigures {
+    /// RMSE after SE(3) alignment (m).
+    pub rmse: f64,
+    /// Scale of the Sim(3) alignment.
+    pub sim3_scale: f64,
+}
+
 /// One row of the table: a variant over every seed.
 #[derive(Clone, Debug, Serialize)]
 pub struct Row {
@@ -131,27 +199,50 @@ pub struct Row {
     pub seeds: Vec<u64>,
     /// Each run's output folder, in the order of `seeds`.
     pub outputs: Vec<PathBuf>,
-    /// Each run's summary, in the order of `seeds`.
-    pub runs: Vec<RunSummary>,
+    /// Each run's figures, in the order of `seeds`; `None` for a cell that has
+    /// not finished (no `metrics.json`).
+    pub runs: Vec<Option<CellFigures>>,
     /// Each run's mesh accuracy, completion (m) and completion ratio (%), when
     /// ground truth exists.
     pub mesh: Vec<Option<(f64, f64, f64)>>,
 }
 
-/// Runs every variant on `a.dataset` with `seeds` seeds each and prints the
-/// table (mean, and standard deviation over the seeds when there are several).
-pub fn run(a: &RunArgs, mode: Mode, groups: Rows, seeds: u32, quiet: bool) -> Result<Vec<Row>> {
+/// What `qqslam ablate` does with the planned cells.
+#[derive(Clone, Debug)]
+pub enum Action {
+    /// Run every cell here, one after the other, then collect the table.
+    Local,
+    /// Write one self-contained command per cell to this file and stop.
+    Jobs(PathBuf),
+}
+
+/// Plans every variant on `a.dataset` with `seeds` seeds each, then either
+/// runs the cells and prints the table (mean, and standard deviation over the
+/// seeds when there are several) or writes their commands for other machines.
+pub fn run(
+    a: &RunArgs,
+    mode: Mode,
+    groups: Rows,
+    seeds: u32,
+    action: &Action,
+    quiet: bool,
+) -> Result<Option<Vec<Row>>> {
     let out_root = a
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("out").join("ablate"));
+    let overwrite = crate::io::Overwrite(a.force);
     let first_pose = crate::app::commands::first_pose_arg(a, mode)?;
     // Refused before the first variant runs, not after all of them.
-    let table = out_root.join("ablation.json");
-    crate::io::check_writable(&table, crate::io::Overwrite(a.force))?;
-    let figure = out_root.join("convergence_quantized_vs_coslam.png");
-    for f in [figure.clone(), figure.with_extension("json")] {
-        crate::io::check_writable(&f, crate::io::Overwrite(a.force))?;
+    let plan_path = out_root.join(PLAN_FILE);
+    crate::io::check_writable(&plan_path, overwrite)?;
+    match action {
+        Action::Local => {
+            for f in table_outputs(&out_root) {
+                crate::io::check_writable(&f, overwrite)?;
+            }
+        }
+        Action::Jobs(file) => crate::io::check_writable(file, overwrite)?,
     }
     let mut variants: Vec<(&str, &[&str])> = VARIANTS.to_vec();
     if groups.losses {
@@ -162,7 +253,8 @@ pub fn run(a: &RunArgs, mode: Mode, groups: Rows, seeds: u32, quiet: bool) -> Re
     }
     // Every variant's configuration and output folder is checked before the
     // first one runs, not when its turn comes hours later.
-    let mut planned = Vec::with_capacity(variants.len());
+    let mut rows = Vec::with_capacity(variants.len());
+    let mut configs = Vec::new();
     for (name, overrides) in variants {
         let mut source = a.source.clone();
         if source.preset.is_none() && source.config.is_none() {
@@ -171,82 +263,308 @@ pub fn run(a: &RunArgs, mode: Mode, groups: Rows, seeds: u32, quiet: bool) -> Re
         }
         source.set.extend(overrides.iter().map(|s| s.to_string()));
         let mut cfg = source.resolve()?;
+        if a.format.is_some() {
+            cfg.dataset.format = a.format;
+        }
         if let Some(s) = a.stride {
             cfg.dataset.stride = s;
         }
         if let Some(m) = a.max_frames {
             cfg.dataset.max_frames = m;
         }
+        if let Some(s) = a.schedule {
+            cfg.runtime.schedule = s;
+        }
         // The table's mesh metrics cull every variant's mesh alike (ground-truth
         // cameras and depth, below), so each variant delivers its whole mesh.
         cfg.mesh.cull = false;
-        let mut runs = Vec::new();
+        cfg.validate(Path::new("<command line>"))?;
+        let mut cells = Vec::new();
         for i in 0..u64::from(seeds) {
             let mut c = cfg.clone();
             c.seed = cfg.seed.wrapping_add(i);
             let dir = if seeds == 1 {
-                out_root.join(slug(name))
+                PathBuf::from(slug(name))
             } else {
-                out_root.join(slug(name)).join(format!("seed-{}", c.seed))
+                PathBuf::from(slug(name)).join(format!("seed-{}", c.seed))
             };
+            let abs = out_root.join(&dir);
             if !a.force {
-                if let Some(existing) = existing_run_output(&dir)? {
+                if let Some(existing) = existing_run_output(&abs)? {
                     return Err(crate::Error::Exists { path: existing }.into());
                 }
             }
-            runs.push((c, dir));
+            crate::io::check_writable(&abs.join(CELL_CONFIG), overwrite)?;
+            configs.push((abs, c.to_toml()));
+            cells.push(Cell { seed: c.seed, dir });
         }
-        planned.push((name, overrides, runs));
-    }
-    let mut rows = Vec::new();
-    for (name, overrides, runs) in planned {
-        let mut row = Row {
+        rows.push(PlannedRow {
             name: name.to_string(),
             overrides: overrides.iter().map(|s| s.to_string()).collect(),
+            cells,
+        });
+    }
+    let dataset = absolute(&a.dataset)?;
+    let plan = Plan {
+        mode,
+        dataset: dataset.clone(),
+        rows,
+    };
+    for (dir, text) in &configs {
+        crate::io::write_bytes(&dir.join(CELL_CONFIG), overwrite, text.as_bytes())?;
+    }
+    let json = serde_json::to_string_pretty(&plan)?;
+    crate::io::write_bytes(&plan_path, overwrite, json.as_bytes())?;
+    match action {
+        Action::Jobs(file) => {
+            let root = absolute(&out_root)?;
+            let exe = std::env::current_exe().context("the path of this qqslam binary")?;
+            let fixed = JobOptions {
+                exe,
+                threads: a.threads,
+                identity_start: a.identity_start,
+                first_pose: a.first_pose.as_deref().map(absolute_if_file),
+                mesh_raw: a.mesh_raw,
+                force: a.force,
+            };
+            let mut text = String::new();
+            for row in &plan.rows {
+                for cell in &row.cells {
+                    text.push_str(&job_line(&plan, &root.join(&cell.dir), &fixed)?);
+                    text.push('\n');
+                }
+            }
+            crate::io::write_bytes(file, overwrite, text.as_bytes())?;
+            let n = plan.rows.iter().map(|r| r.cells.len()).sum::<usize>();
+            println!(
+                "{n} commands in {}; then `qqslam ablate --collect {}`",
+                file.display(),
+                out_root.display()
+            );
+            Ok(None)
+        }
+        Action::Local => {
+            for row in &plan.rows {
+                for cell in &row.cells {
+                    let dir = out_root.join(&cell.dir);
+                    // The cell's own file, as the job line would read it.
+                    let cfg =
+                        crate::config::Config::resolve(None, Some(&dir.join(CELL_CONFIG)), &[])?;
+                    let opts = RunOptions {
+                        out: dir,
+                        threads: a.threads,
+                        force: a.force,
+                        quiet,
+                        no_mesh: mode == Mode::Slam,
+                        mesh_raw: a.mesh_raw,
+                        no_map: true,
+                        identity_start: a.identity_start,
+                        first_pose,
+                        gt_keyframes: false,
+                    };
+                    eprintln!("ablation: {}, seed {}", row.name, cell.seed);
+                    pipeline::run(&cfg, &plan.dataset, mode, &opts)?;
+                }
+            }
+            collect(&out_root, a.force).map(Some)
+        }
+    }
+}
+
+/// The files the table writes into the output root.
+fn table_outputs(out_root: &Path) -> [PathBuf; 3] {
+    let figure = out_root.join("convergence_quantized_vs_coslam.png");
+    [
+        out_root.join("ablation.json"),
+        figure.with_extension("json"),
+        figure,
+    ]
+}
+
+/// What every job line shares besides the plan.
+struct JobOptions {
+    exe: PathBuf,
+    threads: usize,
+    identity_start: bool,
+    first_pose: Option<String>,
+    mesh_raw: bool,
+    force: bool,
+}
+
+/// One cell's command: the binary, the dataset, the cell's configuration file
+/// and folder, all absolute, so that it runs from any directory.
+fn job_line(plan: &Plan, dir: &Path, o: &JobOptions) -> Result<String> {
+    let command = match plan.mode {
+        Mode::Slam => "run",
+        Mode::Reconstruct => "reconstruct",
+    };
+    let mut words = vec![
+        sh_quote_path(&o.exe)?,
+        command.to_string(),
+        "-q".to_string(),
+        sh_quote_path(&plan.dataset)?,
+        "--config".to_string(),
+        sh_quote_path(&dir.join(CELL_CONFIG))?,
+        "--out".to_string(),
+        sh_quote_path(dir)?,
+        "--threads".to_string(),
+        o.threads.to_string(),
+        "--no-map".to_string(),
+    ];
+    if plan.mode == Mode::Slam {
+        words.push("--no-mesh".to_string());
+    }
+    if o.mesh_raw {
+        words.push("--mesh-raw".to_string());
+    }
+    if o.identity_start {
+        words.push("--identity-start".to_string());
+    }
+    if let Some(p) = &o.first_pose {
+        words.push("--first-pose".to_string());
+        words.push(sh_quote(p));
+    }
+    if o.force {
+        words.push("--force".to_string());
+    }
+    Ok(words.join(" "))
+}
+
+/// Reads the plan in `out_root`, every finished cell's `metrics.json` (and,
+/// for reconstruction rows, scores its mesh), prints the table and writes
+/// `ablation.json` and the convergence figure there. Cells without a
+/// `metrics.json` are named on standard error and left out of the figures.
+pub fn collect(out_root: &Path, force: bool) -> Result<Vec<Row>> {
+    let plan_path = out_root.join(PLAN_FILE);
+    let text = crate::io::read_text(&plan_path).with_context(|| {
+        format!(
+            "{}: not an output root planned by `qqslam ablate` (no {PLAN_FILE})",
+            out_root.display()
+        )
+    })?;
+    let plan: Plan = serde_json::from_str(&text).with_context(|| {
+        format!(
+            "{}: not an ablation plan (written by `qqslam ablate`)",
+            plan_path.display()
+        )
+    })?;
+    let overwrite = crate::io::Overwrite(force);
+    for f in table_outputs(out_root) {
+        crate::io::check_writable(&f, overwrite)?;
+    }
+    let mut rows = Vec::with_capacity(plan.rows.len());
+    let mut missing = Vec::new();
+    let mut cells = 0;
+    for planned in &plan.rows {
+        let mut row = Row {
+            name: planned.name.clone(),
+            overrides: planned.overrides.clone(),
             seeds: Vec::new(),
             outputs: Vec::new(),
             runs: Vec::new(),
             mesh: Vec::new(),
         };
-        for (cfg, dir) in runs {
-            let opts = RunOptions {
-                out: dir.clone(),
-                threads: a.threads,
-                force: a.force,
-                quiet,
-                no_mesh: mode == Mode::Slam,
-                mesh_raw: a.mesh_raw,
-                // The table needs no map, and writing one per variant costs time.
-                no_map: true,
-                identity_start: a.identity_start,
-                first_pose,
-                gt_keyframes: false,
+        for cell in &planned.cells {
+            cells += 1;
+            let dir = out_root.join(&cell.dir);
+            let figures = read_figures(&dir)?;
+            let mesh = match (&figures, plan.mode) {
+                (Some(_), Mode::Reconstruct) => mesh_metrics(&plan.dataset, &dir)?,
+                _ => None,
             };
-            eprintln!("ablation: {name}, seed {}", cfg.seed);
-            let summary = pipeline::run(&cfg, &a.dataset, mode, &opts)?;
-            row.mesh.push(if mode == Mode::Reconstruct {
-                mesh_metrics(&a.dataset, &dir)?
-            } else {
-                None
-            });
-            row.seeds.push(cfg.seed);
+            if figures.is_none() {
+                missing.push(dir.clone());
+            }
+            row.seeds.push(cell.seed);
             row.outputs.push(dir);
-            row.runs.push(summary);
+            row.runs.push(figures);
+            row.mesh.push(mesh);
         }
         rows.push(row);
     }
-    print_table(&rows, mode);
-    let no_ate = rows.iter().flat_map(|r| &r.runs).find(|s| s.ate.is_none());
-    if let (Mode::Slam, Some(s)) = (mode, no_ate) {
-        let note = crate::app::commands::no_ate_note(&a.dataset, s.ground_truth_poses);
+    if missing.len() == cells {
+        bail!(
+            "{}: none of the {cells} cells has finished (no metrics.json in any cell folder)",
+            out_root.display()
+        );
+    }
+    if !missing.is_empty() {
+        eprintln!(
+            "warning: {} of {cells} cells have not finished (no metrics.json) and are left out:",
+            missing.len()
+        );
+        for d in &missing {
+            eprintln!("  {}", d.display());
+        }
+    }
+    print_table(&rows, plan.mode);
+    let no_ate = rows
+        .iter()
+        .flat_map(|r| &r.runs)
+        .flatten()
+        .find(|s| s.ate.is_none());
+    if let (Mode::Slam, Some(s)) = (plan.mode, no_ate) {
+        let note = crate::app::commands::no_ate_note(&plan.dataset, s.ground_truth_poses);
         println!("{note}");
     }
-    if mode == Mode::Slam {
-        convergence_figure(&rows, &out_root, a.force)?;
+    if plan.mode == Mode::Slam {
+        convergence_figure(&rows, out_root, force)?;
     }
     let json = serde_json::to_string_pretty(&rows)?;
-    crate::io::write_bytes(&table, crate::io::Overwrite(a.force), json.as_bytes())?;
+    crate::io::write_bytes(&out_root.join("ablation.json"), overwrite, json.as_bytes())?;
     Ok(rows)
+}
+
+/// A cell's figures; `None` when it has no `metrics.json` yet.
+fn read_figures(dir: &Path) -> Result<Option<CellFigures>> {
+    let path = dir.join("metrics.json");
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(crate::Error::io(&path, e).into()),
+    };
+    let figures = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a qqslam metrics.json", path.display()))?;
+    Ok(Some(figures))
+}
+
+/// `path` made absolute against the working directory (not resolving links,
+/// so that a job line names what the user named).
+fn absolute(path: &Path) -> Result<PathBuf> {
+    std::path::absolute(path).with_context(|| format!("{}: no absolute path", path.display()))
+}
+
+/// `--first-pose` text: a file's path made absolute, numbers as they are.
+fn absolute_if_file(text: &str) -> String {
+    let p = Path::new(text);
+    if p.is_file() {
+        if let Ok(abs) = std::path::absolute(p) {
+            return abs.to_string_lossy().into_owned();
+        }
+    }
+    text.to_string()
+}
+
+/// `s` as one word of a POSIX shell command.
+fn sh_quote(s: &str) -> String {
+    let plain = !s.is_empty()
+        && s.bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"/._-+=:,@".contains(&b));
+    if plain {
+        s.to_string()
+    } else {
+        format!("'{}'", s.replace('\'', r"'\''"))
+    }
+}
+
+fn sh_quote_path(p: &Path) -> Result<String> {
+    match p.to_str() {
+        Some(s) => Ok(sh_quote(s)),
+        None => bail!(
+            "{}: not UTF-8, so it cannot go into a job line",
+            p.display()
+        ),
+    }
 }
 
 /// The paper's convergence comparison, quantized queries against Co-SLAM's
@@ -259,7 +577,12 @@ fn convergence_figure(rows: &[Row], out_root: &Path, force: bool) -> Result<()> 
             return Ok(None);
         };
         let mut frames = Vec::new();
-        for dir in &row.outputs {
+        let finished = row
+            .outputs
+            .iter()
+            .zip(&row.runs)
+            .filter(|(_, r)| r.is_some());
+        for (dir, _) in finished {
             frames.extend(crate::app::convergence::read_curves(dir, name)?.frames);
         }
         Ok(Some(LossCurves {
@@ -345,7 +668,9 @@ fn print_table(rows: &[Row], mode: Mode) {
                 "variant", "ATE [cm]", "Sim(3) scale", "it. 90%", "conv. [%]", "fps"
             );
             for r in rows {
-                let of = |f: &dyn Fn(&RunSummary) -> Option<f64>| r.runs.iter().map(f).collect();
+                let of = |f: &dyn Fn(&CellFigures) -> Option<f64>| {
+                    r.runs.iter().map(|c| c.as_ref().and_then(f)).collect()
+                };
                 println!(
                     "{:<32} {:>15} {:>15} {:>13} {:>13} {:>12}",
                     r.name,
@@ -353,7 +678,7 @@ fn print_table(rows: &[Row], mode: Mode) {
                     cell(of(&|s| s.ate.as_ref().map(|a| a.sim3_scale)), 1.0),
                     cell(of(&|s| s.mean_iteration_to_90_percent), 1.0),
                     cell(of(&|s| s.converged_share), 100.0),
-                    cell(of(&|s| Some(s.fps)), 1.0),
+                    cell(of(&|s| s.fps), 1.0),
                 );
             }
         }
@@ -369,7 +694,9 @@ fn print_table(rows: &[Row], mode: Mode) {
                         .map(|m| m.map(|(a, c, cr)| [a, c, cr][i]))
                         .collect()
                 };
-                let of = |f: &dyn Fn(&RunSummary) -> Option<f64>| r.runs.iter().map(f).collect();
+                let of = |f: &dyn Fn(&CellFigures) -> Option<f64>| {
+                    r.runs.iter().map(|c| c.as_ref().and_then(f)).collect()
+                };
                 println!(
                     "{:<32} {:>13} {:>13} {:>13} {:>14} {:>15}",
                     r.name,
@@ -395,6 +722,25 @@ mod tests {
         let (m, sd) = mean_sd([Some(1.0), Some(2.0), Some(3.0)]).unwrap();
         assert_eq!(m, 2.0);
         assert!((sd.unwrap() - 1.0).abs() < 1e-12);
+    }
+
+    /// A shell reads each quoted word back as the text it was.
+    #[test]
+    fn quoted_words_reach_the_command_unchanged() {
+        for word in [
+            "plain/path-1.2",
+            "with space",
+            "it's",
+            "$HOME `x` \\ \"q\"",
+            "",
+        ] {
+            let out = std::process::Command::new("sh")
+                .arg("-c")
+                .arg(format!("printf %s {}", sh_quote(word)))
+                .output()
+                .unwrap();
+            assert_eq!(String::from_utf8(out.stdout).unwrap(), word);
+        }
     }
 
     /// Every row's overrides resolve on every dataset preset, so that a table

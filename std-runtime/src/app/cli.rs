@@ -69,6 +69,25 @@ pub struct AblateArgs {
     /// and report mean and standard deviation.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
     pub seeds: u32,
+    /// Plan the table and write one self-contained command per cell to FILE
+    /// (one line each, outputs in their own folders under the output root),
+    /// for GNU parallel or a job array, instead of running the cells here.
+    #[arg(long, value_name = "FILE")]
+    pub jobs: Option<PathBuf>,
+    /// Build the table from the cells finished so far, in the folder given in
+    /// place of the dataset (an output root planned by `qqslam ablate`:
+    /// `qqslam ablate --collect out/ablate`); with `--force` to replace an
+    /// earlier table.
+    #[arg(
+        long,
+        conflicts_with_all = [
+            "jobs", "reconstruct", "losses", "additions", "seeds", "out", "format",
+            "threads", "stride", "max_frames", "no_mesh", "mesh_raw", "no_map",
+            "identity_start", "first_pose", "gt_keyframes", "schedule", "preset",
+            "config", "method", "set",
+        ]
+    )]
+    pub collect: bool,
 }
 
 /// `qqslam bench`.
@@ -371,11 +390,18 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             } else {
                 crate::engine::pipeline::Mode::Slam
             };
+            if a.collect {
+                return crate::app::ablate::collect(&a.run.dataset, a.run.force).map(|_| ());
+            }
             let rows = crate::app::ablate::Rows {
                 losses: a.losses,
                 additions: a.additions,
             };
-            crate::app::ablate::run(&a.run, mode, rows, a.seeds, q).map(|_| ())
+            let action = match &a.jobs {
+                Some(file) => crate::app::ablate::Action::Jobs(file.clone()),
+                None => crate::app::ablate::Action::Local,
+            };
+            crate::app::ablate::run(&a.run, mode, rows, a.seeds, &action, q).map(|_| ())
         }
         Command::FixedEval(a) => crate::app::fixed_eval::run(&a, q),
         Command::TrackCheck(a) => crate::app::track_check::run(&a),
