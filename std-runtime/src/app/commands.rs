@@ -327,6 +327,12 @@ pub fn run(
             c.mapping_busy_seconds
         );
     }
+    if let Some(r) = &s.refusion {
+        println!(
+            "  TSDF prior: {} re-fusions of keyframes moved by later adjustments ({:.2} s; {} deferred by the per-keyframe budget; up to {} keyframes kept)",
+            r.refusions, r.seconds, r.deferred, r.kept_max
+        );
+    }
     if s.ate.is_none() {
         println!("  {}", no_ate_note(&a.dataset, s.ground_truth_poses));
     }

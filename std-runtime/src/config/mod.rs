@@ -336,6 +336,19 @@ pub struct TsdfConfig {
     /// Fuse every frame at its tracked pose, as the paper does (false: only
     /// keyframes); `qqslam run` then needs `runtime.schedule = "ray-parallel"`.
     pub fuse_every_frame: bool,
+    /// Keep the depth images of this many most recent keyframes and re-fuse
+    /// each of them whenever a later bundle adjustment moves it, as the paper
+    /// redoes its fusion (0: a keyframe is re-fused once, after its own
+    /// adjustment). Costs width x height x 4 bytes per kept keyframe.
+    pub refuse_moved_keyframes: u32,
+    /// How far (m) a kept keyframe's camera centre must move before it is
+    /// re-fused.
+    pub refuse_translation: f32,
+    /// How far (degrees) a kept keyframe must turn before it is re-fused.
+    pub refuse_rotation_degrees: f32,
+    /// At most this many re-fusions after each keyframe's bundle adjustment,
+    /// the keyframes that moved most first (bounds the time per keyframe).
+    pub refuse_per_keyframe: u32,
 }
 
 impl Default for TsdfConfig {
@@ -352,6 +365,10 @@ impl Default for TsdfConfig {
             network_input: q.tsdf != TsdfMode::Off,
             refuse_with_refined_poses: c.refuse_tsdf,
             fuse_every_frame: c.fuse_every_frame,
+            refuse_moved_keyframes: 0,
+            refuse_translation: 0.005,
+            refuse_rotation_degrees: 0.5,
+            refuse_per_keyframe: 4,
         }
     }
 }
@@ -910,6 +927,32 @@ impl Config {
                 "2 (the colour network's fixed depth)",
             ));
         }
+        let t = &self.tsdf;
+        let non_negative = |key: &'static str, v: f32, unit: &str| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(OutOfRange::new(key, v, &format!("finite and >= 0 {unit}")))
+            }
+        };
+        non_negative("tsdf.refuse_translation", t.refuse_translation, "m")?;
+        non_negative(
+            "tsdf.refuse_rotation_degrees",
+            t.refuse_rotation_degrees,
+            "degrees",
+        )?;
+        if t.refuse_moved_keyframes > 0 {
+            at_least("tsdf.refuse_per_keyframe", t.refuse_per_keyframe, 1)?;
+            if !t.refuse_with_refined_poses {
+                return Err(OutOfRange::new(
+                    "tsdf.refuse_moved_keyframes",
+                    t.refuse_moved_keyframes,
+                    "0 while tsdf.refuse_with_refined_poses = false (a keyframe is \
+                     kept at the pose its own adjustment refined)",
+                )
+                .related(&["tsdf.refuse_with_refined_poses"]));
+            }
+        }
         let m = &self.mesh;
         positive("mesh.voxel", m.voxel, "m")?;
         positive("mesh.preview_voxel", m.preview_voxel, "m")?;
@@ -1275,5 +1318,43 @@ mod tests {
         assert!(e.contains("runtime.tracking_threads"), "{e}");
         let c = Config::resolve(None, None, &["runtime.tracking_threads=2".into()]).unwrap();
         c.validate(Path::new("x.toml")).unwrap();
+    }
+
+    #[test]
+    fn refusion_settings_out_of_range_are_named() {
+        let refused = |set: &[&str], needles: &[&str]| {
+            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+            let e = Config::resolve(None, None, &set).unwrap_err().to_string();
+            for n in needles {
+                assert!(e.contains(n), "{set:?}: {e}");
+            }
+        };
+        refused(
+            &["tsdf.refuse_translation=-0.01"],
+            &["tsdf.refuse_translation", "-0.01"],
+        );
+        refused(
+            &["tsdf.refuse_rotation_degrees=nan"],
+            &["tsdf.refuse_rotation_degrees"],
+        );
+        refused(
+            &[
+                "tsdf.refuse_moved_keyframes=4",
+                "tsdf.refuse_per_keyframe=0",
+            ],
+            &["tsdf.refuse_per_keyframe"],
+        );
+        refused(
+            &[
+                "tsdf.refuse_moved_keyframes=4",
+                "tsdf.refuse_with_refined_poses=false",
+            ],
+            &[
+                "tsdf.refuse_moved_keyframes",
+                "tsdf.refuse_with_refined_poses",
+            ],
+        );
+        let paper = Config::resolve(None, None, &["method=\"paper\"".into()]).unwrap();
+        assert!(paper.tsdf.refuse_moved_keyframes > 0);
     }
 }

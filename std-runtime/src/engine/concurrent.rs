@@ -26,6 +26,7 @@
 
 use crate::dataset::Frame;
 use crate::engine::parallel::{ThreadedEvaluator, WorkerMemory};
+use crate::engine::refusion::{store_slots, Refusion};
 use crate::report::summary::ConcurrentStats;
 use anyhow::{anyhow, Context, Result};
 use qqslam_core::camera::{Intrinsics, Pose};
@@ -58,7 +59,7 @@ struct Job {
 /// The mapping thread's answer to a [`Job`].
 struct Done {
     index: u32,
-    outcome: Result<KeyframeOutcome, SceneError>,
+    outcome: Result<KeyframeOutcome>,
     seconds: f64,
 }
 
@@ -87,6 +88,7 @@ pub fn run(
     first_pose: Pose,
     init_threads: usize,
     tracking_threads: usize,
+    mut refusion: Option<&mut Refusion>,
     mut on_frame: impl FnMut(Tracked<'_>) -> Result<()>,
 ) -> Result<(HashMap<u32, usize>, ConcurrentStats)> {
     let ke = cfg.keyframe_every.max(1);
@@ -134,9 +136,26 @@ pub fn run(
                         } else {
                             &mut map_eval
                         };
-                        m.add_keyframe(&view, &k, job.pose, job.index, job.kind, &mut rng, eval)
+                        let added = m
+                            .add_keyframe(&view, &k, job.pose, job.index, job.kind, &mut rng, eval)
+                            .map_err(anyhow::Error::from);
+                        match (added, refusion.as_deref_mut()) {
+                            (Ok(o), Some(r)) => {
+                                let slots = store_slots(m.keyframes());
+                                let depth = &job.frame.depth;
+                                r.after_keyframe(
+                                    o.slot,
+                                    depth,
+                                    &slots,
+                                    m.model_mut().tsdf_mut(),
+                                    &k,
+                                )
+                                .map(|()| o)
+                            }
+                            (added, _) => added,
+                        }
                     }
-                    _ => Err(SceneError::BadConfig),
+                    _ => Err(SceneError::BadConfig.into()),
                 };
                 let failed = outcome.is_err();
                 mapping_jobs.fetch_sub(1, Ordering::Relaxed);
@@ -293,8 +312,7 @@ pub fn run(
                         outcomes.insert(d.index, o);
                     }
                     Err(e) => {
-                        tail = Err(anyhow::Error::from(e))
-                            .with_context(|| format!("mapping keyframe {}", d.index));
+                        tail = Err(e).with_context(|| format!("mapping keyframe {}", d.index));
                         break;
                     }
                 }

@@ -3,7 +3,8 @@
 //! the threaded ray evaluator ([`parallel`]) and the arena memory behind them
 //! ([`memory`]); what a run makes of the model afterwards: meshes
 //! ([`extract`]), held-out depth and previews ([`depth_eval`]), the map file
-//! ([`map_file`]); and its output folder ([`outputs`]).
+//! ([`map_file`]); and its output folder ([`outputs`]); keyframes re-fused
+//! into the TSDF prior when later adjustments move them ([`refusion`]).
 
 pub mod concurrent;
 pub mod depth_eval;
@@ -13,3 +14,4 @@ pub mod memory;
 pub mod outputs;
 pub mod parallel;
 pub mod pipeline;
+pub mod refusion;

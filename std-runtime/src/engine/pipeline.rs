@@ -11,6 +11,7 @@ use crate::engine::depth_eval::{depth_view_picks, mesh_depth_errors, preview_pic
 use crate::engine::extract::{cull_to_observed, extract_mesh};
 use crate::engine::outputs::{remove_stale_outputs, RUN_FILES};
 use crate::engine::parallel::{ThreadedEvaluator, WorkerMemory};
+use crate::engine::refusion::{store_slots, Refusion};
 use crate::eval::ate::ate;
 use crate::io::{write_bytes, Overwrite};
 use crate::mesh::cull::{CullParams, DepthRule};
@@ -18,7 +19,7 @@ use crate::mesh::ply::{write_ply, PlyFormat};
 use crate::report::run_plots::{png, write_plots};
 use crate::report::summary::{
     iteration_to_share_of_drop, mean, ConcurrentStats, FrameRecord, MeshCullStats, OutputSeconds,
-    RunSummary,
+    RefusionStats, RunSummary,
 };
 use anyhow::{bail, Context, Result};
 use glam::Vec3;
@@ -312,6 +313,7 @@ fn run_frames(
         Mode::Slam if !opts.gt_keyframes => cfg.runtime.schedule,
         _ => Schedule::RayParallel,
     };
+    let mut refusion = Refusion::new(&cfg.tsdf);
     if schedule == Schedule::Concurrent {
         let plan = Mapper::plan(slam_cfg)?;
         let mut memory = crate::engine::memory::arena_buffer(plan.bytes());
@@ -328,6 +330,7 @@ fn run_frames(
                 first_pose,
                 threads,
                 tracking_threads,
+                refusion.as_mut(),
                 |t| {
                     stop_if_interrupted(|| {
                         format!("at frame {} of {}", records.len() + 1, indices.len())
@@ -370,6 +373,7 @@ fn run_frames(
             mapping_evaluations: stats.mapping_evaluations,
             schedule,
             concurrent: Some(stats),
+            refusion: refusion.as_ref().map(Refusion::stats),
         };
         let (model, store) = (mapper.model(), mapper.keyframes());
         return finish_run(
@@ -420,6 +424,11 @@ fn run_frames(
                     system.map_known_pose(&view, &k, pose, &mut eval)?
                 }
             };
+            if let (Some(r), Some(slot)) = (refusion.as_mut(), report.keyframe) {
+                let slots = store_slots(system.keyframes());
+                let tsdf = system.model_mut().tsdf_mut();
+                r.after_keyframe(slot, &frame.depth, &slots, tsdf, &k)?;
+            }
             let ms = t.elapsed().as_secs_f64() * 1e3;
             let mut record = FrameRecord::new(i, &frame, &report, ms);
             record.reference_frame = system.keyframes().frame_index(report.reference_keyframe);
@@ -454,6 +463,7 @@ fn run_frames(
         mapping_evaluations: eval_times.mapping_calls,
         schedule,
         concurrent: None,
+        refusion: refusion.as_ref().map(Refusion::stats),
     };
     finish_run(
         &records,
@@ -479,6 +489,7 @@ struct LoopTimes {
     mapping_evaluations: usize,
     schedule: Schedule,
     concurrent: Option<ConcurrentStats>,
+    refusion: Option<RefusionStats>,
 }
 
 /// Trajectory, ATE, plots, previews, mesh and metrics of a finished loop.
@@ -662,6 +673,7 @@ fn finish_run(
         fps: records.len() as f64 / loop_seconds,
         schedule: times.schedule,
         concurrent: times.concurrent,
+        refusion: times.refusion,
         tracking_seconds: times.tracking_seconds,
         mapping_seconds: times.mapping_seconds,
         loop_seconds,

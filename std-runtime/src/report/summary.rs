@@ -95,6 +95,20 @@ impl FrameRecord {
     }
 }
 
+/// What re-fusion did over a run (`refusion` in `metrics.json`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct RefusionStats {
+    /// Keyframes re-fused after a later adjustment moved them.
+    pub refusions: usize,
+    /// Moves past the thresholds left for a later keyframe by the per-keyframe
+    /// budget (counted once per keyframe and adjustment).
+    pub deferred: usize,
+    /// Seconds spent re-fusing.
+    pub seconds: f64,
+    /// The most keyframes kept at once.
+    pub kept_max: usize,
+}
+
 /// Summary written to `metrics.json`.
 #[derive(Clone, Debug, Serialize)]
 pub struct RunSummary {
@@ -110,6 +124,9 @@ pub struct RunSummary {
     pub schedule: Schedule,
     /// Where the time went under the concurrent schedule.
     pub concurrent: Option<ConcurrentStats>,
+    /// Keyframes re-fused into the TSDF prior after later adjustments moved
+    /// them (`tsdf.refuse_moved_keyframes`); `None` when off.
+    pub refusion: Option<RefusionStats>,
     /// Frames per second over the whole loop (loading overlapped).
     pub fps: f64,
     /// Seconds spent evaluating tracking batches.
