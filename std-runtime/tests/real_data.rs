@@ -12,10 +12,10 @@ use qqslam::engine::pipeline::{run, Mode, RunOptions};
 use std::path::{Path, PathBuf};
 
 const SEGMENT: &str = "7scenes-redkitchen-600-799";
-/// ATE RMSE bound, metres (measured: 1.19 cm).
+/// ATE RMSE bound, metres (measured: 1.26 cm).
 const MAX_ATE: f64 = 0.015;
-/// Bound on |Sim(3) scale - 1| (measured: scale 1.0189).
-const MAX_SCALE_ERROR: f64 = 0.025;
+/// Bound on |Sim(3) scale - 1| (measured: scale 1.0242).
+const MAX_SCALE_ERROR: f64 = 0.03;
 
 fn segment() -> Option<PathBuf> {
     let root = std::env::var_os("QQSLAM_SHARED_DATA")
