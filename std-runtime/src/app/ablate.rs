@@ -255,6 +255,9 @@ pub fn run(
     // first one runs, not when its turn comes hours later.
     let mut rows = Vec::with_capacity(variants.len());
     let mut configs = Vec::new();
+    // Each row's configuration at the first seed, to name rows that change
+    // nothing on this preset (their overrides are its values already).
+    let mut resolved: Vec<(&str, String)> = Vec::new();
     for (name, overrides) in variants {
         let mut source = a.source.clone();
         if source.preset.is_none() && source.config.is_none() {
@@ -298,11 +301,21 @@ pub fn run(
             configs.push((abs, c.to_toml()));
             cells.push(Cell { seed: c.seed, dir });
         }
+        resolved.push((name, cfg.to_toml()));
         rows.push(PlannedRow {
             name: name.to_string(),
             overrides: overrides.iter().map(|s| s.to_string()).collect(),
             cells,
         });
+    }
+    if let Some((_, full)) = resolved.iter().find(|(n, _)| *n == "Full Model") {
+        for (name, text) in &resolved {
+            if *name != "Full Model" && text == full {
+                eprintln!(
+                    "note: row \"{name}\" is the full model's configuration on this preset (its overrides are the preset's values)"
+                );
+            }
+        }
     }
     let dataset = absolute(&a.dataset)?;
     let plan = Plan {
