@@ -668,16 +668,17 @@ fn mesh_metrics(dataset: &Path, dir: &Path) -> Result<Option<(f64, f64, f64)>> {
 }
 
 fn print_table(rows: &[Row], mode: Mode) {
-    // "mean" or "mean ± sd", scaled.
-    let cell = |values: Vec<Option<f64>>, scale: f64| match mean_sd(values) {
+    // "mean" or "mean ± sd", scaled, with `places` decimals.
+    let cell_to = |values: Vec<Option<f64>>, scale: f64, places: usize| match mean_sd(values) {
         None => "-".to_string(),
-        Some((m, None)) => format!("{:.2}", m * scale),
-        Some((m, Some(sd))) => format!("{:.2} ± {:.2}", m * scale, sd * scale),
+        Some((m, None)) => format!("{:.places$}", m * scale),
+        Some((m, Some(sd))) => format!("{:.places$} ± {:.places$}", m * scale, sd * scale),
     };
+    let cell = |values: Vec<Option<f64>>, scale: f64| cell_to(values, scale, 2);
     match mode {
         Mode::Slam => {
             println!(
-                "{:<32} {:>15} {:>15} {:>13} {:>13} {:>12}",
+                "{:<32} {:>15} {:>19} {:>13} {:>13} {:>12}",
                 "variant", "ATE [cm]", "Sim(3) scale", "it. 90%", "conv. [%]", "fps"
             );
             for r in rows {
@@ -685,10 +686,10 @@ fn print_table(rows: &[Row], mode: Mode) {
                     r.runs.iter().map(|c| c.as_ref().and_then(f)).collect()
                 };
                 println!(
-                    "{:<32} {:>15} {:>15} {:>13} {:>13} {:>12}",
+                    "{:<32} {:>15} {:>19} {:>13} {:>13} {:>12}",
                     r.name,
                     cell(of(&|s| s.ate.as_ref().map(|a| a.rmse)), 100.0),
-                    cell(of(&|s| s.ate.as_ref().map(|a| a.sim3_scale)), 1.0),
+                    cell_to(of(&|s| s.ate.as_ref().map(|a| a.sim3_scale)), 1.0, 4),
                     cell(of(&|s| s.mean_iteration_to_90_percent), 1.0),
                     cell(of(&|s| s.converged_share), 100.0),
                     cell(of(&|s| s.fps), 1.0),
