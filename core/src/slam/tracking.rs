@@ -151,7 +151,8 @@ impl TrackingConfig {
         } else {
             1.0
         };
-        (ratio * ratio).clamp(1.0 / max, max)
+        // max/min, not clamp: clamp carries a panic path (its min <= max check).
+        (ratio * ratio).max(1.0 / max).min(max)
     }
 }
 
