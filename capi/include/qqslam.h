@@ -65,6 +65,9 @@ typedef struct qqslam_config {
   uint32_t hash_levels;
   // log2 of the hash table size per level.
   uint32_t hash_log2_table_size;
+  // Resolution of the coarsest hash grid level (16; a small map wants about 4,
+  // so that its coarse levels fit the table without hashing).
+  uint32_t hash_base_resolution;
   // Codebook size (codes).
   uint32_t codebook_size;
   // Feed and fuse the TSDF prior.
@@ -77,6 +80,8 @@ typedef struct qqslam_config {
   uint32_t sdf_hidden;
   // Hidden width of the colour network.
   uint32_t color_hidden;
+  // SDF truncation of the losses, metres (0.1).
+  float truncation;
   // Nearest sample depth, metres.
   float near;
   // Farthest sample depth, metres.
@@ -222,7 +227,7 @@ int qqslam_get_pose(struct qqslam *h, struct qqslam_pose *out);
 // `h` NULL or a live handle; `out` NULL or writable for `len` floats.
 int qqslam_get_pose_matrix(struct qqslam *h, float *out, size_t len);
 
-// SDF (in units of the 0.1 m truncation; > 0 outside surfaces) and, if `rgb` is
+// SDF (in units of the configured `truncation`; > 0 outside surfaces) and, if `rgb` is
 // not NULL, colour in [0, 1] at `n` world points. `points` holds `3 * n` floats
 // (x, y, z per point), `sdf` `n`, `rgb` `3 * n` (r, g, b per point). `n = 0` is
 // a no-op (pointers may then be NULL).

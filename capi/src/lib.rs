@@ -163,6 +163,9 @@ pub struct qqslam_config {
     pub hash_levels: u32,
     /// log2 of the hash table size per level.
     pub hash_log2_table_size: u32,
+    /// Resolution of the coarsest hash grid level (16; a small map wants about 4,
+    /// so that its coarse levels fit the table without hashing).
+    pub hash_base_resolution: u32,
     /// Codebook size (codes).
     pub codebook_size: u32,
     /// Feed and fuse the TSDF prior.
@@ -175,6 +178,8 @@ pub struct qqslam_config {
     pub sdf_hidden: u32,
     /// Hidden width of the colour network.
     pub color_hidden: u32,
+    /// SDF truncation of the losses, metres (0.1).
+    pub truncation: f32,
     /// Nearest sample depth, metres.
     pub near: f32,
     /// Farthest sample depth, metres.
@@ -339,7 +344,12 @@ fn slam_config(c: &qqslam_config) -> Result<SlamConfig, ConfigFault> {
         return Err(ConfigFault::Field(c"voxel"));
     }
     let mut query = QueryConfig::for_bound(bound, c.voxel);
-    query.grid = HashGridConfig::with_finest(c.hash_levels, c.hash_log2_table_size, 16, finest);
+    query.grid = HashGridConfig::with_finest(
+        c.hash_levels,
+        c.hash_log2_table_size,
+        c.hash_base_resolution,
+        finest,
+    );
     query.codebook.codes = c.codebook_size;
     query.codebook.dim = c
         .hash_levels
@@ -368,6 +378,7 @@ fn slam_config(c: &qqslam_config) -> Result<SlamConfig, ConfigFault> {
         sdf_hidden: c.sdf_hidden as usize,
         rgb_hidden: c.color_hidden as usize,
         chunk_rays: c.chunk_rays as usize,
+        truncation: c.truncation,
         ..SceneConfig::default()
     };
     Ok(SlamConfig {
@@ -406,6 +417,8 @@ fn c_field(field: ConfigField) -> &'static core::ffi::CStr {
         F::Bound => c"bound_min",
         F::HashLevels | F::CodebookDim => c"hash_levels",
         F::HashLog2TableSize => c"hash_log2_table_size",
+        F::HashBaseResolution => c"hash_base_resolution",
+        F::Truncation => c"truncation",
         F::HashPerLevelScale => c"voxel",
         F::CodebookCodes => c"codebook_size",
         F::TsdfResolution => c"tsdf_resolution",
@@ -428,13 +441,11 @@ fn c_field(field: ConfigField) -> &'static core::ffi::CStr {
         F::InitRays => c"init_rays",
         F::CoordResolution
         | F::OneblobBins
-        | F::HashBaseResolution
         | F::HashInitRange
         | F::CodebookLambda
         | F::TsdfEmptyValue
         | F::SurfaceRange
         | F::DepthMargin
-        | F::Truncation
         | F::LossWeight
         | F::GeoFeatures
         | F::TrackingLrRotation
@@ -471,12 +482,14 @@ fn default_config() -> qqslam_config {
         voxel: QueryConfig::DEFAULT_VOXEL,
         hash_levels: q.grid.levels,
         hash_log2_table_size: q.grid.log2_table_size,
+        hash_base_resolution: q.grid.base_resolution,
         codebook_size: q.codebook.codes,
         tsdf_enabled: 1,
         tsdf_resolution: q.tsdf_volume.resolution,
         tsdf_truncation_voxels: q.tsdf_volume.truncation_voxels,
         sdf_hidden: s.scene.sdf_hidden as u32,
         color_hidden: s.scene.rgb_hidden as u32,
+        truncation: s.scene.truncation,
         near: s.scene.sampling.near,
         far: s.scene.sampling.far,
         stratified_samples: s.scene.sampling.stratified as u32,
@@ -920,7 +933,7 @@ pub unsafe extern "C" fn qqslam_get_pose_matrix(
     }
 }
 
-/// SDF (in units of the 0.1 m truncation; > 0 outside surfaces) and, if `rgb` is
+/// SDF (in units of the configured `truncation`; > 0 outside surfaces) and, if `rgb` is
 /// not NULL, colour in [0, 1] at `n` world points. `points` holds `3 * n` floats
 /// (x, y, z per point), `sdf` `n`, `rgb` `3 * n` (r, g, b per point). `n = 0` is
 /// a no-op (pointers may then be NULL).
