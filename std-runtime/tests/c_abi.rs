@@ -51,13 +51,16 @@ fn build_capi() -> PathBuf {
     target.join("release/libqqslam_capi.a")
 }
 
-/// Writes `meta.txt` and `frames.raw` (see the C program's header comment).
+/// Writes `meta.txt` and `frames.raw` (see slam_smoke.c's header comment) of
+/// the synthetic TUM fixture.
 fn convert_fixture(dir: &Path) {
-    let data = open(
-        &root().join("fixtures/synthetic-tum"),
-        LoadOptions::default(),
-    )
-    .unwrap();
+    convert(&root().join("fixtures/synthetic-tum"), dir);
+}
+
+/// Writes `meta.txt` and `frames.raw` of the synthetic-room sequence in `data`
+/// (the `synthetic` preset's bound) into `dir`.
+fn convert(data: &Path, dir: &Path) {
+    let data = open(data, LoadOptions::default()).unwrap();
     let k = data.intrinsics();
     let bound = Config::preset("synthetic").unwrap().bound;
     let mut meta = format!(
@@ -153,6 +156,51 @@ fn c_program_runs_slam_through_the_abi() {
         "valgrind slam_smoke",
     );
     assert!(out.contains("all C ABI checks passed"));
+}
+
+/// The `mcu` configuration as firmware runs it (tests/c/mcu_static.c): the
+/// handle and the system in one static 512 KiB arena, no malloc, on 150 frames
+/// of a 160x120 synthetic room with Kinect-like depth noise, tracked within
+/// 3 cm translational RMSE (the first pose given, no alignment; 2.30 cm measured).
+#[test]
+fn c_program_tracks_the_mcu_configuration_from_a_static_arena() {
+    let lib = build_capi();
+    let dir = tempfile::tempdir().unwrap();
+    let room = dir.path().join("room");
+    let params = qqslam::synth::SynthParams {
+        frames: 150,
+        width: 160,
+        height: 120,
+        noise: true,
+        write_gt: false,
+        ..Default::default()
+    };
+    qqslam::synth::generate(
+        &room,
+        qqslam::synth::Layout::Tum,
+        &params,
+        qqslam::io::Overwrite(false),
+        |_, _| {},
+    )
+    .unwrap();
+    convert(&room, dir.path());
+    let exe = dir.path().join("mcu_static");
+    let cc = std::env::var_os("CC").unwrap_or_else(|| "cc".into());
+    run(
+        Command::new(cc)
+            .args(["-std=c99", "-O2", "-g", "-Wall", "-Wextra", "-Werror", "-I"])
+            .arg(root().join("capi/include"))
+            .arg(root().join("tests/c/mcu_static.c"))
+            .arg(&lib)
+            .args(["-lm", "-o"])
+            .arg(&exe),
+        "cc mcu_static.c",
+    );
+    let out = run(
+        Command::new(&exe).arg(dir.path()).args(["150", "0.03"]),
+        "mcu_static",
+    );
+    assert!(out.contains("mcu static-arena checks passed"));
 }
 
 /// The panic handler of the library must stop the process, not spin. No input
