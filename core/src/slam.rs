@@ -2,7 +2,8 @@
 //! tangent space ([`pose_adam`]), per-frame tracking ([`tracking`]), the
 //! fixed-capacity keyframe ray store ([`keyframes`]), bundle adjustment over
 //! keyframe rays ([`bundle`]), and the loop ([`system`]) built from a tracking
-//! half ([`frontend`]) and a mapping half ([`mapper`]).
+//! half ([`frontend`]) and a mapping half ([`mapper`]); tracking alone against
+//! a loaded map ([`localizer`]).
 //!
 //! Work that a runtime may want to parallelise (evaluating the loss and its
 //! gradients over a batch of rays) goes through the [`RayEvaluator`] trait:
@@ -12,6 +13,7 @@
 pub mod bundle;
 pub mod frontend;
 pub mod keyframes;
+pub mod localizer;
 pub mod mapper;
 pub mod pose_adam;
 pub mod system;
@@ -29,6 +31,7 @@ use crate::scene::{
 pub use bundle::{BundleAdjuster, BundleConfig, BundleReport};
 pub use frontend::{TrackedFrame, TrackingFrontEnd};
 pub use keyframes::{KeyframeRay, KeyframeStore, KeyframeStoreConfig};
+pub use localizer::Localizer;
 pub use mapper::{KeyframeKind, KeyframeOutcome, Mapper};
 pub use pose_adam::{PoseAdam, PoseAdamConfig};
 pub use system::{FrameReport, SlamConfig, SlamSystem};

@@ -1,6 +1,7 @@
 //! Memory budgets: the `mcu` preset's whole SLAM arena fits in 512 KiB, and a
 //! system runs in exactly the arena size `Budget` reports (and is refused with
-//! an arena error one 64-byte block less).
+//! an arena error one 64-byte block less); a tracking-only localizer of the same
+//! configuration tracks a saved map in its smaller budget.
 
 use qqslam::config::slam::slam_config;
 use qqslam::config::Config;
@@ -109,4 +110,75 @@ fn budget_command_prints_the_core_figures_for_presets_and_files() {
         ok && text.lines().count() == 2 + Budget::PARTS + 3,
         "{text}"
     );
+}
+
+/// Tracking only (`Localizer`): a map of the `mcu` configuration built by the
+/// whole system over the fixture (keyframes at their ground-truth poses, as a
+/// desktop survey would), saved, and loaded by a localizer that runs in exactly
+/// `Budget::tracking_only` bytes (plus the start padding) and tracks the frames
+/// in reverse order from the last one's pose.
+#[test]
+fn mcu_localizer_tracks_a_saved_map_in_its_tracking_only_budget() {
+    use qqslam_core::persist;
+    use qqslam_core::slam::Localizer;
+    let cfg = mcu();
+    let data = fixture();
+    let k = data.intrinsics();
+    let budget = Budget::for_config(&cfg).unwrap();
+    let mut storage = vec![0u8; budget.total()];
+    let mut arena = Arena::new(&mut storage);
+    let mut slam = SlamSystem::new(cfg, &mut arena).unwrap();
+    let mut eval = SerialEvaluator::new(&cfg.scene, &mut arena).unwrap();
+    for i in 0..data.len() {
+        let f = data.frame(i).unwrap();
+        slam.process_frame_known_keyframes(&f.view().unwrap(), &k, f.gt_pose.unwrap(), &mut eval)
+            .unwrap();
+    }
+    let mut map = vec![0u8; persist::serialized_len(slam.model(), None)];
+    persist::serialize(slam.model(), None, &mut map).unwrap();
+
+    let need = Localizer::plan(&cfg).unwrap().bytes();
+    assert_eq!(need, budget.tracking_only() + budget.padding);
+    eprintln!(
+        "mcu localizer: {} bytes ({:.1} KiB) against {:.1} KiB for the whole system",
+        need,
+        need as f64 / 1024.0,
+        budget.total() as f64 / 1024.0
+    );
+    let mut short = vec![0u8; need - ARENA_ALIGN];
+    assert!(matches!(
+        Localizer::new(cfg, &mut Arena::new(&mut short)),
+        Err(SceneError::Arena(ArenaError::TooSmall { .. }))
+    ));
+    let mut buf = vec![0u8; need + 1];
+    let mut arena = Arena::new(&mut buf[1..]);
+    let mut loc = Localizer::new(cfg, &mut arena).unwrap();
+    let last = data.frame(data.len() - 1).unwrap();
+    assert!(
+        loc.track(&last.view().unwrap(), &k).is_err(),
+        "tracking before a start pose"
+    );
+    // A corrupted map is refused and the loaded one kept (tracking below uses it).
+    loc.load_map(&map).unwrap();
+    let mut other = map.clone();
+    other[20] ^= 1;
+    assert!(loc.load_map(&other).is_err());
+    loc.start(last.gt_pose.unwrap()).unwrap();
+    let mut sq = 0.0f64;
+    let mut worst = 0.0f32;
+    for i in (0..data.len() - 1).rev() {
+        let f = data.frame(i).unwrap();
+        let t = loc.track(&f.view().unwrap(), &k).unwrap();
+        let e = (t.pose.translation - f.gt_pose.unwrap().translation).length();
+        sq += f64::from(e * e);
+        worst = worst.max(e);
+    }
+    let rmse = (sq / (data.len() - 1) as f64).sqrt();
+    eprintln!(
+        "mcu localizer, {} fixture frames in reverse: translational RMSE {:.2} cm, worst {:.2} cm",
+        data.len() - 1,
+        rmse * 100.0,
+        worst * 100.0
+    );
+    assert!(rmse < 0.03, "RMSE {rmse} m");
 }

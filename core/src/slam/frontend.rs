@@ -63,6 +63,16 @@ impl<'a> TrackingFrontEnd<'a> {
         })
     }
 
+    /// Forgets every frame, the motion model and the loss average: the next
+    /// finished frame is frame 0 again.
+    pub fn restart(&mut self) {
+        self.frames = 0;
+        self.prev = Pose::IDENTITY;
+        self.prev2 = Pose::IDENTITY;
+        self.loss_average = f64::NAN;
+        self.interval = None;
+    }
+
     /// Frames finished so far (the index of the next frame).
     #[inline]
     #[must_use]
