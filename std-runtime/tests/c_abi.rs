@@ -95,6 +95,23 @@ fn convert(data: &Path, dir: &Path) {
     std::fs::write(dir.join("meta.txt"), meta).unwrap();
 }
 
+/// Compiles `tests/c/NAME.c` against the static library into `dir`; returns the program.
+fn compile_c(name: &str, lib: &Path, dir: &Path) -> PathBuf {
+    let exe = dir.join(name);
+    let cc = std::env::var_os("CC").unwrap_or_else(|| "cc".into());
+    run(
+        Command::new(cc)
+            .args(["-std=c99", "-O2", "-g", "-Wall", "-Wextra", "-Werror", "-I"])
+            .arg(root().join("capi/include"))
+            .arg(root().join(format!("tests/c/{name}.c")))
+            .arg(lib)
+            .args(["-lm", "-o"])
+            .arg(&exe),
+        &format!("cc {name}.c"),
+    );
+    exe
+}
+
 fn valgrind_available() -> bool {
     Command::new("valgrind")
         .arg("--version")
@@ -107,18 +124,7 @@ fn c_program_runs_slam_through_the_abi() {
     let lib = build_capi();
     let dir = tempfile::tempdir().unwrap();
     convert_fixture(dir.path());
-    let exe = dir.path().join("slam_smoke");
-    let cc = std::env::var_os("CC").unwrap_or_else(|| "cc".into());
-    run(
-        Command::new(cc)
-            .args(["-std=c99", "-O2", "-g", "-Wall", "-Wextra", "-Werror", "-I"])
-            .arg(root().join("capi/include"))
-            .arg(root().join("tests/c/slam_smoke.c"))
-            .arg(&lib)
-            .args(["-lm", "-o"])
-            .arg(&exe),
-        "cc slam_smoke.c",
-    );
+    let exe = compile_c("slam_smoke", &lib, dir.path());
     // 20 frames, 60 initial mapping iterations. Bound 3 cm: the Rust pipeline's
     // test (slam_loop.rs) holds ATE < 3 cm with the same model sizes; here the
     // first pose is ground truth, so the plain RMSE needs no alignment.
@@ -184,18 +190,7 @@ fn c_program_tracks_the_mcu_configuration_from_a_static_arena() {
     )
     .unwrap();
     convert(&room, dir.path());
-    let exe = dir.path().join("mcu_static");
-    let cc = std::env::var_os("CC").unwrap_or_else(|| "cc".into());
-    run(
-        Command::new(cc)
-            .args(["-std=c99", "-O2", "-g", "-Wall", "-Wextra", "-Werror", "-I"])
-            .arg(root().join("capi/include"))
-            .arg(root().join("tests/c/mcu_static.c"))
-            .arg(&lib)
-            .args(["-lm", "-o"])
-            .arg(&exe),
-        "cc mcu_static.c",
-    );
+    let exe = compile_c("mcu_static", &lib, dir.path());
     let out = run(
         Command::new(&exe).arg(dir.path()).args(["150", "0.03"]),
         "mcu_static",
