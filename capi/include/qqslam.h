@@ -26,7 +26,8 @@
 // An argument value is invalid (misaligned pointer, depth scale, non-finite pose or point, bad handle).
 #define QQSLAM_ERR_ARGUMENT 5
 
-// The call is not valid now (pose before the first frame, first pose after it, u16 depth not enabled).
+// The call is not valid now (pose before the first frame, first pose after it, u16 depth not
+// enabled, a tracking-only frame before a map is loaded).
 #define QQSLAM_ERR_STATE 6
 
 // The SLAM core failed while processing a frame or a query.
@@ -114,6 +115,11 @@ typedef struct qqslam_config {
   uint32_t max_keyframes;
   // Share of a keyframe's pixels kept as rays, (0, 1].
   float keyframe_pixel_fraction;
+  // Track only, against a map loaded with `qqslam_load_map` before the first
+  // frame (saved by a system of the same configuration, e.g. on a desktop):
+  // no mapping, so `qqslam_required_bytes` is the model, the tracker's rays
+  // and scratch only; the map is not changed. 0: full SLAM.
+  uint32_t tracking_only;
   // Reserve a `width * height` float buffer so `qqslam_push_frame_u16` can
   // convert depth (0: only `qqslam_push_frame_f32`, which needs no buffer).
   uint32_t depth_u16;

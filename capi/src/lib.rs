@@ -15,6 +15,12 @@
 //!
 //! Maps: `qqslam_map_bytes` / `qqslam_save_map` / `qqslam_load_map` write and
 //! read the same checksummed `map.qqm` format as `qqslam run`.
+//!
+//! Tracking only (`qqslam_config.tracking_only = 1`): the handle holds the map,
+//! the tracker and scratch, no mapper (`qqslam_required_bytes` is that much
+//! smaller); load a map saved by a system of the same configuration, then push
+//! frames: the first one is at the first pose, every later one is tracked
+//! against the map, which is never changed.
 #![cfg_attr(not(test), no_std)]
 #![allow(non_camel_case_types)]
 #![deny(missing_docs)]
@@ -27,10 +33,10 @@ use qqslam_core::encoding::{HashGridConfig, QueryConfig, SceneBound, TsdfMode};
 use qqslam_core::glam::{Quat, Vec3};
 use qqslam_core::persist::{self, PersistError};
 use qqslam_core::render::SamplingConfig;
-use qqslam_core::scene::{SceneConfig, SceneError};
+use qqslam_core::scene::{ChunkScratch, SceneConfig, SceneError, SceneModel};
 use qqslam_core::slam::{
-    BundleConfig, ConfigError, ConfigField, KeyframeStoreConfig, SerialEvaluator, SlamConfig,
-    SlamSystem, TrackingConfig,
+    BundleConfig, ConfigError, ConfigField, KeyframeStoreConfig, Localizer, SerialEvaluator,
+    SlamConfig, SlamSystem, TrackingConfig,
 };
 use qqslam_core::tsdf::{TsdfConfig, TsdfStorage};
 use qqslam_core::{Arena, ArenaPlan, Budget};
@@ -128,7 +134,8 @@ pub const QQSLAM_ERR_MEMORY: c_int = 3;
 pub const QQSLAM_ERR_SIZE: c_int = 4;
 /// An argument value is invalid (misaligned pointer, depth scale, non-finite pose or point, bad handle).
 pub const QQSLAM_ERR_ARGUMENT: c_int = 5;
-/// The call is not valid now (pose before the first frame, first pose after it, u16 depth not enabled).
+/// The call is not valid now (pose before the first frame, first pose after it, u16 depth not
+/// enabled, a tracking-only frame before a map is loaded).
 pub const QQSLAM_ERR_STATE: c_int = 6;
 /// The SLAM core failed while processing a frame or a query.
 pub const QQSLAM_ERR_PROCESSING: c_int = 7;
@@ -212,6 +219,11 @@ pub struct qqslam_config {
     pub max_keyframes: u32,
     /// Share of a keyframe's pixels kept as rays, (0, 1].
     pub keyframe_pixel_fraction: f32,
+    /// Track only, against a map loaded with `qqslam_load_map` before the first
+    /// frame (saved by a system of the same configuration, e.g. on a desktop):
+    /// no mapping, so `qqslam_required_bytes` is the model, the tracker's rays
+    /// and scratch only; the map is not changed. 0: full SLAM.
+    pub tracking_only: u32,
     /// Reserve a `width * height` float buffer so `qqslam_push_frame_u16` can
     /// convert depth (0: only `qqslam_push_frame_f32`, which needs no buffer).
     pub depth_u16: u32,
@@ -254,8 +266,7 @@ pub struct qqslam {
     magic: u64,
     // The arena slices borrow the caller's block, which the contract of
     // `qqslam_create` keeps alive and unmoved for as long as the handle is used.
-    slam: SlamSystem<'static>,
-    eval: SerialEvaluator<'static>,
+    engine: Engine,
     staging: &'static mut [f32],
     k: Intrinsics,
     first_pose: Option<Pose>,
@@ -263,11 +274,130 @@ pub struct qqslam {
     last_error: c_int,
 }
 
+/// What a handle runs: full SLAM, or tracking against a loaded map.
+// One per handle, in the caller's block; there is no heap to box the larger variant into.
+#[allow(clippy::large_enum_variant)]
+enum Engine {
+    Slam {
+        slam: SlamSystem<'static>,
+        eval: SerialEvaluator<'static>,
+    },
+    Tracking {
+        localizer: Localizer<'static>,
+        frames: u32,
+        map_loaded: bool,
+    },
+}
+
+/// One processed frame, whichever engine ran it.
+struct Processed {
+    index: u32,
+    pose: Pose,
+    keyframe: Option<usize>,
+    fell_back: bool,
+    tracking_loss: f32,
+}
+
+impl Engine {
+    fn frames(&self) -> u32 {
+        match self {
+            Self::Slam { slam, .. } => slam.frames(),
+            Self::Tracking { frames, .. } => *frames,
+        }
+    }
+
+    fn set_frame_interval(&mut self, seconds: f32) {
+        match self {
+            Self::Slam { slam, .. } => slam.set_frame_interval(seconds),
+            Self::Tracking { localizer, .. } => localizer.set_frame_interval(seconds),
+        }
+    }
+
+    fn model(&self) -> &SceneModel<'static> {
+        match self {
+            Self::Slam { slam, .. } => slam.model(),
+            Self::Tracking { localizer, .. } => localizer.model(),
+        }
+    }
+
+    fn model_and_scratch(&mut self) -> (&SceneModel<'static>, &mut ChunkScratch<'static>) {
+        match self {
+            Self::Slam { slam, eval } => (slam.model(), eval.scratch()),
+            Self::Tracking { localizer, .. } => localizer.model_and_scratch(),
+        }
+    }
+
+    fn load_map(&mut self, data: &[u8]) -> Result<(), PersistError> {
+        match self {
+            Self::Slam { slam, .. } => persist::restore(data, slam.model_mut()),
+            Self::Tracking {
+                localizer,
+                map_loaded,
+                ..
+            } => {
+                localizer.load_map(data)?;
+                *map_loaded = true;
+                Ok(())
+            }
+        }
+    }
+
+    fn process(
+        &mut self,
+        frame: &FrameView<'_>,
+        k: &Intrinsics,
+        first_pose: Option<Pose>,
+    ) -> Result<Processed, c_int> {
+        match self {
+            Self::Slam { slam, eval } => {
+                let r = slam
+                    .process_frame(frame, k, first_pose, eval)
+                    .map_err(processing)?;
+                Ok(Processed {
+                    index: r.index,
+                    pose: r.pose,
+                    keyframe: r.keyframe,
+                    fell_back: r.fell_back,
+                    tracking_loss: r.tracking.map_or(f32::NAN, |t| t.best_loss as f32),
+                })
+            }
+            Self::Tracking {
+                localizer,
+                frames,
+                map_loaded,
+            } => {
+                if !*map_loaded {
+                    return Err(QQSLAM_ERR_STATE);
+                }
+                let index = *frames;
+                let (pose, fell_back, tracking_loss) = if index == 0 {
+                    // The first frame is where tracking starts: its pose is given.
+                    let pose = first_pose.unwrap_or(Pose::IDENTITY);
+                    localizer.start(pose).map_err(processing)?;
+                    (pose, false, f32::NAN)
+                } else {
+                    let t = localizer.track(frame, k).map_err(processing)?;
+                    (t.pose, t.fell_back, t.tracking.best_loss as f32)
+                };
+                *frames = frames.saturating_add(1);
+                Ok(Processed {
+                    index,
+                    pose,
+                    keyframe: None,
+                    fell_back,
+                    tracking_loss,
+                })
+            }
+        }
+    }
+}
+
 /// A validated configuration and its memory layout.
 struct Layout {
     slam: SlamConfig,
     k: Intrinsics,
     staging: usize,
+    tracking_only: bool,
     arena: ArenaPlan,
 }
 
@@ -292,7 +422,13 @@ impl Layout {
         let slam = slam_config(c)?;
         slam.validate().map_err(ConfigFault::Core)?;
         let staging = if c.depth_u16 != 0 { pixels } else { 0 };
-        let arena = Budget::plan(&slam)
+        let tracking_only = c.tracking_only != 0;
+        let plan = if tracking_only {
+            Localizer::plan(&slam)
+        } else {
+            Budget::plan(&slam)
+        };
+        let arena = plan
             .map_err(|e| ConfigFault::Core(ConfigError::Scene(e)))?
             .with::<f32>(staging);
         if arena.bytes() == usize::MAX {
@@ -302,6 +438,7 @@ impl Layout {
             slam,
             k,
             staging,
+            tracking_only,
             arena,
         })
     }
@@ -506,6 +643,7 @@ fn default_config() -> qqslam_config {
         keyframe_capacity: KeyframeStoreConfig::DESKTOP.max_rays as u32,
         max_keyframes: KeyframeStoreConfig::DESKTOP.max_keyframes as u32,
         keyframe_pixel_fraction: s.keyframes.pixel_fraction,
+        tracking_only: 0,
         depth_u16: 1,
         seed: s.seed,
     }
@@ -705,12 +843,20 @@ pub unsafe extern "C" fn qqslam_create(
     // that lifetime, which Rust cannot name across the C boundary.
     let bytes: &'static mut [u8] = unsafe { core::slice::from_raw_parts_mut(rest, len - head) };
     let mut arena = Arena::new(bytes);
-    let built = SlamSystem::new(layout.slam, &mut arena).and_then(|slam| {
-        let eval = SerialEvaluator::new(&layout.slam.scene, &mut arena)?;
-        let staging = arena.alloc::<f32>(layout.staging)?;
-        Ok((slam, eval, staging))
-    });
-    let (slam, eval, staging) = match built {
+    let engine = if layout.tracking_only {
+        Localizer::new(layout.slam, &mut arena).map(|localizer| Engine::Tracking {
+            localizer,
+            frames: 0,
+            map_loaded: false,
+        })
+    } else {
+        SlamSystem::new(layout.slam, &mut arena).and_then(|slam| {
+            let eval = SerialEvaluator::new(&layout.slam.scene, &mut arena)?;
+            Ok(Engine::Slam { slam, eval })
+        })
+    };
+    let built = engine.and_then(|engine| Ok((engine, arena.alloc::<f32>(layout.staging)?)));
+    let (engine, staging) = match built {
         Ok(parts) => parts,
         Err(SceneError::Arena(_)) => return QQSLAM_ERR_MEMORY,
         Err(_) => return QQSLAM_ERR_CONFIG,
@@ -719,8 +865,7 @@ pub unsafe extern "C" fn qqslam_create(
     unsafe {
         slot.write(qqslam {
             magic: MAGIC,
-            slam,
-            eval,
+            engine,
             staging,
             k: layout.k,
             first_pose: None,
@@ -745,7 +890,7 @@ pub unsafe extern "C" fn qqslam_set_first_pose(h: *mut qqslam, pose: *const qqsl
             if pose.is_null() {
                 return Err(QQSLAM_ERR_NULL);
             }
-            if s.slam.frames() > 0 {
+            if s.engine.frames() > 0 {
                 return Err(QQSLAM_ERR_STATE);
             }
             // SAFETY: non-NULL; unaligned reads are allowed.
@@ -774,7 +919,7 @@ pub unsafe extern "C" fn qqslam_set_frame_interval(h: *mut qqslam, seconds: f32)
             if !(seconds.is_finite() && seconds > 0.0) {
                 return Err(QQSLAM_ERR_ARGUMENT);
             }
-            s.slam.set_frame_interval(seconds);
+            s.engine.set_frame_interval(seconds);
             Ok(())
         })
     }
@@ -792,17 +937,14 @@ impl qqslam {
         let depth =
             DepthView::new(w, h, depth.unwrap_or(self.staging)).map_err(|_| QQSLAM_ERR_SIZE)?;
         let frame = FrameView::new(rgb, depth).map_err(|_| QQSLAM_ERR_SIZE)?;
-        let r = self
-            .slam
-            .process_frame(&frame, &self.k, self.first_pose, &mut self.eval)
-            .map_err(processing)?;
+        let r = self.engine.process(&frame, &self.k, self.first_pose)?;
         self.pose = Some(r.pose);
         if !info.is_null() {
             let i = qqslam_frame_info {
                 index: r.index,
                 keyframe: r.keyframe.and_then(|k| i32::try_from(k).ok()).unwrap_or(-1),
                 fell_back: i32::from(r.fell_back),
-                tracking_loss: r.tracking.map_or(f32::NAN, |t| t.best_loss as f32),
+                tracking_loss: r.tracking_loss,
             };
             // SAFETY: non-NULL; unaligned writes are allowed.
             unsafe { info.write_unaligned(i) };
@@ -979,7 +1121,7 @@ impl qqslam {
         mut rgb: Option<&mut [f32]>,
     ) -> Result<(), c_int> {
         let block = QUERY_BLOCK
-            .min(self.slam.model().config().chunk_points())
+            .min(self.engine.model().config().chunk_points())
             .max(1);
         let mut soa = [0.0f32; 3 * QUERY_BLOCK];
         let mut s_out = [0.0f32; QUERY_BLOCK];
@@ -1008,15 +1150,9 @@ impl qqslam {
             let colour = c_out.get_mut(..3 * m).ok_or(QQSLAM_ERR_SIZE)?;
             let s_out = s_out.get_mut(..m).ok_or(QQSLAM_ERR_SIZE)?;
             let want_rgb = rgb.is_some();
-            self.slam
-                .model()
-                .query(
-                    soa,
-                    m,
-                    self.eval.scratch(),
-                    s_out,
-                    want_rgb.then_some(&mut *colour),
-                )
+            let (model, scratch) = self.engine.model_and_scratch();
+            model
+                .query(soa, m, scratch, s_out, want_rgb.then_some(&mut *colour))
                 .map_err(processing)?;
             for (dst, &src) in sd.iter_mut().zip(s_out.iter()) {
                 *dst = src;
@@ -1057,7 +1193,7 @@ fn map_error(e: PersistError) -> c_int {
 pub unsafe extern "C" fn qqslam_map_bytes(h: *const qqslam) -> usize {
     // SAFETY: forwarded contract (read only).
     match unsafe { handle(h.cast_mut()) } {
-        Ok(s) => persist::serialized_len(s.slam.model(), None),
+        Ok(s) => persist::serialized_len(s.engine.model(), None),
         Err(_) => 0,
     }
 }
@@ -1085,7 +1221,7 @@ pub unsafe extern "C" fn qqslam_save_map(
             }
             // SAFETY: caller's contract on `buf`.
             let out = output(buf, len)?;
-            let n = persist::serialize(s.slam.model(), None, out).map_err(map_error)?;
+            let n = persist::serialize(s.engine.model(), None, out).map_err(map_error)?;
             if !written.is_null() {
                 // SAFETY: non-NULL and aligned (checked); writable by contract.
                 written.write(n);
@@ -1110,7 +1246,7 @@ pub unsafe extern "C" fn qqslam_load_map(h: *mut qqslam, buf: *const u8, len: us
         with_handle(h, |s| {
             // SAFETY: caller's contract on `buf`.
             let data = input(buf, len)?;
-            persist::restore(data, s.slam.model_mut()).map_err(map_error)
+            s.engine.load_map(data).map_err(map_error)
         })
     }
 }
@@ -1139,7 +1275,7 @@ pub extern "C" fn qqslam_error_message(code: c_int) -> *const c_char {
         QQSLAM_ERR_MEMORY => c"memory block smaller than qqslam_required_bytes",
         QQSLAM_ERR_SIZE => c"buffer length does not match the configured image size or point count",
         QQSLAM_ERR_ARGUMENT => c"invalid argument (misaligned pointer, depth scale, non-finite pose or point, or not a qqslam handle)",
-        QQSLAM_ERR_STATE => c"call not valid now (no frame yet, first pose after the first frame, or u16 depth not enabled)",
+        QQSLAM_ERR_STATE => c"call not valid now (no frame yet, first pose after the first frame, u16 depth not enabled, or tracking only without a loaded map)",
         QQSLAM_ERR_PROCESSING => c"the SLAM core failed on this frame or query",
         QQSLAM_ERR_MAP => c"saved map refused (truncated, corrupted, other version or configuration); map unchanged",
         _ => c"unknown qqslam error code",
@@ -1193,6 +1329,54 @@ mod tests {
         c.keyframe_capacity = 1000;
         c.max_keyframes = 4;
         c
+    }
+
+    /// A tracking-only handle needs less memory than full SLAM, refuses frames
+    /// until a map is loaded, refuses a map of another configuration, and then
+    /// reports the first frame at the first pose without changing the map.
+    #[test]
+    fn tracking_only_needs_a_map_and_leaves_it_unchanged() {
+        let full_cfg = small();
+        let mut c = small();
+        c.tracking_only = 1;
+        // SAFETY (whole test): every pointer is a live local of the stated length.
+        unsafe {
+            let (full, track) = (qqslam_required_bytes(&full_cfg), qqslam_required_bytes(&c));
+            assert!(track > 0 && track < full, "{track} vs {full}");
+            let mut mem = vec![0u8; full];
+            let mut h = ptr::null_mut();
+            assert_eq!(qqslam_create(&full_cfg, mem.as_mut_ptr().cast(), full, &mut h), QQSLAM_OK);
+            let mut map = vec![0u8; qqslam_map_bytes(h)];
+            let mut written = 0;
+            assert_eq!(qqslam_save_map(h, map.as_mut_ptr(), map.len(), &mut written), QQSLAM_OK);
+
+            let mut tmem = vec![0u8; track];
+            let mut t = ptr::null_mut();
+            assert_eq!(qqslam_create(&c, tmem.as_mut_ptr().cast(), track, &mut t), QQSLAM_OK);
+            let px = (c.width * c.height) as usize;
+            let (rgb, depth) = (vec![128u8; 3 * px], vec![1.5f32; px]);
+            let push = |t| qqslam_push_frame_f32(t, rgb.as_ptr(), 3 * px, depth.as_ptr(), px, ptr::null_mut());
+            assert_eq!(push(t), QQSLAM_ERR_STATE);
+            let mut other = map.clone();
+            other[written / 2] ^= 1;
+            assert_eq!(qqslam_load_map(t, other.as_ptr(), written), QQSLAM_ERR_MAP);
+            assert_eq!(push(t), QQSLAM_ERR_STATE);
+            assert_eq!(qqslam_load_map(t, map.as_ptr(), written), QQSLAM_OK);
+            let first = qqslam_pose {
+                rotation: [0.0, 0.0, 0.0, 1.0],
+                translation: [0.1, -0.2, 0.3],
+            };
+            assert_eq!(qqslam_set_first_pose(t, &first), QQSLAM_OK);
+            assert_eq!(push(t), QQSLAM_OK);
+            let mut p = qqslam_pose::default();
+            assert_eq!(qqslam_get_pose(t, &mut p), QQSLAM_OK);
+            assert_eq!(p.translation, first.translation);
+            assert_eq!(push(t), QQSLAM_OK);
+            let mut again = vec![0u8; map.len()];
+            let mut n = 0;
+            assert_eq!(qqslam_save_map(t, again.as_mut_ptr(), again.len(), &mut n), QQSLAM_OK);
+            assert_eq!(again[..n], map[..written], "tracking changed the map");
+        }
     }
 
     /// CI fails when include/qqslam.h differs from what cbindgen makes of this
@@ -1279,9 +1463,9 @@ mod tests {
             let mut spread = 0.0f32;
             for (i, p) in points.chunks_exact(3).enumerate() {
                 let (mut one_sdf, mut one_rgb) = ([0.0f32], [0.0f32; 3]);
-                s.slam
-                    .model()
-                    .query(p, 1, s.eval.scratch(), &mut one_sdf, Some(&mut one_rgb))
+                let (model, scratch) = s.engine.model_and_scratch();
+                model
+                    .query(p, 1, scratch, &mut one_sdf, Some(&mut one_rgb))
                     .unwrap();
                 let tol = 1e-5 * (1.0 + one_sdf[0].abs());
                 assert!(

@@ -17,7 +17,7 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::camera::{FrameView, Intrinsics, Pose};
 use crate::persist::{self, PersistError};
 use crate::rng::SplitMix64;
-use crate::scene::{SceneError, SceneModel};
+use crate::scene::{ChunkScratch, SceneError, SceneModel};
 
 /// A tracking-only system over a loaded map.
 #[derive(Debug)]
@@ -61,6 +61,12 @@ impl<'a> Localizer<'a> {
     #[must_use]
     pub fn model(&self) -> &SceneModel<'a> {
         &self.model
+    }
+
+    /// The map and the evaluator's scratch together, for queries
+    /// ([`SceneModel::query`]) between frames.
+    pub fn model_and_scratch(&mut self) -> (&SceneModel<'a>, &mut ChunkScratch<'a>) {
+        (&self.model, self.eval.scratch())
     }
 
     /// Sets the camera pose of a starting frame in the map's frame (it is not
