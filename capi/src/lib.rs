@@ -1345,17 +1345,28 @@ mod tests {
             assert!(track > 0 && track < full, "{track} vs {full}");
             let mut mem = vec![0u8; full];
             let mut h = ptr::null_mut();
-            assert_eq!(qqslam_create(&full_cfg, mem.as_mut_ptr().cast(), full, &mut h), QQSLAM_OK);
+            assert_eq!(
+                qqslam_create(&full_cfg, mem.as_mut_ptr().cast(), full, &mut h),
+                QQSLAM_OK
+            );
             let mut map = vec![0u8; qqslam_map_bytes(h)];
             let mut written = 0;
-            assert_eq!(qqslam_save_map(h, map.as_mut_ptr(), map.len(), &mut written), QQSLAM_OK);
+            assert_eq!(
+                qqslam_save_map(h, map.as_mut_ptr(), map.len(), &mut written),
+                QQSLAM_OK
+            );
 
             let mut tmem = vec![0u8; track];
             let mut t = ptr::null_mut();
-            assert_eq!(qqslam_create(&c, tmem.as_mut_ptr().cast(), track, &mut t), QQSLAM_OK);
+            assert_eq!(
+                qqslam_create(&c, tmem.as_mut_ptr().cast(), track, &mut t),
+                QQSLAM_OK
+            );
             let px = (c.width * c.height) as usize;
             let (rgb, depth) = (vec![128u8; 3 * px], vec![1.5f32; px]);
-            let push = |t| qqslam_push_frame_f32(t, rgb.as_ptr(), 3 * px, depth.as_ptr(), px, ptr::null_mut());
+            let push = |t| {
+                qqslam_push_frame_f32(t, rgb.as_ptr(), 3 * px, depth.as_ptr(), px, ptr::null_mut())
+            };
             assert_eq!(push(t), QQSLAM_ERR_STATE);
             let mut other = map.clone();
             other[written / 2] ^= 1;
@@ -1374,7 +1385,10 @@ mod tests {
             assert_eq!(push(t), QQSLAM_OK);
             let mut again = vec![0u8; map.len()];
             let mut n = 0;
-            assert_eq!(qqslam_save_map(t, again.as_mut_ptr(), again.len(), &mut n), QQSLAM_OK);
+            assert_eq!(
+                qqslam_save_map(t, again.as_mut_ptr(), again.len(), &mut n),
+                QQSLAM_OK
+            );
             assert_eq!(again[..n], map[..written], "tracking changed the map");
         }
     }
