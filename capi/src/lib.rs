@@ -284,7 +284,6 @@ enum Engine {
     },
     Tracking {
         localizer: Localizer<'static>,
-        frames: u32,
         map_loaded: bool,
     },
 }
@@ -302,7 +301,7 @@ impl Engine {
     fn frames(&self) -> u32 {
         match self {
             Self::Slam { slam, .. } => slam.frames(),
-            Self::Tracking { frames, .. } => *frames,
+            Self::Tracking { localizer, .. } => localizer.frames(),
         }
     }
 
@@ -363,13 +362,12 @@ impl Engine {
             }
             Self::Tracking {
                 localizer,
-                frames,
                 map_loaded,
             } => {
                 if !*map_loaded {
                     return Err(QQSLAM_ERR_STATE);
                 }
-                let index = *frames;
+                let index = localizer.frames();
                 let (pose, fell_back, tracking_loss) = if index == 0 {
                     // The first frame is where tracking starts: its pose is given.
                     let pose = first_pose.unwrap_or(Pose::IDENTITY);
@@ -379,7 +377,6 @@ impl Engine {
                     let t = localizer.track(frame, k).map_err(processing)?;
                     (t.pose, t.fell_back, t.tracking.best_loss as f32)
                 };
-                *frames = frames.saturating_add(1);
                 Ok(Processed {
                     index,
                     pose,
@@ -846,7 +843,6 @@ pub unsafe extern "C" fn qqslam_create(
     let engine = if layout.tracking_only {
         Localizer::new(layout.slam, &mut arena).map(|localizer| Engine::Tracking {
             localizer,
-            frames: 0,
             map_loaded: false,
         })
     } else {

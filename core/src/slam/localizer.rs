@@ -81,10 +81,16 @@ impl<'a> Localizer<'a> {
         Ok(())
     }
 
+    /// Frames since [`Self::start`], the starting one included (0 before it).
+    #[must_use]
+    pub fn frames(&self) -> u32 {
+        self.front.frames()
+    }
+
     /// Whether [`Self::start`] has given a pose to track from.
     #[must_use]
     pub fn started(&self) -> bool {
-        self.front.frames() > 0
+        self.frames() > 0
     }
 
     /// Sets the time (s) between the next frame and the previous one (see
