@@ -398,3 +398,122 @@ fn ablate_jobs_run_from_anywhere_and_collect_into_the_table() {
     let (ok, _, err) = qqslam(&["ablate", "--collect", s(&root), "--seeds", "3"]);
     assert!(!ok && err.contains("--seeds"), "{err}");
 }
+
+/// `qqslam localize`: a map of the `mcu` configuration made on the desktop from
+/// every second fixture frame at its ground-truth pose, then all 20 frames
+/// tracked on it (the other half never seen by the map) in the localizer's
+/// arena, which is the tracking-only figure of `qqslam budget`. Bad input is
+/// refused with the file named and nothing written: a corrupted map, a first
+/// pose away from the map, a dataset without a first pose, existing outputs.
+#[test]
+fn localize_tracks_frames_the_map_never_saw_in_the_tracking_only_budget() {
+    let fixture = concat!(env!("CARGO_MANIFEST_DIR"), "/../fixtures/synthetic-tum");
+    let dir = tempfile::tempdir().unwrap();
+    let map_dir = dir.path().join("map");
+    let (ok, _, err) = qqslam(&[
+        "reconstruct",
+        fixture,
+        "-q",
+        "--preset",
+        "mcu",
+        "--stride",
+        "2",
+        "--no-mesh",
+        "--threads",
+        "2",
+        "-o",
+        s(&map_dir),
+    ]);
+    assert!(ok, "{err}");
+    let map = map_dir.join("map.qqm");
+    let out = dir.path().join("loc");
+    let localize = |map: &Path, data: &str, out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "localize",
+            s(map),
+            data,
+            "-q",
+            "--preset",
+            "mcu",
+            "-o",
+            s(out),
+        ];
+        args.extend_from_slice(extra);
+        qqslam(&args)
+    };
+    let (ok, stdout, err) = localize(&map, fixture, &out, &[]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("19 frames tracked"), "{stdout}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("localize.json")).unwrap()).unwrap();
+    let (_, budget, _) = qqslam(&["budget", "--preset", "mcu"]);
+    let tracking_only: u64 = budget
+        .lines()
+        .find_map(|l| l.strip_prefix("tracking-only"))
+        .and_then(|l| l.split_whitespace().next())
+        .unwrap()
+        .parse()
+        .unwrap();
+    let padding: u64 = budget
+        .lines()
+        .find_map(|l| l.strip_prefix("alignment padding"))
+        .and_then(|l| l.split_whitespace().next())
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert_eq!(
+        report["arena_bytes"].as_u64(),
+        Some(tracking_only + padding)
+    );
+    assert_eq!(report["frames"].as_u64(), Some(19));
+    let rmse = report["unaligned_rmse"].as_f64().unwrap();
+    eprintln!(
+        "localize on the fixture: {:.2} cm in the map's frame",
+        rmse * 100.0
+    );
+    assert!(rmse < 0.02, "RMSE {rmse} m in the map's frame");
+    let lines = std::fs::read_to_string(out.join("trajectory.txt")).unwrap();
+    assert_eq!(lines.lines().filter(|l| !l.starts_with('#')).count(), 20);
+
+    // Existing outputs are kept unless --force.
+    let before = std::fs::read(out.join("trajectory.txt")).unwrap();
+    let (ok, _, err) = localize(&map, fixture, &out, &[]);
+    assert!(!ok && err.contains("already exists"), "{err}");
+    assert_eq!(std::fs::read(out.join("trajectory.txt")).unwrap(), before);
+
+    // A corrupted map names the file; nothing is written.
+    let bad = dir.path().join("bad.qqm");
+    let mut bytes = std::fs::read(&map).unwrap();
+    bytes[300] ^= 1;
+    std::fs::write(&bad, &bytes).unwrap();
+    let none = dir.path().join("none");
+    let (ok, _, err) = localize(&bad, fixture, &none, &[]);
+    assert!(!ok && err.contains("bad.qqm"), "{err}");
+    // A first pose where the map has nothing.
+    let (ok, _, err) = localize(&map, fixture, &none, &["--first-pose", "5 5 5 0 0 0 1"]);
+    assert!(!ok && err.contains("does not look like a map"), "{err}");
+    // No ground truth and no --first-pose.
+    let nogt = dir.path().join("nogt");
+    let (ok, _, err) = qqslam(&[
+        "synth",
+        "-q",
+        "--out",
+        s(&nogt),
+        "--frames",
+        "3",
+        "--width",
+        "64",
+        "--height",
+        "48",
+    ]);
+    assert!(ok, "{err}");
+    std::fs::remove_file(nogt.join("groundtruth.txt")).unwrap();
+    std::fs::remove_file(nogt.join("gt_trajectory.txt")).unwrap();
+    let (ok, _, err) = localize(&map, s(&nogt), &none, &[]);
+    assert!(!ok && err.contains("--first-pose"), "{err}");
+    assert!(
+        !none.exists(),
+        "a refused localisation wrote {}",
+        none.display()
+    );
+}

@@ -44,6 +44,9 @@ pub enum Command {
     FixedEval(crate::app::fixed_eval::FixedEvalArgs),
     /// How precisely the tracker finds ground-truth poses on a saved map.
     TrackCheck(crate::app::track_check::TrackCheckArgs),
+    /// Tracking only: localise a dataset's frames on a saved map, in the
+    /// memory a device needs for it; the map is not changed.
+    Localize(crate::app::localize::LocalizeArgs),
     /// Tracking convergence of several runs side by side (iterations to a
     /// colour-loss threshold and their integral over frames).
     Convergence(crate::app::convergence::ConvergenceArgs),
@@ -405,6 +408,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::FixedEval(a) => crate::app::fixed_eval::run(&a, q),
         Command::TrackCheck(a) => crate::app::track_check::run(&a),
+        Command::Localize(a) => crate::app::localize::run(&a, q).map(|_| ()),
         Command::Convergence(a) => crate::app::convergence::run(&a),
         Command::Bench(a) => {
             // Refused before the measurements, not after them.

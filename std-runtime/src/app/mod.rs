@@ -7,4 +7,5 @@ pub mod cli;
 pub mod commands;
 pub mod convergence;
 pub mod fixed_eval;
+pub mod localize;
 pub mod track_check;

@@ -70,14 +70,14 @@ pub struct TrackCheckArgs {
     pub source: ConfigSource,
 }
 
-/// Why the map seems not to be of this dataset, if it does not: the checked
-/// frames' depth points at their ground-truth poses should lie inside the map's
+/// Why the map seems not to be of this dataset, if it does not: the given
+/// frames' depth points at the given poses should lie inside the map's
 /// bound and near its surface (where a map of this scene has |SDF| well under
 /// one truncation).
-fn map_mismatch(
+pub(crate) fn map_mismatch(
     model: &SceneModel<'_>,
     ds: &dyn dataset::Dataset,
-    frames: &[usize],
+    frames: &[(usize, Pose)],
     threads: usize,
 ) -> Result<Option<String>> {
     const PER_FRAME: usize = 256;
@@ -85,9 +85,8 @@ fn map_mismatch(
     let b = model.config().query.bound;
     let inside = |p: Vec3| (0..3).all(|d| p[d] > b.min[d] && p[d] < b.max[d]);
     let (mut total, mut points) = (0usize, Vec::new());
-    for &i in frames {
+    for &(i, pose) in frames {
         let f = ds.frame(i)?;
-        let pose = ds.gt_pose(i).context("ground-truth pose")?;
         let valid: Vec<usize> = (0..f.depth.len())
             .filter(|&j| f.depth[j].is_finite() && f.depth[j] > 0.0)
             .collect();
@@ -306,7 +305,11 @@ pub fn check(a: &TrackCheckArgs, verbose: bool) -> Result<TrackCheckReport> {
 
     let step = frames.len().div_ceil(a.frames).max(1);
     let checked: Vec<usize> = frames.iter().copied().step_by(step).collect();
-    if let Some(why) = map_mismatch(&model, ds.as_ref(), &checked, a.threads.max(1))? {
+    let at_gt = checked
+        .iter()
+        .map(|&i| Ok((i, ds.gt_pose(i).context("ground-truth pose")?)))
+        .collect::<Result<Vec<_>>>()?;
+    if let Some(why) = map_mismatch(&model, ds.as_ref(), &at_gt, a.threads.max(1))? {
         eprintln!(
             "warning: {} does not look like a map of {}: {why}; the figures below mean little",
             a.map.display(),
