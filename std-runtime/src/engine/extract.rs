@@ -13,6 +13,36 @@ use qqslam_core::scene::{ChunkScratch, SceneConfig, SceneModel};
 use qqslam_core::tsdf::TsdfVolume;
 use qqslam_core::Arena;
 
+/// Rays per chunk of the desktop's own queries of a finished map (depth
+/// evaluation, meshing) when the map's configuration has fewer than
+/// [`SMALL_CHUNK_RAYS`]: one made for a small device (one ray per chunk) would
+/// pay its per-chunk overhead millions of times over.
+const QUERY_CHUNK_RAYS: usize = 32;
+const SMALL_CHUNK_RAYS: usize = 8;
+
+/// A copy of `model` in `memory` whose chunks hold [`QUERY_CHUNK_RAYS`] rays,
+/// when its own hold fewer than [`SMALL_CHUNK_RAYS`] (small maps: the copy
+/// costs little): the same parameters and TSDF (the chunk size is not part of
+/// a map), for queries on the desktop only. `None` otherwise (use `model`).
+pub(crate) fn wide_chunk_copy<'m>(
+    model: &SceneModel<'_>,
+    memory: &'m mut Vec<u8>,
+) -> Result<Option<SceneModel<'m>>> {
+    let mut wide = *model.config();
+    if wide.chunk_rays >= SMALL_CHUNK_RAYS {
+        return Ok(None);
+    }
+    wide.chunk_rays = QUERY_CHUNK_RAYS;
+    let mut bytes = vec![0u8; qqslam_core::persist::serialized_len(model, None)];
+    let n = qqslam_core::persist::serialize(model, None, &mut bytes)
+        .map_err(|e| anyhow::anyhow!("copying the map for queries: {e}"))?;
+    *memory = crate::engine::memory::arena_buffer(SceneModel::plan(&wide)?.bytes());
+    let mut copy = SceneModel::new(wide, &mut Arena::new(memory))?;
+    qqslam_core::persist::restore(&bytes[..n], &mut copy)
+        .map_err(|e| anyhow::anyhow!("copying the map for queries: {e}"))?;
+    Ok(Some(copy))
+}
+
 /// Per-thread memory for model queries.
 pub(crate) struct QueryWorkers {
     memory: Vec<Vec<u8>>,

@@ -8,7 +8,7 @@ use crate::config::{Config, Schedule};
 use crate::dataset::trajectory::{StampedPose, Trajectory};
 use crate::dataset::{Dataset, Frame};
 use crate::engine::depth_eval::{depth_view_picks, mesh_depth_errors, preview_picks, previews};
-use crate::engine::extract::{cull_to_observed, extract_mesh};
+use crate::engine::extract::{cull_to_observed, extract_mesh, wide_chunk_copy};
 use crate::engine::outputs::{remove_stale_outputs, RUN_FILES};
 use crate::engine::parallel::{ThreadedEvaluator, WorkerMemory};
 use crate::engine::refusion::{store_slots, Refusion};
@@ -561,8 +561,13 @@ fn finish_run(
         .iter()
         .map(|&r| dataset.frame(records[r].dataset_index))
         .collect::<crate::Result<Vec<Frame>>>()?;
+    // Depth evaluation and meshing query a copy with larger chunks when the
+    // map's are small; the map file is written from the model itself.
+    let mut copy_memory = Vec::new();
+    let copy = wide_chunk_copy(model, &mut copy_memory)?;
+    let query_model = copy.as_ref().unwrap_or(model);
     let (depth_l1, surface) = previews(
-        model,
+        query_model,
         &view_frames,
         records,
         &depth_views,
@@ -579,7 +584,7 @@ fn finish_run(
         None
     } else {
         let raw = extract_mesh(
-            model,
+            query_model,
             bound,
             cfg.mesh.voxel,
             threads,
