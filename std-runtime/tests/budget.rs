@@ -1,4 +1,5 @@
-//! Memory budgets: the `mcu` preset's whole SLAM arena fits in 512 KiB, and a
+//! Memory budgets: the `mcu` family's whole SLAM arenas fit in 256 KiB, 512 KiB
+//! and 1 MiB with the C ABI's handle, and a
 //! system runs in exactly the arena size `Budget` reports (and is refused with
 //! an arena error one 64-byte block less); a tracking-only localizer of the same
 //! configuration tracks a saved map in its smaller budget.
@@ -42,15 +43,25 @@ fn run_in(buf: &mut [u8], cfg: SlamConfig, frames: usize) -> Result<f32, SceneEr
     Ok(worst)
 }
 
+/// The C ABI's handle and headroom for it, on top of the SLAM arena: the
+/// handle is 3.3 KiB (measured by `tests/c/mcu_static.c`).
+const HANDLE_ALLOWANCE: usize = 8 * 1024;
+
 #[test]
-fn mcu_preset_fits_in_512_kib() {
-    let b = Budget::for_config(&mcu()).unwrap();
-    eprintln!(
-        "mcu budget: {} bytes ({:.1} KiB)",
-        b.total(),
-        b.total() as f64 / 1024.0
-    );
-    assert!(b.total() <= 512 * 1024, "{b:?}");
+fn mcu_family_fits_its_parts_with_the_c_handle() {
+    for (preset, kib) in [("mcu-256k", 256), ("mcu", 512), ("mcu-1m", 1024)] {
+        let c = Config::preset(preset).unwrap();
+        let b = Budget::for_config(&slam_config(&c, c.bound.configured()).unwrap()).unwrap();
+        eprintln!(
+            "{preset} budget: {} bytes ({:.1} KiB) of {kib} KiB",
+            b.total(),
+            b.total() as f64 / 1024.0
+        );
+        assert!(
+            b.total() + HANDLE_ALLOWANCE <= kib * 1024,
+            "{preset}: {b:?}"
+        );
+    }
 }
 
 #[test]

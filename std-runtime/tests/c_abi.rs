@@ -167,9 +167,10 @@ fn c_program_runs_slam_through_the_abi() {
 /// The `mcu` configuration as firmware runs it (tests/c/mcu_static.c): the
 /// handle and the system in one static 512 KiB arena, no malloc, on 150 frames
 /// of a 160x120 synthetic room with Kinect-like depth noise, tracked within
-/// 3 cm translational RMSE (the first pose given, no alignment; 2.30 cm measured);
-/// then a tracking-only handle in a second static arena loads the saved map and
-/// tracks the frames in reverse within 6 cm of ground truth.
+/// 2.5 cm translational RMSE (the first pose given, no alignment; 1.54 cm
+/// measured); then a tracking-only handle in a second static arena loads the
+/// saved map and tracks the frames in reverse within 4.5 cm of ground truth
+/// (3.04 cm measured).
 #[test]
 fn c_program_tracks_the_mcu_configuration_from_a_static_arena() {
     let lib = build_capi();
@@ -196,7 +197,7 @@ fn c_program_tracks_the_mcu_configuration_from_a_static_arena() {
     let out = run(
         Command::new(&exe)
             .arg(dir.path())
-            .args(["150", "0.03", "0.06"]),
+            .args(["150", "0.025", "0.045"]),
         "mcu_static",
     );
     assert!(out.contains("mcu static-arena checks passed"));

@@ -61,7 +61,7 @@ static void mcu_config(qqslam_config *c) {
   c->truncation = 0.05f;
   c->chunk_rays = 1;
   c->tracking_iterations = 15;
-  c->tracking_rays = 96;
+  c->tracking_rays = 192;
   c->border = 4;
   c->init_iterations = 300;
   c->init_rays = 192;

@@ -21,14 +21,16 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The names of the built-in presets.
-pub const PRESETS: [&str; 8] = [
+pub const PRESETS: [&str; 10] = [
     "replica",
     "tum",
     "icl",
     "scannet",
     "7scenes",
     "synthetic",
+    "mcu-256k",
     "mcu",
+    "mcu-1m",
     "desktop",
 ];
 
@@ -42,7 +44,9 @@ pub fn preset_text(name: &str) -> Option<&'static str> {
         "scannet" => include_str!("../../presets/scannet.toml"),
         "7scenes" => include_str!("../../presets/7scenes.toml"),
         "synthetic" => include_str!("../../presets/synthetic.toml"),
+        "mcu-256k" => include_str!("../../presets/mcu-256k.toml"),
         "mcu" => include_str!("../../presets/mcu.toml"),
+        "mcu-1m" => include_str!("../../presets/mcu-1m.toml"),
         "desktop" => include_str!("../../presets/desktop.toml"),
         _ => return None,
     })
