@@ -590,6 +590,7 @@ fn c_field(field: ConfigField) -> &'static core::ffi::CStr {
         | F::TrackingLrFinalRatio
         | F::TrackingReferenceInterval
         | F::TrackingMaxLrScale
+        | F::TrackingStopTolerance
         | F::BundleLrPose
         | F::BundleAdamMoments
         | F::RatesGrid

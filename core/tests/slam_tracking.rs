@@ -250,3 +250,77 @@ fn a_longer_frame_interval_scales_the_tracking_steps_for_that_frame_only() {
     let t2 = rb2.tracking.unwrap();
     assert_eq!((t2.lr_scale, t2.iterations), (1.0, 20));
 }
+
+/// `stop_patience`: a frame ends once its lowest loss has stalled, and up to
+/// there it is the same run as without the rule (same rays, same steps), so it
+/// returns the lowest-loss pose of those iterations. The stopping iteration is
+/// recomputed here from the full run's losses.
+#[test]
+fn tracking_stops_when_the_loss_stalls_and_keeps_the_best_pose_so_far() {
+    use qqslam_core::slam::Tracker;
+    let cfg = config();
+    let mut buf = Vec::new();
+    let pose0 = pose0();
+    let (slam, mut eval, _) = initialised(&mut buf, pose0);
+    let k = intrinsics();
+    let pose1 = Pose {
+        translation: pose0.translation + Vec3::new(0.02, -0.01, 0.01),
+        ..pose0
+    };
+    let (rgb1, depth1) = render(&pose1);
+    let frame1 = view(&rgb1, &depth1);
+    let (patience, tolerance) = (2usize, 0.01f32);
+    let mut results = Vec::new();
+    for stop_patience in [0, patience] {
+        let tracking = TrackingConfig {
+            stop_patience,
+            stop_tolerance: tolerance,
+            ..cfg.tracking
+        };
+        let mut mem = vec![0u8; Tracker::plan(&tracking, &cfg.scene).bytes()];
+        let mut tracker = Tracker::new(tracking, &cfg.scene, &mut Arena::new(&mut mem)).unwrap();
+        let mut rng = SplitMix64::new(7);
+        results.push(
+            tracker
+                .track(slam.model(), &frame1, &k, pose0, &mut rng, &mut eval)
+                .unwrap(),
+        );
+    }
+    let (full, stopped) = (results[0], results[1]);
+    assert_eq!(full.iterations, cfg.tracking.iterations);
+    // Where the rule ends the full run's sequence of losses.
+    let (mut best, mut progress_at, mut expected) = (f64::INFINITY, 0, full.iterations);
+    for (it, &l) in full.losses[..full.iterations].iter().enumerate() {
+        let l = f64::from(l);
+        if l < best * (1.0 - f64::from(tolerance)) {
+            progress_at = it;
+        }
+        best = best.min(l);
+        if it - progress_at >= patience {
+            expected = it + 1;
+            break;
+        }
+    }
+    eprintln!(
+        "losses {:?}: stopped after {} of {} iterations (best {:.5} at {})",
+        &full.losses[..full.iterations],
+        stopped.iterations,
+        full.iterations,
+        stopped.best_loss,
+        stopped.best_iteration
+    );
+    assert!(expected < full.iterations, "the loss never stalled here");
+    assert_eq!(stopped.iterations, expected);
+    assert_eq!(
+        &stopped.losses[..expected],
+        &full.losses[..expected],
+        "the same run up to the stop"
+    );
+    let (arg, _) = full.losses[..expected]
+        .iter()
+        .enumerate()
+        .min_by(|a, b| a.1.total_cmp(b.1))
+        .unwrap();
+    assert_eq!(stopped.best_iteration, arg);
+    assert!(stopped.pose.is_finite());
+}

@@ -66,6 +66,14 @@ pub struct TrackingConfig {
     /// input, so a camera at a third of the rate gets three times the
     /// iterations per frame (see [`Self::iterations_for`]).
     pub scale_iterations: bool,
+    /// End a frame early once its lowest loss has not fallen by more than
+    /// `stop_tolerance` (relative) for this many iterations: the iterations
+    /// left would return the same lowest-loss pose or one no better than the
+    /// tolerance (0: always run every iteration).
+    pub stop_patience: usize,
+    /// The relative loss decrease that counts as progress for `stop_patience`
+    /// (in `0..1`).
+    pub stop_tolerance: f32,
 }
 
 impl Default for TrackingConfig {
@@ -84,6 +92,8 @@ impl Default for TrackingConfig {
             reference_interval: 1.0 / 30.0,
             max_lr_scale: 16.0,
             scale_iterations: true,
+            stop_patience: 0,
+            stop_tolerance: 0.0,
         }
     }
 }
@@ -104,6 +114,7 @@ impl TrackingConfig {
             && self.reference_interval >= 0.0
             && self.max_lr_scale.is_finite()
             && self.max_lr_scale >= 1.0
+            && (0.0..1.0).contains(&self.stop_tolerance)
     }
 
     /// The interval over the reference interval, or `None` when the
@@ -364,6 +375,7 @@ impl<'a> Tracker<'a> {
             diverged: false,
         };
         let mut norm = LossNormalizers::default();
+        let mut progress_at = 0usize;
         for it in 0..cfg.iterations {
             if it == 0 || cfg.resample_rays {
                 let observed = cfg.observed_only.then(|| model.tsdf());
@@ -405,10 +417,16 @@ impl<'a> Tracker<'a> {
             if result.converged_at.is_none() && terms.rgb < f64::from(cfg.converged_rgb) {
                 result.converged_at = Some(it);
             }
+            if loss < result.best_loss * (1.0 - f64::from(cfg.stop_tolerance)) {
+                progress_at = it;
+            }
             if loss < result.best_loss {
                 result.best_loss = loss;
                 result.best_iteration = it;
                 result.pose = pose;
+            }
+            if cfg.stop_patience > 0 && it.saturating_sub(progress_at) >= cfg.stop_patience {
+                break;
             }
             let decay = if cfg.iterations > 1 {
                 libm::powf(cfg.lr_final_ratio, it as f32 / (cfg.iterations - 1) as f32)

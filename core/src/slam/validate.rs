@@ -57,6 +57,7 @@ pub enum ConfigField {
     TrackingLrFinalRatio,
     TrackingReferenceInterval,
     TrackingMaxLrScale,
+    TrackingStopTolerance,
     BundleRays,
     BundleLrPose,
     BundleAdamMoments,
@@ -113,6 +114,7 @@ impl ConfigField {
             Self::TrackingLrFinalRatio => "tracking.lr_final_ratio",
             Self::TrackingReferenceInterval => "tracking.reference_interval",
             Self::TrackingMaxLrScale => "tracking.max_lr_scale",
+            Self::TrackingStopTolerance => "tracking.stop_tolerance",
             Self::BundleRays => "bundle.rays",
             Self::BundleLrPose => "bundle.pose_adam",
             Self::BundleAdamMoments => "bundle.pose_adam.beta",
@@ -431,6 +433,11 @@ impl SlamConfig {
             tr.max_lr_scale.is_finite() && tr.max_lr_scale >= 1.0,
             F::TrackingMaxLrScale,
             Allowed::Rule("finite and at least 1"),
+        )?;
+        check(
+            (0.0..1.0).contains(&tr.stop_tolerance),
+            F::TrackingStopTolerance,
+            Allowed::Rule("in 0..1"),
         )?;
 
         let b = &self.bundle;

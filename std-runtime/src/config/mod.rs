@@ -509,6 +509,12 @@ pub struct TrackingConfig {
     /// Also scale `iterations` by `dt / reference_interval` (at most 64): the
     /// same tracking work per second of input.
     pub scale_iterations: bool,
+    /// End a frame's tracking once its lowest loss has not fallen by more than
+    /// `stop_tolerance` (relative) for this many iterations (0: run every
+    /// iteration).
+    pub stop_patience: u32,
+    /// Relative loss decrease that counts as progress for `stop_patience` (0..1).
+    pub stop_tolerance: f32,
     /// Iterations for the second frame, which has no motion estimate yet
     /// (`iterations..=64`; 0: `iterations`).
     pub warmup_iterations: u32,
@@ -545,6 +551,8 @@ impl Default for TrackingConfig {
             reference_interval: t.reference_interval,
             max_lr_scale: t.max_lr_scale,
             scale_iterations: t.scale_iterations,
+            stop_patience: t.stop_patience as u32,
+            stop_tolerance: t.stop_tolerance,
             warmup_iterations: t.warmup_iterations as u32,
             resample_rays: t.resample_rays,
             refined_motion_model: c.refined_motion_model,

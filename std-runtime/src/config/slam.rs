@@ -122,6 +122,8 @@ fn core_config(cfg: &Config, bound: SceneBound) -> SlamConfig {
         reference_interval: t.reference_interval,
         max_lr_scale: t.max_lr_scale,
         scale_iterations: t.scale_iterations,
+        stop_patience: t.stop_patience as usize,
+        stop_tolerance: t.stop_tolerance,
         min_valid_depth: if t.divergence_fallback {
             TrackingConfig::default().min_valid_depth
         } else {
@@ -252,6 +254,7 @@ pub fn toml_key(field: ConfigField) -> Option<(&'static str, &'static [&'static 
         F::TrackingLrFinalRatio => ("tracking.lr_final_ratio", &[]),
         F::TrackingReferenceInterval => ("tracking.reference_interval", &[]),
         F::TrackingMaxLrScale => ("tracking.max_lr_scale", &[]),
+        F::TrackingStopTolerance => ("tracking.stop_tolerance", &[]),
         F::BundleRays => ("mapping.rays", &["mapping.first_rays"]),
         F::BundleLrPose => ("mapping.lr_pose", &[]),
         F::KeyframeMaxRays => ("mapping.keyframe_capacity", &[]),
