@@ -5,6 +5,7 @@
 //! Writes the tracked trajectory and a JSON summary (memory, ATE, time).
 
 use crate::app::cli::ConfigSource;
+use crate::app::track_check::Mismatch;
 use crate::dataset;
 use crate::dataset::trajectory::{StampedPose, Trajectory};
 use crate::eval::ate::{ate, AteResult, EVO_MAX_DT};
@@ -71,6 +72,9 @@ pub struct LocalizeReport {
     /// Translational RMSE in the map's frame, no alignment, metres: how far
     /// the device is from where it is, as the map places it.
     pub unaligned_rmse: Option<f64>,
+    /// Why the map's surface did not fit the first frame at the first pose,
+    /// when it did not (tracking went ahead).
+    pub map_warning: Option<String>,
 }
 
 const OUTPUTS: [&str; 2] = ["trajectory.txt", "localize.json"];
@@ -142,14 +146,26 @@ pub fn run(a: &LocalizeArgs, quiet: bool) -> Result<LocalizeReport> {
     loc.load_map(&bytes)
         .map_err(|e| anyhow::anyhow!("{}: {e}", a.map.display()))?;
     loc.start(first_pose)?;
+    // A first pose outside the map is refused; a map whose surface is off
+    // there (another scene, or a part it forgot) is tracked with a warning.
     let first = [(indices[0], first_pose)];
-    if let Some(why) = crate::app::track_check::map_mismatch(loc.model(), ds.as_ref(), &first, 2)? {
-        bail!(
-            "{} does not look like a map of {} at the first pose: {why} (check --first-pose and the map)",
-            a.map.display(),
-            a.dataset.display()
-        );
-    }
+    let map_warning =
+        match crate::app::track_check::map_mismatch(loc.model(), ds.as_ref(), &first, 2)? {
+            Some(Mismatch::OutsideBound(why)) => bail!(
+                "{} does not look like a map of {} at the first pose: {why} (check --first-pose and the map)",
+                a.map.display(),
+                a.dataset.display()
+            ),
+            Some(Mismatch::OffSurface(why)) => {
+                eprintln!(
+                    "warning: {} does not fit {} at the first pose: {why}; tracking may fail",
+                    a.map.display(),
+                    a.dataset.display()
+                );
+                Some(why)
+            }
+            None => None,
+        };
 
     let k = ds.intrinsics();
     let mut est = Trajectory {
@@ -207,6 +223,7 @@ pub fn run(a: &LocalizeArgs, quiet: bool) -> Result<LocalizeReport> {
         fps: frames as f64 / seconds.max(1e-9),
         ate: ate_aligned,
         unaligned_rmse: unaligned.map(|u| u.rmse),
+        map_warning,
     };
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     est.write_tum(&out.join("trajectory.txt"), overwrite)?;

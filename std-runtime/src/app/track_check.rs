@@ -70,6 +70,25 @@ pub struct TrackCheckArgs {
     pub source: ConfigSource,
 }
 
+/// How a map and a frame at a pose disagree ([`map_mismatch`]).
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) enum Mismatch {
+    /// Most of the frame's depth points lie outside the map's bound: another
+    /// scene, or a pose that is not in the map's frame.
+    OutsideBound(String),
+    /// The points are inside, but the map's surface is not where they are:
+    /// another scene, or a part of it the map has not learnt (or forgot).
+    OffSurface(String),
+}
+
+impl std::fmt::Display for Mismatch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::OutsideBound(s) | Self::OffSurface(s) => f.write_str(s),
+        }
+    }
+}
+
 /// Why the map seems not to be of this dataset, if it does not: the given
 /// frames' depth points at the given poses should lie inside the map's
 /// bound and near its surface (where a map of this scene has |SDF| well under
@@ -79,7 +98,7 @@ pub(crate) fn map_mismatch(
     ds: &dyn dataset::Dataset,
     frames: &[(usize, Pose)],
     threads: usize,
-) -> Result<Option<String>> {
+) -> Result<Option<Mismatch>> {
     const PER_FRAME: usize = 256;
     let k = ds.intrinsics();
     let b = model.config().query.bound;
@@ -104,12 +123,12 @@ pub(crate) fn map_mismatch(
     }
     let share = points.len() as f64 / total as f64;
     if share < 0.5 {
-        return Ok(Some(format!(
+        return Ok(Some(Mismatch::OutsideBound(format!(
             "only {:.0}% of the depth points lie inside its bound {:?}..{:?}",
             100.0 * share,
             b.min,
             b.max
-        )));
+        ))));
     }
     let mut sdf = vec![0.0f32; points.len()];
     crate::engine::extract::QueryWorkers::new(model.config(), threads)?
@@ -121,7 +140,7 @@ pub(crate) fn map_mismatch(
     // gives values of the order of a truncation or more.
     // NaN (a diverged map) counts as a mismatch.
     Ok((median.is_nan() || median >= 0.5).then(|| {
-        format!("the median |SDF| at the depth points is {median:.2} truncations (a map of this scene: near 0)")
+        Mismatch::OffSurface(format!("the median |SDF| at the depth points is {median:.2} truncations (a map of this scene: near 0)"))
     }))
 }
 
