@@ -447,20 +447,16 @@ fn localize_tracks_frames_the_map_never_saw_in_the_tracking_only_budget() {
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("localize.json")).unwrap()).unwrap();
     let (_, budget, _) = qqslam(&["budget", "--preset", "mcu"]);
-    let tracking_only: u64 = budget
-        .lines()
-        .find_map(|l| l.strip_prefix("tracking-only"))
-        .and_then(|l| l.split_whitespace().next())
-        .unwrap()
-        .parse()
-        .unwrap();
-    let padding: u64 = budget
-        .lines()
-        .find_map(|l| l.strip_prefix("alignment padding"))
-        .and_then(|l| l.split_whitespace().next())
-        .unwrap()
-        .parse()
-        .unwrap();
+    let row = |name: &str| -> u64 {
+        budget
+            .lines()
+            .find_map(|l| l.strip_prefix(name))
+            .and_then(|l| l.split_whitespace().next())
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let (tracking_only, padding) = (row("tracking-only"), row("alignment padding"));
     assert_eq!(
         report["arena_bytes"].as_u64(),
         Some(tracking_only + padding)
