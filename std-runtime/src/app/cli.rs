@@ -434,7 +434,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 }
 
 /// `--stride`: a whole number of at least 1.
-fn frame_stride(s: &str) -> Result<usize, String> {
+pub(crate) fn frame_stride(s: &str) -> Result<usize, String> {
     match s.parse::<usize>() {
         Ok(n) if n >= 1 => Ok(n),
         _ => Err("must be a whole number of at least 1 (1 takes every frame)".into()),

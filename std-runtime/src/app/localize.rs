@@ -35,10 +35,10 @@ pub struct LocalizeArgs {
     /// (default: the frame's ground-truth pose).
     #[arg(long, value_name = "POSE")]
     pub first_pose: Option<String>,
-    /// Use every n-th frame.
-    #[arg(long)]
+    /// Use every n-th frame (overrides `dataset.stride`).
+    #[arg(long, value_parser = crate::app::cli::frame_stride)]
     pub stride: Option<usize>,
-    /// Track at most this many frames.
+    /// Track at most this many frames (overrides `dataset.max_frames`).
     #[arg(long)]
     pub max_frames: Option<usize>,
     /// Preset, file and overrides for the tracking settings and dataset options
@@ -87,9 +87,6 @@ pub fn run(a: &LocalizeArgs, quiet: bool) -> Result<LocalizeReport> {
     }
     let mut cfg = source.resolve()?;
     if let Some(s) = a.stride {
-        if s == 0 {
-            bail!("--stride 0: must be a whole number of at least 1");
-        }
         cfg.dataset.stride = s;
     }
     if let Some(m) = a.max_frames {
