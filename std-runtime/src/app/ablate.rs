@@ -38,6 +38,49 @@ pub const VARIANTS: &[(&str, &[&str])] = &[
     ),
 ];
 
+/// The paper's figure for a row: ATE RMSE (cm) averaged over its four
+/// ScanNet scenes (Table "Ablation study"), and the full model's figure in the
+/// same table, so that a row's effect reads as a ratio on any dataset.
+/// Co-SLAM is not in that table: its figure is from the paper's ScanNet
+/// tracking table (six scenes), beside the paper's own figure there.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct PaperFigure {
+    /// The row's ATE RMSE in the paper (cm).
+    pub ate_cm: f64,
+    /// The full model's ATE RMSE in the same table (cm).
+    pub full_model_cm: f64,
+}
+
+/// The paper's figures by row name ([`PaperFigure`]).
+pub const PAPER_FIGURES: &[(&str, f64, f64)] = &[
+    ("w/o Gridcor", 9.15, 8.54),
+    ("w/o Codebook", 10.49, 8.54),
+    ("w/o TSDF", 9.87, 8.54),
+    ("w/o TSDF1", 9.09, 8.54),
+    ("w/o tanh", 10.48, 8.54),
+    ("w/o Bernoulli", 9.80, 8.54),
+    ("64 codes", 10.53, 8.54),
+    ("256 codes", 10.26, 8.54),
+    ("Full Model", 8.54, 8.54),
+    ("Co-SLAM", 9.37, 8.49),
+    ("L_I", 148.9, 8.54),
+    ("L_I + L_D", 133.39, 8.54),
+    ("L_I + L_D + L_g - L_e", 85.79, 8.54),
+    ("L_I + L_D + L_g - L_e + L_s'", 9.92, 8.54),
+];
+
+/// The paper's figure for the row called `name`, if the paper has one.
+#[must_use]
+pub fn paper_figure(name: &str) -> Option<PaperFigure> {
+    PAPER_FIGURES
+        .iter()
+        .find(|(n, _, _)| *n == name)
+        .map(|&(_, ate_cm, full_model_cm)| PaperFigure {
+            ate_cm,
+            full_model_cm,
+        })
+}
+
 /// The paper's loss rows (`--losses`): terms added in its order, `L_s'` being
 /// the free-space term and `L_s` the near-surface one ("Full Model" above has
 /// them all).
@@ -205,6 +248,8 @@ pub struct Row {
     /// Each run's mesh accuracy, completion (m) and completion ratio (%), when
     /// ground truth exists.
     pub mesh: Vec<Option<(f64, f64, f64)>>,
+    /// The paper's figure for this row, when it has one.
+    pub paper: Option<PaperFigure>,
 }
 
 /// What `qqslam ablate` does with the planned cells.
@@ -476,6 +521,7 @@ pub fn collect(out_root: &Path, force: bool) -> Result<Vec<Row>> {
             outputs: Vec::new(),
             runs: Vec::new(),
             mesh: Vec::new(),
+            paper: paper_figure(&planned.name),
         };
         for cell in &planned.cells {
             cells += 1;
@@ -677,24 +723,56 @@ fn print_table(rows: &[Row], mode: Mode) {
     let cell = |values: Vec<Option<f64>>, scale: f64| cell_to(values, scale, 2);
     match mode {
         Mode::Slam => {
+            let mean_ate = |r: &Row| {
+                mean_sd(r.runs.iter().map(|c| c.as_ref()?.ate.map(|a| a.rmse))).map(|(m, _)| m)
+            };
+            let full = rows
+                .iter()
+                .find(|r| r.name == "Full Model")
+                .and_then(mean_ate);
             println!(
-                "{:<32} {:>15} {:>19} {:>13} {:>13} {:>12}",
-                "variant", "ATE [cm]", "Sim(3) scale", "it. 90%", "conv. [%]", "fps"
+                "{:<32} {:>15} {:>7} {:>19} {:>13} {:>13} {:>12} {:>11} {:>7}",
+                "variant",
+                "ATE [cm]",
+                "/ full",
+                "Sim(3) scale",
+                "it. 90%",
+                "conv. [%]",
+                "fps",
+                "paper [cm]",
+                "/ full"
             );
             for r in rows {
                 let of = |f: &dyn Fn(&CellFigures) -> Option<f64>| {
                     r.runs.iter().map(|c| c.as_ref().and_then(f)).collect()
                 };
+                let ratio = match (mean_ate(r), full) {
+                    (Some(a), Some(f)) if f > 0.0 => format!("{:.3}", a / f),
+                    _ => "-".to_string(),
+                };
+                let (paper, paper_ratio) = match r.paper {
+                    Some(p) => (
+                        format!("{:.2}", p.ate_cm),
+                        format!("{:.3}", p.ate_cm / p.full_model_cm),
+                    ),
+                    None => ("-".to_string(), "-".to_string()),
+                };
                 println!(
-                    "{:<32} {:>15} {:>19} {:>13} {:>13} {:>12}",
+                    "{:<32} {:>15} {:>7} {:>19} {:>13} {:>13} {:>12} {:>11} {:>7}",
                     r.name,
                     cell(of(&|s| s.ate.as_ref().map(|a| a.rmse)), 100.0),
+                    ratio,
                     cell_to(of(&|s| s.ate.as_ref().map(|a| a.sim3_scale)), 1.0, 4),
                     cell(of(&|s| s.mean_iteration_to_90_percent), 1.0),
                     cell(of(&|s| s.converged_share), 100.0),
                     cell(of(&|s| s.fps), 1.0),
+                    paper,
+                    paper_ratio,
                 );
             }
+            println!(
+                "paper: ATE RMSE on ScanNet (0050, 0059, 0106, 0207; Co-SLAM: the paper's six-scene tracking table), and its ratio to the full model of the same table"
+            );
         }
         Mode::Reconstruct => {
             println!(
@@ -755,6 +833,21 @@ mod tests {
                 .unwrap();
             assert_eq!(String::from_utf8(out.stdout).unwrap(), word);
         }
+    }
+
+    /// Every row of the paper's table has its figure, spelled as the row is.
+    #[test]
+    fn every_paper_row_has_the_papers_figure() {
+        for (name, _) in VARIANTS.iter().chain(LOSS_VARIANTS) {
+            assert!(paper_figure(name).is_some(), "{name}");
+        }
+        for (name, _, _) in PAPER_FIGURES {
+            assert!(
+                VARIANTS.iter().chain(LOSS_VARIANTS).any(|(n, _)| n == name),
+                "{name} is no row"
+            );
+        }
+        assert_eq!(paper_figure("paper"), None);
     }
 
     /// Every row's overrides resolve on every dataset preset, so that a table
