@@ -4,6 +4,7 @@
 //!
 //! Run: `cargo bench -p qqslam-core --bench encoding`
 
+use glam::{Quat, Vec3};
 use qqslam_core::camera::{DepthView, Intrinsics, Pose};
 use qqslam_core::encoding::hashgrid::{normalize_features, normalize_features_backward};
 use qqslam_core::encoding::{QueryConfig, QueryEncoder, QueryGrads, QueryScratch, SceneBound};
@@ -100,6 +101,17 @@ fn main() {
     let t_fuse = time(3, || {
         vol.fuse(&dv, &k, &pose).unwrap();
     });
+    // The same frame from a camera turned 35 degrees about y and 25 about x,
+    // as a hand-held camera usually is: its frustum fills less of its
+    // axis-aligned box. Unfused again so the stages below see one volume.
+    let tilted = Pose::from_quat_translation(
+        Quat::from_rotation_y(35f32.to_radians()) * Quat::from_rotation_x(25f32.to_radians()),
+        Vec3::new(-1.0, 1.0, 0.0),
+    );
+    let t_fuse_tilted = time(3, || {
+        vol.fuse(&dv, &k, &tilted).unwrap();
+        vol.unfuse(&dv, &k, &tilted).unwrap();
+    }) / 2.0;
 
     // Ray samples: 1024 rays from the camera, 32 stratified in [0.1, 4] + 11 around the depth.
     let mut pts = vec![0f32; 3 * N];
@@ -283,6 +295,10 @@ fn main() {
     println!("commitment loss + grads       {:8.3} ms", t_commit * 1e3);
     println!("diversity loss + grad (B=128) {:8.3} ms", t_div * 1e3);
     println!("TSDF fusion 640x480 into 256^3 {:7.2} ms", t_fuse * 1e3);
+    println!(
+        "  the same, tilted camera       {:7.2} ms",
+        t_fuse_tilted * 1e3
+    );
     if let (Some(a), Some(b)) = (c_start, cpu_counters()) {
         let cpus = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
         let wall = t_start.elapsed().as_secs_f64();

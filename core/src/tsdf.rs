@@ -168,7 +168,8 @@ impl From<ArenaError> for TsdfError {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct FuseStats {
-    /// Vertices visited (inside the frustum's bounding box).
+    /// Vertices visited (on the parts of the frustum box's rows that can
+    /// project into the image in front of the camera).
     pub visited: u64,
     /// Vertices that received (or lost) a contribution.
     pub updated: u64,
@@ -583,27 +584,24 @@ impl<'a> TsdfVolume<'a> {
         let inv_trunc = 1.0 / trunc;
         let empty_q = quantize(self.config.empty_value);
         let (wpx, hpx) = (k.width as f32, k.height as f32);
+        let reach = zmax + trunc;
         for kz in lo[2]..hi[2] {
             for jy in lo[1]..hi[1] {
-                let mut pc =
+                let start =
                     inv.transform_point(self.vertex_position(lo[0] as u32, jy as u32, kz as u32));
+                let Some((a, b)) = row_in_view(start, step_x, hi[0] - lo[0], k, reach) else {
+                    continue;
+                };
+                let mut pc = start + step_x * a as f32;
                 let row = self.index(0, jy, kz);
-                for ix in lo[0]..hi[0] {
+                for ix in lo[0] + a..lo[0] + b {
                     let p = pc;
                     pc += step_x;
                     stats.visited += 1;
-                    if p.z <= 0.0 {
+                    let Some((u, v)) = nearest_pixel(p, k, wpx, hpx) else {
                         continue;
-                    }
-                    let iz = 1.0 / p.z;
-                    let u = k.fx * p.x * iz + k.cx;
-                    let v = k.fy * p.y * iz + k.cy;
-                    // Nearest pixel: centres at integers, so [-0.5, w - 0.5) maps inside.
-                    let (uf, vf) = (math::floor(u + 0.5), math::floor(v + 0.5));
-                    if !(uf >= 0.0 && vf >= 0.0 && uf < wpx && vf < hpx) {
-                        continue;
-                    }
-                    let Some(d) = depth.valid_at(uf as u32, vf as u32) else {
+                    };
+                    let Some(d) = depth.valid_at(u, v) else {
                         continue;
                     };
                     let sdf = d - p.z;
@@ -808,6 +806,74 @@ impl<'a> TsdfVolume<'a> {
     }
 }
 
+/// The pixel nearest to camera-frame point `p`'s projection; `None` behind
+/// the camera or outside the `w` x `h` image.
+#[inline(always)]
+fn nearest_pixel(p: Vec3, k: &Intrinsics, w: f32, h: f32) -> Option<(u32, u32)> {
+    if p.z <= 0.0 {
+        return None;
+    }
+    let iz = 1.0 / p.z;
+    let u = k.fx * p.x * iz + k.cx;
+    let v = k.fy * p.y * iz + k.cy;
+    // Centres at integers, so [-0.5, w - 0.5) maps inside.
+    let (uf, vf) = (math::floor(u + 0.5), math::floor(v + 0.5));
+    (uf >= 0.0 && vf >= 0.0 && uf < w && vf < h).then_some((uf as u32, vf as u32))
+}
+
+/// The part `[a, b)` of a row of `n` vertices, camera-frame positions
+/// `start + t * step`, that can pass the fusion test: in front of the camera,
+/// no farther than `reach`, and projecting into the image. Each condition is
+/// linear in `t` (the image bounds multiplied by the depth), so the part is an
+/// interval; it is widened by a margin in value and a vertex at each end, so
+/// that every vertex the per-vertex test accepts lies inside (the test stays,
+/// and the fused values are the same as without the clipping). `None` when no
+/// vertex can pass; the whole row when a bound is not a number.
+fn row_in_view(
+    start: Vec3,
+    step: Vec3,
+    n: usize,
+    k: &Intrinsics,
+    reach: f32,
+) -> Option<(usize, usize)> {
+    let (w, h) = (k.width as f32, k.height as f32);
+    // Each condition is `g . p + g0 >= 0`.
+    let conditions = [
+        (Vec3::Z, 0.0),
+        (-Vec3::Z, reach),
+        (Vec3::new(k.fx, 0.0, k.cx + 0.5), 0.0),
+        (Vec3::new(-k.fx, 0.0, w - 0.5 - k.cx), 0.0),
+        (Vec3::new(0.0, k.fy, k.cy + 0.5), 0.0),
+        (Vec3::new(0.0, -k.fy, h - 0.5 - k.cy), 0.0),
+    ];
+    let last = n as f32;
+    let (mut a, mut b) = (0.0f32, last);
+    for (g, g0) in conditions {
+        let c0 = g.dot(start) + g0;
+        let cs = g.dot(step);
+        let size = g.abs().dot(start.abs() + step.abs() * last) + g0.abs();
+        let m = 1e-4 * size + 1e-6;
+        if !(c0.is_finite() && cs.is_finite() && m.is_finite()) {
+            return Some((0, n));
+        }
+        // Where `c0 + t * cs` crosses `-m`.
+        let cross = (-m - c0) / cs;
+        if cs > 0.0 {
+            a = a.max(math::floor(cross) - 1.0);
+        } else if cs < 0.0 {
+            b = b.min(math::ceil(cross) + 2.0);
+        } else if c0 < -m {
+            return None;
+        }
+    }
+    let a = a.clamp(0.0, last);
+    let b = b.clamp(0.0, last);
+    if a.is_nan() || b.is_nan() {
+        return Some((0, n));
+    }
+    (a < b).then_some((a as usize, b as usize))
+}
+
 /// Trilinear interpolation of corner values `v` (bit 0 = x, 1 = y, 2 = z) at
 /// fractions `f`, as nested lerps (exact for constant fields), with its
 /// gradient w.r.t. the fractions.
@@ -868,5 +934,59 @@ mod tests {
             ..cfg
         };
         assert!(bad.validate().is_err());
+    }
+
+    /// Every vertex of a row that the per-vertex test accepts (stepping as
+    /// `integrate` steps) lies in the clipped part, and the clipping skips
+    /// most of the rows' vertices that no test accepts.
+    #[test]
+    fn row_clipping_keeps_every_vertex_the_test_accepts() {
+        let k = Intrinsics::new(525.0, 530.0, 319.5, 239.5, 640, 480).unwrap();
+        let (w, h) = (k.width as f32, k.height as f32);
+        let mut rng = crate::rng::SplitMix64::new(7);
+        let (mut accepted, mut rejected, mut rejected_skipped) = (0usize, 0usize, 0usize);
+        for _ in 0..4000 {
+            let start = Vec3::new(
+                rng.uniform(-4.0, 4.0),
+                rng.uniform(-4.0, 4.0),
+                rng.uniform(-2.0, 5.0),
+            );
+            let dir = Vec3::new(
+                rng.uniform(-1.0, 1.0),
+                rng.uniform(-1.0, 1.0),
+                rng.uniform(-1.0, 1.0),
+            );
+            // Some rows nearly parallel to the image plane or an image edge.
+            let dir = if rng.coin() {
+                Vec3::new(dir.x, dir.y * 1e-6, dir.z * 1e-6)
+            } else {
+                dir
+            };
+            let step = dir.normalize_or_zero() * rng.uniform(0.005, 0.05);
+            let n = 1 + rng.below(300) as usize;
+            let reach = rng.uniform(0.5, 6.0);
+            let part = row_in_view(start, step, n, &k, reach);
+            let mut p = start;
+            for t in 0..n {
+                let pass = nearest_pixel(p, &k, w, h).is_some() && p.z <= reach;
+                let inside = part.is_some_and(|(a, b)| a <= t && t < b);
+                if pass {
+                    accepted += 1;
+                    assert!(
+                        inside,
+                        "row {start} + t {step}, n {n}: t {t} cut, part {part:?}"
+                    );
+                } else {
+                    rejected += 1;
+                    rejected_skipped += usize::from(!inside);
+                }
+                p += step;
+            }
+        }
+        assert!(accepted > 10_000, "{accepted}");
+        assert!(
+            rejected_skipped * 10 > rejected * 9,
+            "skipped {rejected_skipped} of {rejected}"
+        );
     }
 }
