@@ -592,7 +592,12 @@ impl<'a> TsdfVolume<'a> {
                 let Some((a, b)) = row_in_view(start, step_x, hi[0] - lo[0], k, reach) else {
                     continue;
                 };
-                let mut pc = start + step_x * a as f32;
+                // Stepped, not multiplied, to the first vertex: the same
+                // rounding as a walk over the whole row.
+                let mut pc = start;
+                for _ in 0..a {
+                    pc += step_x;
+                }
                 let row = self.index(0, jy, kz);
                 for ix in lo[0] + a..lo[0] + b {
                     let p = pc;
@@ -911,6 +916,7 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+    use glam::Quat;
 
     #[test]
     fn empty_volume_samples_empty_value_and_rejects_bad_input() {
@@ -934,6 +940,95 @@ mod tests {
             ..cfg
         };
         assert!(bad.validate().is_err());
+    }
+
+    /// Fusion with clipped rows gives, bit for bit, the sums and counts of a
+    /// walk over every vertex of the frustum box with the per-vertex test.
+    #[test]
+    fn clipped_fusion_equals_a_walk_over_the_whole_box() {
+        const R: usize = 32;
+        const N: usize = R * R * R;
+        const W: usize = 64;
+        const H: usize = 48;
+        let cfg = TsdfConfig {
+            resolution: R as u32,
+            truncation_voxels: 3.0,
+            storage: TsdfStorage::F32,
+            empty_value: 1.0,
+        };
+        let mut buf = [0u8; 2 * 4 * N + 256];
+        assert!(TsdfVolume::plan(&cfg).bytes() <= buf.len());
+        let mut arena = Arena::new(&mut buf);
+        let mut vol =
+            TsdfVolume::new(cfg, SceneBound::new([-1.0; 3], [1.0; 3]), &mut arena).unwrap();
+        let k = Intrinsics::new(50.0, 52.0, 31.5, 23.5, W as u32, H as u32).unwrap();
+        let mut rng = crate::rng::SplitMix64::new(11);
+        let mut depth = [0f32; W * H];
+        let (mut ref_sum, mut ref_count) = ([0f32; N], [0f32; N]);
+        let mut fused = 0u64;
+        for _ in 0..24 {
+            for d in depth.iter_mut() {
+                *d = if rng.below(8) == 0 {
+                    0.0
+                } else {
+                    rng.uniform(0.2, 2.5)
+                };
+            }
+            let q = Quat::from_euler(
+                glam::EulerRot::YXZ,
+                rng.uniform(-3.1, 3.1),
+                rng.uniform(-1.5, 1.5),
+                rng.uniform(-3.1, 3.1),
+            );
+            let t = Vec3::new(
+                rng.uniform(-1.5, 1.5),
+                rng.uniform(-1.5, 1.5),
+                rng.uniform(-1.5, 1.5),
+            );
+            let pose = Pose::from_quat_translation(q, t);
+            let view = DepthView::new(W as u32, H as u32, &depth).unwrap();
+            fused += vol.fuse(&view, &k, &pose).unwrap().updated;
+            let zmax = depth.iter().fold(0.0f32, |a, &d| a.max(d));
+            let trunc = vol.truncation();
+            let Some((lo, hi)) = vol.frustum_box(&k, &pose, zmax + trunc) else {
+                continue;
+            };
+            let inv = pose.inverse();
+            let step = inv.rotation * Vec3::new(vol.voxel[0], 0.0, 0.0);
+            for kz in lo[2]..hi[2] {
+                for jy in lo[1]..hi[1] {
+                    let mut p = inv.transform_point(vol.vertex_position(
+                        lo[0] as u32,
+                        jy as u32,
+                        kz as u32,
+                    ));
+                    for ix in lo[0]..hi[0] {
+                        let here = p;
+                        p += step;
+                        let Some((u, v)) = nearest_pixel(here, &k, W as f32, H as f32) else {
+                            continue;
+                        };
+                        let Some(d) = view.valid_at(u, v) else {
+                            continue;
+                        };
+                        let sdf = d - here.z;
+                        if sdf >= -trunc {
+                            let i = vol.index(ix, jy, kz);
+                            ref_sum[i] += (sdf * (1.0 / trunc)).min(1.0);
+                            ref_count[i] += 1.0;
+                        }
+                    }
+                }
+            }
+        }
+        assert!(fused > 20_000, "{fused}");
+        let Storage::F32 { sum, count } = &vol.storage else {
+            panic!("f32 storage");
+        };
+        for i in 0..N {
+            assert_eq!(sum[i].to_bits(), ref_sum[i].to_bits(), "sum {i}");
+            assert_eq!(count[i].to_bits(), ref_count[i].to_bits(), "count {i}");
+        }
     }
 
     /// Every vertex of a row that the per-vertex test accepts (stepping as
