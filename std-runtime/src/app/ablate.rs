@@ -145,7 +145,12 @@ pub const ADDITIONS: &[(&str, &[&str])] = &[
     ),
     (
         "paper + concurrent schedule",
-        &["method=paper", "runtime.schedule=\"concurrent\""],
+        // The concurrent schedule fuses keyframes only.
+        &[
+            "method=paper",
+            "runtime.schedule=\"concurrent\"",
+            "tsdf.fuse_every_frame=false",
+        ],
     ),
     (
         "paper + 100 first iterations",
@@ -327,6 +332,8 @@ pub fn run(
         // cameras and depth, below), so each variant delivers its whole mesh.
         cfg.mesh.cull = false;
         cfg.validate(Path::new("<command line>"))?;
+        pipeline::check_schedule(&cfg, mode, false)
+            .with_context(|| format!("ablation row \"{name}\""))?;
         let mut cells = Vec::new();
         for i in 0..u64::from(seeds) {
             let mut c = cfg.clone();
@@ -850,14 +857,17 @@ mod tests {
         assert_eq!(paper_figure("paper"), None);
     }
 
-    /// Every row's overrides resolve on every dataset preset, so that a table
+    /// Every row's overrides resolve on every dataset preset into a
+    /// configuration its schedule can run, so that a table
     /// fails before its first run, not in its tenth.
     #[test]
     fn every_row_resolves() {
         for preset in crate::config::PRESETS {
             for (name, set) in VARIANTS.iter().chain(LOSS_VARIANTS).chain(ADDITIONS) {
                 let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
-                crate::config::Config::resolve(Some(preset), None, &set)
+                let cfg = crate::config::Config::resolve(Some(preset), None, &set)
+                    .unwrap_or_else(|e| panic!("{preset} / {name}: {e}"));
+                pipeline::check_schedule(&cfg, Mode::Slam, false)
                     .unwrap_or_else(|e| panic!("{preset} / {name}: {e}"));
             }
         }

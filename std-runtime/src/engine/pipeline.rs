@@ -98,6 +98,23 @@ pub fn frame_indices(cfg: &Config, dataset: &dyn Dataset) -> Vec<usize> {
     v
 }
 
+/// Refuses a configuration the schedule cannot run as asked: the concurrent
+/// schedule fuses keyframes only, so it cannot fuse every tracked frame
+/// (mapping at ground-truth poses, `gt_keyframes`, tracks nothing).
+pub fn check_schedule(cfg: &Config, mode: Mode, gt_keyframes: bool) -> Result<()> {
+    if mode == Mode::Slam
+        && !gt_keyframes
+        && cfg.tsdf.fuse_every_frame
+        && cfg.runtime.schedule == Schedule::Concurrent
+    {
+        bail!(
+            "key `tsdf.fuse_every_frame` = true needs `runtime.schedule = \"ray-parallel\"` \
+             (`--schedule ray-parallel`): the concurrent schedule fuses keyframes only"
+        );
+    }
+    Ok(())
+}
+
 /// Runs the whole job and writes every output into `opts.out`.
 pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> Result<RunSummary> {
     let dataset = crate::dataset::open(dataset_path, cfg.load_options())?;
@@ -110,16 +127,7 @@ pub fn run(cfg: &Config, dataset_path: &Path, mode: Mode, opts: &RunOptions) -> 
         bail!("a given first pose is for SLAM only, without --identity-start or --gt-keyframes");
     }
     // Refused before anything is written or computed.
-    if mode == Mode::Slam
-        && !opts.gt_keyframes
-        && cfg.tsdf.fuse_every_frame
-        && cfg.runtime.schedule == Schedule::Concurrent
-    {
-        bail!(
-            "key `tsdf.fuse_every_frame` = true needs `runtime.schedule = \"ray-parallel\"` \
-             (`--schedule ray-parallel`): the concurrent schedule fuses keyframes only"
-        );
-    }
+    check_schedule(cfg, mode, opts.gt_keyframes)?;
     let needs_gt = match mode {
         Mode::Reconstruct => Some(
             "`qqslam reconstruct` maps at known poses (`qqslam run` tracks the camera instead)",
