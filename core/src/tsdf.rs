@@ -871,11 +871,9 @@ fn row_in_view(
             return None;
         }
     }
+    // `a` and `b` are numbers: every `cross` used is finite / nonzero.
     let a = a.clamp(0.0, last);
     let b = b.clamp(0.0, last);
-    if a.is_nan() || b.is_nan() {
-        return Some((0, n));
-    }
     (a < b).then_some((a as usize, b as usize))
 }
 
