@@ -25,7 +25,7 @@ use crate::glam::Vec3;
 use crate::render::rays::{pose_terms, soa_rows};
 use crate::render::{pose_gradient_about, LossNormalizers, LossTerms};
 use crate::scene::{
-    ChunkScratch, MapOptimizer, ModelGrads, Ray, SceneConfig, SceneError, SceneModel,
+    ChunkScratch, MapOptimizer, ModelGrads, Ray, SceneConfig, SceneError, SceneModel, Stage,
 };
 
 pub use bundle::{BundleAdjuster, BundleConfig, BundleReport};
@@ -67,6 +67,32 @@ pub enum GradientRequest<'g, 'm> {
     },
 }
 
+/// The part of the SLAM loop a thread is in, announced through
+/// [`RayEvaluator::enter`] so that a runtime with a clock can profile the loop
+/// (the core has no clock).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Phase {
+    /// Tracking one frame: ray and sample draws, loss evaluations, pose steps.
+    Tracking,
+    /// Fusing a depth image into the TSDF prior (or re-fusing it at a refined pose).
+    Fusion,
+    /// Drawing a keyframe's rays into the keyframe store.
+    KeyframeStore,
+    /// Mapping: the first frame's initialisation or a bundle adjustment.
+    Mapping,
+}
+
+impl Phase {
+    /// Every phase, in loop order.
+    pub const ALL: [Phase; 4] = [
+        Phase::Tracking,
+        Phase::Fusion,
+        Phase::KeyframeStore,
+        Phase::Mapping,
+    ];
+}
+
 /// Evaluates the loss of a batch of rays with its gradients.
 pub trait RayEvaluator {
     /// `z` holds `rays.len() * per_ray` sample depths; `norm` the batch normalisers.
@@ -92,6 +118,12 @@ pub trait RayEvaluator {
         model: &mut SceneModel<'_>,
         grads: &ModelGrads<'_>,
     ) -> Result<(), SceneError>;
+
+    /// The calling thread now works on `phase` until the next call. Only for
+    /// profiling: the default ignores it, and nothing computed depends on it.
+    fn enter(&mut self, phase: Phase) {
+        let _ = phase;
+    }
 }
 
 /// Runs the chunks of a batch one after the other on the calling thread.
@@ -131,6 +163,33 @@ pub fn evaluate_chunks(
     chunk: &mut ChunkScratch<'_>,
     request: GradientRequest<'_, '_>,
 ) -> Result<LossTerms, SceneError> {
+    let mut ignore = |_| {};
+    evaluate_chunks_staged(
+        model,
+        rays,
+        z,
+        norm,
+        batch_points,
+        chunk,
+        request,
+        &mut ignore,
+    )
+}
+
+/// [`evaluate_chunks`], calling `on_stage(stage)` when each [`Stage`] of each
+/// chunk *ends* ([`SceneModel::chunk_loss_staged`]'s stages, then
+/// [`Stage::PoseGradient`] when pose gradients are asked for).
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_chunks_staged(
+    model: &SceneModel<'_>,
+    rays: &[Ray],
+    z: &[f32],
+    norm: &LossNormalizers,
+    batch_points: usize,
+    chunk: &mut ChunkScratch<'_>,
+    request: GradientRequest<'_, '_>,
+    on_stage: &mut dyn FnMut(Stage),
+) -> Result<LossTerms, SceneError> {
     let cfg = model.config();
     let per_ray = cfg.sampling.per_ray();
     let cr = cfg.chunk_rays;
@@ -148,7 +207,7 @@ pub fn evaluate_chunks(
     // zero-chunk-size panic path.
     let (cr, cz) = (cr.max(1), cr.saturating_mul(per_ray).max(1));
     for (ci, (c, zc)) in rays.chunks(cr).zip(z.chunks(cz)).enumerate() {
-        let t = model.chunk_loss(
+        let t = model.chunk_loss_staged(
             c,
             zc,
             norm,
@@ -156,6 +215,7 @@ pub fn evaluate_chunks(
             chunk,
             grads.as_deref_mut(),
             want_points,
+            on_stage,
         )?;
         terms.add(&t);
         let Some(out) = pose_grads.as_deref_mut() else {
@@ -202,6 +262,7 @@ pub fn evaluate_chunks(
                 }
             }
         }
+        on_stage(Stage::PoseGradient);
     }
     Ok(terms)
 }

@@ -6,6 +6,7 @@ use qqslam::config::{Config, Schedule};
 use qqslam::dataset::trajectory::Trajectory;
 use qqslam::engine::pipeline::{run, Mode, RunOptions};
 use qqslam::mesh::ply::read_ply;
+use qqslam::report::summary::RunSummary;
 use std::path::{Path, PathBuf};
 
 fn fixture() -> PathBuf {
@@ -45,6 +46,50 @@ fn options(out: &Path) -> RunOptions {
     }
 }
 
+/// The run's profile accounts for its loop: every phase and every stage of the
+/// evaluations measured, the evaluations inside their phases, and with one
+/// thread of control (`serial`) the phases inside the loop.
+fn check_profile(s: &RunSummary, threads: usize, serial: bool) {
+    let p = &s.profile;
+    eprintln!("{p:#?}");
+    assert_eq!(p.tracking.batches, s.tracking_evaluations);
+    assert_eq!(p.mapping.batches, s.mapping_evaluations);
+    let ph = &p.phases;
+    for (name, t) in [
+        ("tracking", ph.tracking),
+        ("fusion", ph.fusion),
+        ("keyframe store", ph.keyframe_store),
+        ("mapping", ph.mapping),
+        ("decode", p.decode_seconds),
+        ("optimiser", p.mapping.optimizer_seconds),
+    ] {
+        assert!(t > 0.0, "{name} not measured");
+    }
+    for (kind, b, stages) in [
+        ("tracking", &p.tracking, 6),
+        // Mapping's pose gradients come from keyframe poses, which the
+        // initialisation does not optimise: they may be near zero, not missing.
+        ("mapping", &p.mapping, 5),
+    ] {
+        for (name, t) in b.stages.rows().iter().take(stages) {
+            assert!(*t > 0.0, "{kind}: stage {name} not measured");
+        }
+        // Each thread's stages lie inside its batches.
+        assert!(
+            b.stages.total() <= threads as f64 * b.seconds * (1.0 + 1e-9),
+            "{kind}: {} thread-s of stages in {} s of batches on {threads} threads",
+            b.stages.total(),
+            b.seconds
+        );
+    }
+    assert!(ph.tracking >= p.tracking.seconds);
+    assert!(ph.mapping >= p.mapping.seconds + p.mapping.optimizer_seconds);
+    if serial {
+        let phases = ph.tracking + ph.fusion + ph.keyframe_store + ph.mapping;
+        assert!(phases + p.refusion_seconds <= s.loop_seconds);
+    }
+}
+
 #[test]
 fn slam_on_the_fixture_tracks_within_bound_and_is_deterministic() {
     let mut cfg = small_config();
@@ -62,6 +107,7 @@ fn slam_on_the_fixture_tracks_within_bound_and_is_deterministic() {
     assert_eq!(s.frames, 20);
     assert!(ate.rmse < 0.03, "ATE {} m", ate.rmse);
     assert_eq!(s.fallbacks, 0);
+    check_profile(&s, 2, true);
     for f in ["trajectory.txt", "metrics.json", "frames.json"] {
         assert!(a.join(f).is_file(), "{f} missing");
     }
@@ -161,6 +207,8 @@ fn concurrent_schedule_tracks_within_bound_and_is_deterministic() {
     assert_eq!(c.copies, 2);
     // Frame 1 runs the 30 warm-up iterations, frames 2..19 ten each.
     assert_eq!(s.tracking_evaluations, 30 + 18 * 10);
+    check_profile(&s, 2, false);
+    assert_eq!(s.profile.snapshot_copy_seconds, c.copy_seconds);
     let traj = std::fs::read_to_string(a.join("trajectory.txt")).unwrap();
     assert!(!traj.contains("NaN") && !traj.contains("nan"));
     run(&cfg, &fixture(), Mode::Slam, &options(&b)).unwrap();

@@ -188,6 +188,23 @@ pub enum Stage {
     EncodeBackward,
     /// Codebook diversity term and the optimiser step.
     Optimizer,
+    /// A tracking or bundle-adjustment chunk's pose gradients from its point
+    /// gradients ([`crate::slam::evaluate_chunks_staged`]).
+    PoseGradient,
+}
+
+impl Stage {
+    /// Every stage, in the order one iteration runs them.
+    pub const ALL: [Stage; 8] = [
+        Stage::Sample,
+        Stage::Encode,
+        Stage::Networks,
+        Stage::Render,
+        Stage::NetworksBackward,
+        Stage::EncodeBackward,
+        Stage::PoseGradient,
+        Stage::Optimizer,
+    ];
 }
 
 /// Per-chunk working memory (one per thread).

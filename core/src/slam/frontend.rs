@@ -6,7 +6,7 @@
 
 use super::system::SlamConfig;
 use super::tracking::{constant_velocity, TrackResult, Tracker};
-use super::RayEvaluator;
+use super::{Phase, RayEvaluator};
 use crate::arena::{Arena, ArenaPlan};
 use crate::camera::{FrameView, Intrinsics, Pose};
 use crate::rng::SplitMix64;
@@ -116,6 +116,7 @@ impl<'a> TrackingFrontEnd<'a> {
             // The first frame has a given pose; there is nothing to track against.
             return Err(SceneError::BadConfig);
         }
+        eval.enter(Phase::Tracking);
         let guess = self.guess();
         let tracking = &self.config.tracking;
         let iterations = tracking.iterations_for(self.interval);

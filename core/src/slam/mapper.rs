@@ -6,7 +6,7 @@
 use super::bundle::{BundleAdjuster, BundleReport};
 use super::keyframes::KeyframeStore;
 use super::system::SlamConfig;
-use super::RayEvaluator;
+use super::{Phase, RayEvaluator};
 use crate::arena::{Arena, ArenaPlan};
 use crate::camera::{FrameView, Intrinsics, Pose};
 use crate::rng::SplitMix64;
@@ -148,9 +148,12 @@ impl<'a> Mapper<'a> {
             KeyframeKind::KnownPose => (0, 0, false),
         };
         if self.config.fuse_tsdf {
+            eval.enter(Phase::Fusion);
             self.model.tsdf_mut().fuse(&frame.depth, k, &pose)?;
         }
+        eval.enter(Phase::KeyframeStore);
         let slot = self.store.add(frame, k, &pose, index, rng)?;
+        eval.enter(Phase::Mapping);
         let bundle = self.bundle.run(
             &mut self.model,
             &mut self.optimizer,
@@ -164,6 +167,7 @@ impl<'a> Mapper<'a> {
         )?;
         let refined = self.store.pose(slot).unwrap_or(pose);
         if self.config.fuse_tsdf && self.config.refuse_tsdf && refined != pose {
+            eval.enter(Phase::Fusion);
             self.model
                 .tsdf_mut()
                 .refuse(&frame.depth, k, &pose, &refined)?;

@@ -22,7 +22,7 @@ use super::keyframes::{KeyframeStore, KeyframeStoreConfig};
 use super::mapper::{KeyframeKind, KeyframeOutcome, Mapper};
 use super::tracking::{TrackResult, TrackingConfig};
 use super::validate::ConfigError;
-use super::RayEvaluator;
+use super::{Phase, RayEvaluator};
 use crate::arena::{Arena, ArenaPlan};
 use crate::camera::{FrameView, Intrinsics, Pose};
 use crate::rng::SplitMix64;
@@ -240,7 +240,7 @@ impl<'a> SlamSystem<'a> {
             report.fell_back = t.fell_back;
             tracked = Some(t.pose);
             if !self.front.is_keyframe(index) {
-                self.fuse_other_frame(frame, k, &t.pose)?;
+                self.fuse_other_frame(frame, k, &t.pose, eval)?;
                 t.pose
             } else if let Some(known) = known_keyframe {
                 let kind = KeyframeKind::KnownPose;
@@ -297,7 +297,7 @@ impl<'a> SlamSystem<'a> {
             let kind = KeyframeKind::KnownPose;
             self.keyframe(frame, k, pose, index, kind, eval, &mut report)?;
         } else {
-            self.fuse_other_frame(frame, k, &pose)?;
+            self.fuse_other_frame(frame, k, &pose, eval)?;
         }
         self.front.finish(pose);
         Ok(report)
@@ -309,9 +309,11 @@ impl<'a> SlamSystem<'a> {
         frame: &FrameView<'_>,
         k: &Intrinsics,
         pose: &Pose,
+        eval: &mut dyn RayEvaluator,
     ) -> Result<(), SceneError> {
         let c = *self.config();
         if c.fuse_tsdf && c.fuse_every_frame {
+            eval.enter(Phase::Fusion);
             self.mapper.fuse_frame(frame, k, pose)?;
         }
         Ok(())

@@ -408,6 +408,10 @@ pub fn run(
             s.frames
         );
     }
+    println!("  where the loop's time went (wall time per phase, summed over threads):");
+    for line in s.profile.lines() {
+        println!("    {line}");
+    }
     let o = &s.output_seconds;
     println!(
         "  outputs written in {:.1} s: trajectory and plots {:.1} s, depth evaluation {:.1} s, mesh extraction {:.1} s, culling {:.1} s, mesh files and renders {:.1} s, map {:.1} s",

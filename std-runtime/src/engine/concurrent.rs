@@ -25,8 +25,10 @@
 //! schedule.
 
 use crate::dataset::Frame;
-use crate::engine::parallel::{ThreadedEvaluator, WorkerMemory};
+use crate::engine::parallel::{EvalTimes, ThreadedEvaluator, WorkerMemory};
+use crate::engine::profile::TimedReceiver;
 use crate::engine::refusion::{store_slots, Refusion};
+use crate::report::profile::{PhaseSeconds, Profile};
 use crate::report::summary::ConcurrentStats;
 use anyhow::{anyhow, Context, Result};
 use qqslam_core::camera::{Intrinsics, Pose};
@@ -78,7 +80,9 @@ pub struct Tracked<'f> {
 
 /// Runs the concurrent schedule over `frames` (dataset index, decoded frame),
 /// calling `on_frame` once per frame in order; returns the keyframe slot of each
-/// keyframe frame index and the timings. `mapper` ends holding the final map.
+/// keyframe frame index, the timings and the profile of both threads (its
+/// decode, wait and re-fusion figures left for the caller). `mapper` ends
+/// holding the final map.
 #[allow(clippy::too_many_arguments)]
 pub fn run(
     cfg: &SlamConfig,
@@ -90,7 +94,7 @@ pub fn run(
     tracking_threads: usize,
     mut refusion: Option<&mut Refusion>,
     mut on_frame: impl FnMut(Tracked<'_>) -> Result<()>,
-) -> Result<(HashMap<u32, usize>, ConcurrentStats)> {
+) -> Result<(HashMap<u32, usize>, ConcurrentStats, Profile)> {
     let ke = cfg.keyframe_every.max(1);
     let plan: ArenaPlan = SceneModel::plan(&cfg.scene)?.then(TrackingFrontEnd::plan(cfg));
     let mut memory = crate::engine::memory::arena_buffer(plan.bytes());
@@ -113,13 +117,13 @@ pub fn run(
     let (done_tx, done_rx) = mpsc::channel::<Done>();
     let mut outcomes: HashMap<u32, KeyframeOutcome> = HashMap::new();
 
-    let mapping = std::thread::scope(|s| -> Result<(f64, usize)> {
+    let (mapping, frame_wait_seconds) = std::thread::scope(|s| -> Result<_> {
         let shared = &shared;
         let mapping_jobs = &mapping_jobs;
         let scene = cfg.scene;
         let k = *k;
         let seed = cfg.seed;
-        let mapping_thread = s.spawn(move || -> Result<(f64, usize)> {
+        let mapping_thread = s.spawn(move || -> Result<(EvalTimes, PhaseSeconds)> {
             let mut init_memory: Vec<WorkerMemory> = (0..init_threads.max(1))
                 .map(|_| WorkerMemory::new(&scene))
                 .collect::<Result<_, _>>()?;
@@ -139,6 +143,8 @@ pub fn run(
                         let added = m
                             .add_keyframe(&view, &k, job.pose, job.index, job.kind, &mut rng, eval)
                             .map_err(anyhow::Error::from);
+                        init_eval.stop_phase();
+                        map_eval.stop_phase();
                         match (added, refusion.as_deref_mut()) {
                             (Ok(o), Some(r)) => {
                                 let slots = store_slots(m.keyframes());
@@ -168,11 +174,13 @@ pub fn run(
                     break;
                 }
             }
-            let (init, map) = (init_eval.times(), map_eval.times());
-            Ok((
-                init.mapping_seconds + map.mapping_seconds,
-                init.mapping_calls + map.mapping_calls,
-            ))
+            let mut times = init_eval.times();
+            let map = map_eval.times();
+            times.tracking.add(&map.tracking);
+            times.mapping.add(&map.mapping);
+            let mut phases = init_eval.phases();
+            phases.add(&map_eval.phases());
+            Ok((times, phases))
         });
 
         // Blocks until keyframe `index` is mapped; returns its wait in seconds.
@@ -207,8 +215,9 @@ pub fn run(
         let mut have: Option<u32> = None;
         let (mut last_kf, mut last_kf_pose) = (0u32, first_pose);
         let mut previous_timestamp: Option<f64> = None;
+        let mut received = TimedReceiver::new(frames);
         let tracking = (|| -> Result<()> {
-            for (n, (i, frame)) in frames.iter().enumerate() {
+            for (n, (i, frame)) in received.by_ref().enumerate() {
                 let frame = frame?;
                 if let Some(t) = previous_timestamp.replace(frame.timestamp) {
                     front.set_interval((frame.timestamp - t) as f32);
@@ -257,7 +266,9 @@ pub fn run(
                 }
                 let view = frame.view().with_context(|| format!("frame {i}"))?;
                 let t = Instant::now();
-                let tracked = front.track(&snapshot, &view, &k, &mut track_rng, &mut track_eval)?;
+                let tracked = front.track(&snapshot, &view, &k, &mut track_rng, &mut track_eval);
+                track_eval.stop_phase();
+                let tracked = tracked?;
                 stats.tracking_busy_seconds += t.elapsed().as_secs_f64();
                 report.pose = tracked.pose;
                 report.tracking = Some(tracked.tracking);
@@ -324,20 +335,35 @@ pub fn run(
             .map_err(|_| anyhow!("the mapping thread panicked"))?;
         tracking?;
         tail?;
-        joined
+        joined.map(|j| (j, received.waited))
     })?;
     let track_times = track_eval.times();
-    stats.tracking_eval_seconds = track_times.tracking_seconds;
-    stats.tracking_evaluations = track_times.tracking_calls;
+    stats.tracking_eval_seconds = track_times.tracking.seconds;
+    stats.tracking_evaluations = track_times.tracking.batches;
     stats.tracking_single_thread_evaluations = if track_eval.threads() > 1 {
         track_eval.single_thread_calls()
     } else {
         stats.tracking_evaluations
     };
-    stats.mapping_eval_seconds = mapping.0;
-    stats.mapping_evaluations = mapping.1;
+    let (map_times, map_phases) = mapping;
+    stats.mapping_eval_seconds = map_times.mapping.seconds;
+    stats.mapping_evaluations = map_times.mapping.batches;
+    let mut phases = track_eval.phases();
+    phases.add(&map_phases);
+    let mut tracking = track_times.tracking;
+    tracking.add(&map_times.tracking);
+    let mut mapping = map_times.mapping;
+    mapping.add(&track_times.mapping);
+    let profile = Profile {
+        frame_wait_seconds,
+        phases,
+        snapshot_copy_seconds: stats.copy_seconds,
+        tracking,
+        mapping,
+        ..Profile::default()
+    };
     let slots = outcomes.iter().map(|(&i, o)| (i, o.slot)).collect();
-    Ok((slots, stats))
+    Ok((slots, stats, profile))
 }
 
 #[cfg(test)]

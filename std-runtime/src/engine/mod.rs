@@ -4,7 +4,8 @@
 //! ([`memory`]); what a run makes of the model afterwards: meshes
 //! ([`extract`]), held-out depth and previews ([`depth_eval`]), the map file
 //! ([`map_file`]); and its output folder ([`outputs`]); keyframes re-fused
-//! into the TSDF prior when later adjustments move them ([`refusion`]).
+//! into the TSDF prior when later adjustments move them ([`refusion`]); the clocks
+//! behind the run's profile ([`profile`]).
 
 pub mod concurrent;
 pub mod depth_eval;
@@ -14,4 +15,5 @@ pub mod memory;
 pub mod outputs;
 pub mod parallel;
 pub mod pipeline;
+pub mod profile;
 pub mod refusion;

@@ -9,11 +9,13 @@
 //! core only while it is idle ([`ThreadedEvaluator::lend_while_idle`]) and stay
 //! deterministic.
 
+use crate::engine::profile::{PhaseClock, StageClock};
+use crate::report::profile::{BatchProfile, PhaseSeconds, StageSeconds};
 use qqslam_core::render::{LossNormalizers, LossTerms};
 use qqslam_core::scene::{
     ChunkScratch, MapOptimizer, ModelGrads, Ray, SceneConfig, SceneError, SceneModel,
 };
-use qqslam_core::slam::{evaluate_chunks, GradientRequest, PoseGroups, RayEvaluator};
+use qqslam_core::slam::{evaluate_chunks_staged, GradientRequest, Phase, PoseGroups, RayEvaluator};
 use qqslam_core::Arena;
 use qqslam_core::ShapeError;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -40,24 +42,23 @@ struct Worker<'a> {
     pose_grads: Vec<[f32; 6]>,
     /// Per chunk of a tracking batch: its loss terms and pose gradient.
     chunk_results: Vec<(LossTerms, [f32; 6])>,
+    /// This thread's stage times in the current batch.
+    stages: StageSeconds,
 }
 
-/// Wall time of an evaluator's batches per kind of request.
+/// An evaluator's batches per kind of request.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct EvalTimes {
-    /// Seconds evaluating tracking batches ([`GradientRequest::Pose`]).
-    pub tracking_seconds: f64,
-    /// Seconds evaluating mapping batches ([`GradientRequest::Map`]).
-    pub mapping_seconds: f64,
-    /// Tracking batches evaluated.
-    pub tracking_calls: usize,
-    /// Mapping batches evaluated.
-    pub mapping_calls: usize,
+    /// Tracking batches ([`GradientRequest::Pose`]).
+    pub tracking: BatchProfile,
+    /// Mapping batches ([`GradientRequest::Map`]) and optimiser steps.
+    pub mapping: BatchProfile,
 }
 
 /// A [`RayEvaluator`] over `threads` threads (the calling thread is one of them).
-/// It times its own batches ([`Self::times`]), so no wrapper has to restate the
-/// trait's forwarding.
+/// It times its own batches and their stages ([`Self::times`]) and the loop
+/// phases the core announces ([`Self::phases`]), so no wrapper has to restate
+/// the trait's forwarding.
 pub struct ThreadedEvaluator<'a> {
     workers: Vec<Worker<'a>>,
     /// While nonzero, evaluate on the calling thread alone (another thread of
@@ -65,6 +66,7 @@ pub struct ThreadedEvaluator<'a> {
     busy: Option<&'a AtomicUsize>,
     single_thread_calls: usize,
     times: EvalTimes,
+    phases: PhaseClock,
 }
 
 impl<'a> ThreadedEvaluator<'a> {
@@ -80,6 +82,7 @@ impl<'a> ThreadedEvaluator<'a> {
                 grads,
                 pose_grads: Vec::new(),
                 chunk_results: Vec::new(),
+                stages: StageSeconds::default(),
             });
         }
         if workers.is_empty() {
@@ -90,6 +93,7 @@ impl<'a> ThreadedEvaluator<'a> {
             busy: None,
             single_thread_calls: 0,
             times: EvalTimes::default(),
+            phases: PhaseClock::default(),
         })
     }
 
@@ -113,9 +117,19 @@ impl<'a> ThreadedEvaluator<'a> {
         self.single_thread_calls
     }
 
-    /// Wall time of the batches evaluated so far.
+    /// The batches evaluated so far.
     pub fn times(&self) -> EvalTimes {
         self.times
+    }
+
+    /// Ends the current loop phase (the calling thread left the core's loop).
+    pub fn stop_phase(&mut self) {
+        self.phases.stop();
+    }
+
+    /// Seconds of the loop phases ended so far on the calling thread.
+    pub fn phases(&self) -> PhaseSeconds {
+        self.phases.seconds()
     }
 
     /// A tracking batch (pose gradients of one group, no map gradients) on
@@ -143,6 +157,7 @@ impl<'a> ThreadedEvaluator<'a> {
                 let own_chunks = thread_span(t, per_thread, chunks);
                 move || -> Result<(), SceneError> {
                     w.chunk_results.clear();
+                    let mut clock = StageClock::start();
                     for c in own_chunks {
                         let (lo, hi) = (c * cr, ((c + 1) * cr).min(rays.len()));
                         let mut g = [[0.0f32; 6]; 1];
@@ -152,7 +167,7 @@ impl<'a> ThreadedEvaluator<'a> {
                             grads: &mut g,
                         });
                         let (rc, zc) = (&rays[lo..hi], &z[lo * per_ray..hi * per_ray]);
-                        let t = evaluate_chunks(
+                        let t = evaluate_chunks_staged(
                             model,
                             rc,
                             zc,
@@ -160,6 +175,7 @@ impl<'a> ThreadedEvaluator<'a> {
                             batch_points,
                             &mut w.chunk,
                             request,
+                            &mut |s| clock.mark(s, &mut w.stages),
                         )?;
                         w.chunk_results.push((t, g[0]));
                     }
@@ -206,8 +222,19 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
             }
             let batch_points = z.len();
             if threads <= 1 {
-                let chunk = &mut self.workers[0].chunk;
-                return evaluate_chunks(model, rays, z, norm, batch_points, chunk, request);
+                let Worker { chunk, stages, .. } = &mut self.workers[0];
+                let mut clock = StageClock::start();
+                let on_stage = &mut |s| clock.mark(s, stages);
+                return evaluate_chunks_staged(
+                    model,
+                    rays,
+                    z,
+                    norm,
+                    batch_points,
+                    chunk,
+                    request,
+                    on_stage,
+                );
             }
             let (mut grads, mut poses) = match request {
                 GradientRequest::Pose(p) => (None, Some(p)),
@@ -242,8 +269,11 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
                             chunk,
                             grads: own,
                             pose_grads,
+                            stages,
                             ..
                         } = w;
+                        let mut clock = StageClock::start();
+                        let on_stage = &mut |s| clock.mark(s, stages);
                         pose_grads.clear();
                         pose_grads.resize(groups_len, [0.0; 6]);
                         let pg = want_poses.then(|| PoseGroups {
@@ -259,7 +289,16 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
                                     grads: g,
                                     poses: pg,
                                 };
-                                evaluate_chunks(model, rays, zr, norm, batch_points, chunk, request)
+                                evaluate_chunks_staged(
+                                    model,
+                                    rays,
+                                    zr,
+                                    norm,
+                                    batch_points,
+                                    chunk,
+                                    request,
+                                    on_stage,
+                                )
                             }
                             (true, None) => {
                                 own.zero();
@@ -267,10 +306,19 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
                                     grads: own,
                                     poses: pg,
                                 };
-                                evaluate_chunks(model, rays, zr, norm, batch_points, chunk, request)
+                                evaluate_chunks_staged(
+                                    model,
+                                    rays,
+                                    zr,
+                                    norm,
+                                    batch_points,
+                                    chunk,
+                                    request,
+                                    on_stage,
+                                )
                             }
                             (false, _) => match pg {
-                                Some(p) => evaluate_chunks(
+                                Some(p) => evaluate_chunks_staged(
                                     model,
                                     rays,
                                     zr,
@@ -278,6 +326,7 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
                                     batch_points,
                                     chunk,
                                     GradientRequest::Pose(p),
+                                    on_stage,
                                 ),
                                 None => Err(SceneError::BadConfig),
                             },
@@ -333,25 +382,50 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
             Ok(terms)
         })();
         let dt = t.elapsed().as_secs_f64();
-        let times = &mut self.times;
-        if map {
-            times.mapping_seconds += dt;
-            times.mapping_calls += 1;
+        let kind = if map {
+            &mut self.times.mapping
         } else {
-            times.tracking_seconds += dt;
-            times.tracking_calls += 1;
+            &mut self.times.tracking
+        };
+        kind.seconds += dt;
+        kind.batches += 1;
+        for w in &mut self.workers {
+            kind.stages.add(&w.stages);
+            w.stages = StageSeconds::default();
         }
         r
     }
 
     fn zero_grads(&mut self, grads: &mut ModelGrads<'_>) {
+        let t = Instant::now();
         for_each_part(grads.table, self.workers.len(), |_, part| part.fill(0.0));
         grads.codes.fill(0.0);
         grads.sdf.fill(0.0);
         grads.rgb.fill(0.0);
+        self.times.mapping.optimizer_seconds += t.elapsed().as_secs_f64();
     }
 
     fn optimizer_step(
+        &mut self,
+        optimizer: &mut MapOptimizer<'_>,
+        model: &mut SceneModel<'_>,
+        grads: &ModelGrads<'_>,
+    ) -> Result<(), SceneError> {
+        let t = Instant::now();
+        let r = self.optimizer_step_threaded(optimizer, model, grads);
+        self.times.mapping.optimizer_seconds += t.elapsed().as_secs_f64();
+        r
+    }
+
+    fn enter(&mut self, phase: Phase) {
+        self.phases.enter(phase);
+    }
+}
+
+impl ThreadedEvaluator<'_> {
+    /// [`RayEvaluator::optimizer_step`] with the hash table's update split
+    /// across the threads.
+    fn optimizer_step_threaded(
         &mut self,
         optimizer: &mut MapOptimizer<'_>,
         model: &mut SceneModel<'_>,

@@ -11,11 +11,13 @@ use crate::engine::depth_eval::{depth_view_picks, mesh_depth_errors, preview_pic
 use crate::engine::extract::{cull_to_observed, extract_mesh, wide_chunk_copy};
 use crate::engine::outputs::{remove_stale_outputs, RUN_FILES};
 use crate::engine::parallel::{ThreadedEvaluator, WorkerMemory};
+use crate::engine::profile::TimedReceiver;
 use crate::engine::refusion::{store_slots, Refusion};
 use crate::eval::ate::ate;
 use crate::io::{write_bytes, Overwrite};
 use crate::mesh::cull::{CullParams, DepthRule};
 use crate::mesh::ply::{write_ply, PlyFormat};
+use crate::report::profile::Profile;
 use crate::report::run_plots::{png, write_plots};
 use crate::report::summary::{
     iteration_to_share_of_drop, mean, ConcurrentStats, FrameRecord, MeshCullStats, OutputSeconds,
@@ -310,12 +312,18 @@ fn run_frames(
     let (tx, rx) = mpsc::sync_channel::<(usize, crate::Result<Frame>)>(3);
     let wanted = indices.to_vec();
     let ds = &dataset;
-    let loader = move |tx: mpsc::SyncSender<(usize, crate::Result<Frame>)>| {
+    // Returns its seconds reading and decoding.
+    let loader = move |tx: mpsc::SyncSender<(usize, crate::Result<Frame>)>| -> f64 {
+        let mut decode = 0.0;
         for i in wanted {
-            if tx.send((i, ds.frame(i))).is_err() {
+            let t = Instant::now();
+            let frame = ds.frame(i);
+            decode += t.elapsed().as_secs_f64();
+            if tx.send((i, frame)).is_err() {
                 break;
             }
         }
+        decode
     };
     let schedule = match mode {
         Mode::Slam if !opts.gt_keyframes => cfg.runtime.schedule,
@@ -327,10 +335,10 @@ fn run_frames(
         let mut memory = crate::engine::memory::arena_buffer(plan.bytes());
         let mut arena = Arena::new(&mut memory);
         let mut mapper = Mapper::new(*slam_cfg, &mut arena)?;
-        let (slots, stats) = std::thread::scope(|s| {
-            s.spawn(move || loader(tx));
+        let (slots, stats, mut profile, decode) = std::thread::scope(|s| {
+            let decoding = s.spawn(move || loader(tx));
             let tracking_threads = cfg.runtime.tracking_threads;
-            crate::engine::concurrent::run(
+            let run = crate::engine::concurrent::run(
                 slam_cfg,
                 &mut mapper,
                 rx,
@@ -361,10 +369,14 @@ fn run_frames(
                     }
                     Ok(())
                 },
-            )
+            );
+            let decode = join_loader(decoding);
+            run.map(|(slots, stats, profile)| (slots, stats, profile, decode))
         })?;
         pb.finish_and_clear();
         let loop_seconds = loop_start.elapsed().as_secs_f64();
+        profile.decode_seconds = decode;
+        profile.refusion_seconds = refusion.as_ref().map_or(0.0, |r| r.stats().seconds);
         // References were keyframe frame indices; now that mapping is done, slots.
         for r in &mut records {
             r.reference_frame = Some(r.reference as u32);
@@ -382,6 +394,7 @@ fn run_frames(
             schedule,
             concurrent: Some(stats),
             refusion: refusion.as_ref().map(Refusion::stats),
+            profile,
         };
         let (model, store) = (mapper.model(), mapper.keyframes());
         return finish_run(
@@ -406,72 +419,94 @@ fn run_frames(
         .map(|_| WorkerMemory::new(&slam_cfg.scene))
         .collect::<Result<_, _>>()?;
     let mut eval = ThreadedEvaluator::new(&slam_cfg.scene, &mut worker_memory)?;
-    std::thread::scope(|s| -> Result<()> {
-        s.spawn(move || loader(tx));
-        let mut previous_timestamp: Option<f64> = None;
-        for (n, (i, frame)) in rx.iter().enumerate() {
-            stop_if_interrupted(|| format!("at frame {} of {}", n + 1, indices.len()))?;
-            let frame = frame?;
-            if let Some(t) = previous_timestamp.replace(frame.timestamp) {
-                system.set_frame_interval((frame.timestamp - t) as f32);
-            }
-            let view = frame
-                .view()
-                .with_context(|| format!("frame {i} of {}", dataset_path.display()))?;
-            let t = Instant::now();
-            let report: FrameReport = match mode {
-                Mode::Slam if opts.gt_keyframes => {
-                    let pose = frame.gt_pose.context("missing ground-truth pose")?;
-                    system.process_frame_known_keyframes(&view, &k, pose, &mut eval)?
+    let mut frame_wait_seconds = 0.0;
+    let decode = std::thread::scope(|s| -> Result<f64> {
+        let decoding = s.spawn(move || loader(tx));
+        let mut received = TimedReceiver::new(rx);
+        let looped = (|| -> Result<()> {
+            let mut previous_timestamp: Option<f64> = None;
+            for (n, (i, frame)) in received.by_ref().enumerate() {
+                stop_if_interrupted(|| format!("at frame {} of {}", n + 1, indices.len()))?;
+                let frame = frame?;
+                if let Some(t) = previous_timestamp.replace(frame.timestamp) {
+                    system.set_frame_interval((frame.timestamp - t) as f32);
                 }
-                Mode::Slam => {
-                    system.process_frame(&view, &k, (n == 0).then_some(first_pose), &mut eval)?
+                let view = frame
+                    .view()
+                    .with_context(|| format!("frame {i} of {}", dataset_path.display()))?;
+                let t = Instant::now();
+                let report: Result<FrameReport, _> = match mode {
+                    Mode::Slam if opts.gt_keyframes => {
+                        let pose = frame.gt_pose.context("missing ground-truth pose")?;
+                        system.process_frame_known_keyframes(&view, &k, pose, &mut eval)
+                    }
+                    Mode::Slam => {
+                        system.process_frame(&view, &k, (n == 0).then_some(first_pose), &mut eval)
+                    }
+                    Mode::Reconstruct => {
+                        let pose = frame.gt_pose.context("missing ground-truth pose")?;
+                        system.map_known_pose(&view, &k, pose, &mut eval)
+                    }
+                };
+                eval.stop_phase();
+                let report = report?;
+                if let (Some(r), Some(slot)) = (refusion.as_mut(), report.keyframe) {
+                    let slots = store_slots(system.keyframes());
+                    let tsdf = system.model_mut().tsdf_mut();
+                    r.after_keyframe(slot, &frame.depth, &slots, tsdf, &k)?;
                 }
-                Mode::Reconstruct => {
-                    let pose = frame.gt_pose.context("missing ground-truth pose")?;
-                    system.map_known_pose(&view, &k, pose, &mut eval)?
+                let ms = t.elapsed().as_secs_f64() * 1e3;
+                let mut record = FrameRecord::new(i, &frame, &report, ms);
+                record.reference_frame = system.keyframes().frame_index(report.reference_keyframe);
+                records.push(record);
+                if records.len() == 2 {
+                    first_tracked = Some(loop_start.elapsed().as_secs_f64());
                 }
-            };
-            if let (Some(r), Some(slot)) = (refusion.as_mut(), report.keyframe) {
-                let slots = store_slots(system.keyframes());
-                let tsdf = system.model_mut().tsdf_mut();
-                r.after_keyframe(slot, &frame.depth, &slots, tsdf, &k)?;
+                if report.fell_back && !opts.quiet {
+                    pb.println(format!(
+                        "frame {i}: tracking diverged, using the constant-velocity pose"
+                    ));
+                }
+                pb.inc(1);
+                if n % 10 == 9 || n + 1 == indices.len() {
+                    let fps = (n + 1) as f64 / loop_start.elapsed().as_secs_f64();
+                    let live = live_ate(&records, system.keyframes())
+                        .map(|a| format!(", ATE {:.2} cm", a * 100.0))
+                        .unwrap_or_default();
+                    pb.set_message(format!("{fps:.2} fps{live}"));
+                }
             }
-            let ms = t.elapsed().as_secs_f64() * 1e3;
-            let mut record = FrameRecord::new(i, &frame, &report, ms);
-            record.reference_frame = system.keyframes().frame_index(report.reference_keyframe);
-            records.push(record);
-            if records.len() == 2 {
-                first_tracked = Some(loop_start.elapsed().as_secs_f64());
-            }
-            if report.fell_back && !opts.quiet {
-                pb.println(format!(
-                    "frame {i}: tracking diverged, using the constant-velocity pose"
-                ));
-            }
-            pb.inc(1);
-            if n % 10 == 9 || n + 1 == indices.len() {
-                let fps = (n + 1) as f64 / loop_start.elapsed().as_secs_f64();
-                let live = live_ate(&records, system.keyframes())
-                    .map(|a| format!(", ATE {:.2} cm", a * 100.0))
-                    .unwrap_or_default();
-                pb.set_message(format!("{fps:.2} fps{live}"));
-            }
-        }
-        Ok(())
+            Ok(())
+        })();
+        frame_wait_seconds = received.waited;
+        // Dropping the receiver stops a loader blocked on a full channel.
+        drop(received);
+        let decode = join_loader(decoding);
+        looped.map(|()| decode)
     })?;
     pb.finish_and_clear();
     let eval_times = eval.times();
+    let refusion = refusion.as_ref().map(Refusion::stats);
+    let profile = Profile {
+        decode_seconds: decode,
+        frame_wait_seconds,
+        phases: eval.phases(),
+        refusion_seconds: refusion.map_or(0.0, |r| r.seconds),
+        snapshot_copy_seconds: 0.0,
+        tracking: eval_times.tracking,
+        mapping: eval_times.mapping,
+    };
     let times = LoopTimes {
         loop_seconds: loop_start.elapsed().as_secs_f64(),
         first_tracked_seconds: first_tracked,
-        tracking_seconds: eval_times.tracking_seconds,
-        mapping_seconds: eval_times.mapping_seconds,
-        tracking_evaluations: eval_times.tracking_calls,
-        mapping_evaluations: eval_times.mapping_calls,
+        tracking_seconds: eval_times.tracking.seconds,
+        mapping_seconds: eval_times.mapping.seconds,
+        tracking_evaluations: eval_times.tracking.batches,
+        mapping_evaluations: eval_times.mapping.batches,
         schedule,
         concurrent: None,
-        refusion: refusion.as_ref().map(Refusion::stats),
+        refusion,
+        profile,
     };
     finish_run(
         &records,
@@ -498,6 +533,13 @@ struct LoopTimes {
     schedule: Schedule,
     concurrent: Option<ConcurrentStats>,
     refusion: Option<RefusionStats>,
+    profile: Profile,
+}
+
+/// The loader's seconds of reading and decoding; its panic (a bug) continues here.
+fn join_loader(h: std::thread::ScopedJoinHandle<'_, f64>) -> f64 {
+    h.join()
+        .unwrap_or_else(|payload| std::panic::resume_unwind(payload))
 }
 
 /// Trajectory, ATE, plots, previews, mesh and metrics of a finished loop.
@@ -687,6 +729,7 @@ fn finish_run(
         schedule: times.schedule,
         concurrent: times.concurrent,
         refusion: times.refusion,
+        profile: times.profile,
         tracking_seconds: times.tracking_seconds,
         mapping_seconds: times.mapping_seconds,
         loop_seconds,

@@ -4,6 +4,7 @@
 use crate::config::Schedule;
 use crate::dataset::Frame;
 use crate::eval::ate::AteResult;
+use crate::report::profile::Profile;
 use qqslam_core::camera::Pose;
 use qqslam_core::slam::FrameReport;
 use serde::Serialize;
@@ -198,6 +199,8 @@ pub struct RunSummary {
     pub mesh: Option<(usize, usize)>,
     /// What culling `mesh.ply` to the observed surface kept.
     pub mesh_cull: Option<MeshCullStats>,
+    /// Where the frame loop's time went.
+    pub profile: Profile,
     /// Where the time after the frame loop went.
     pub output_seconds: OutputSeconds,
 }
