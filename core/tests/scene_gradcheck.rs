@@ -252,3 +252,67 @@ fn total_loss_gradient_matches_finite_differences() {
         worst[0].1
     );
 }
+
+#[test]
+fn rendering_without_gradients_gives_the_terms_and_renders_of_a_gradient_pass() {
+    // The model as the runs use it: quantized coordinates and the codebook on,
+    // so the commitment term (computed with the backward passes otherwise) counts.
+    let mut cfg = config();
+    cfg.query.quantize_coords = true;
+    cfg.query.use_codebook = true;
+    let plan = SceneModel::plan(&cfg)
+        .unwrap()
+        .then(ChunkScratch::plan(&cfg).unwrap())
+        .then(ModelGrads::plan(&cfg).unwrap());
+    let mut buf = vec![0u8; plan.bytes()];
+    let mut arena = Arena::new(&mut buf);
+    let mut model = SceneModel::new(cfg, &mut arena).unwrap();
+    let mut scratch = ChunkScratch::new(&cfg, &mut arena).unwrap();
+    let mut grads = ModelGrads::new(&cfg, &mut arena).unwrap();
+    let k = Intrinsics::new(20.0, 20.0, 8.0, 6.0, 16, 12).unwrap();
+    let pose = Pose::IDENTITY;
+    let depth = vec![2.0f32; 16 * 12];
+    model
+        .tsdf_mut()
+        .fuse(&DepthView::new(16, 12, &depth).unwrap(), &k, &pose)
+        .unwrap();
+    let mut rng = TestRng::new(5);
+    for v in model.encoder_mut().grid_mut().table_mut() {
+        *v = rng.range(-0.3, 0.3);
+    }
+    let pixels: Vec<(f32, f32)> = (0..12)
+        .map(|_| (rng.range(1.0, 15.0), rng.range(1.0, 11.0)))
+        .collect();
+    let obs: Vec<[f32; 4]> = (0..12)
+        .map(|_| {
+            [
+                rng.uniform(),
+                rng.uniform(),
+                rng.uniform(),
+                rng.range(1.9, 2.1),
+            ]
+        })
+        .collect();
+    let rays = rays_for(&k, &pose, &pixels, &obs);
+    let per_ray = cfg.sampling.per_ray();
+    let mut z = vec![0.0; rays.len() * per_ray];
+    let norm = sample_batch(&cfg, &rays, &mut z, &mut SplitMix64::new(9)).unwrap();
+    let mut commitment = 0.0;
+    for (c, zc) in rays
+        .chunks(cfg.chunk_rays)
+        .zip(z.chunks(cfg.chunk_rays * per_ray))
+    {
+        let only = model
+            .chunk_loss(c, zc, &norm, z.len(), &mut scratch, None, false)
+            .unwrap();
+        let rendered = scratch.rendered().to_vec();
+        grads.zero();
+        let full = model
+            .chunk_loss(c, zc, &norm, z.len(), &mut scratch, Some(&mut grads), false)
+            .unwrap();
+        assert_eq!(only, full, "the terms of a render-only pass");
+        assert_eq!(rendered, scratch.rendered(), "colour and depth");
+        commitment += only.commitment;
+    }
+    assert!(commitment > 0.0, "the codebook term was not computed");
+}

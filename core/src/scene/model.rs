@@ -736,6 +736,19 @@ impl<'a> SceneModel<'a> {
 
         on_stage(Stage::Render);
 
+        let share = n as f32 / batch_points.max(n) as f32;
+        let w_g = self.config.loss.commitment * share;
+        if grads.is_none() && !point_grads {
+            // Rendering only (evaluation, previews): no gradient is asked for,
+            // so the backward passes are skipped; the commitment term is a
+            // forward quantity and stays in the terms.
+            let l_g = self
+                .encoder
+                .commitment_loss(&mut scratch.query, w_g, None)?;
+            terms.commitment += f64::from(l_g * share);
+            return Ok(terms);
+        }
+
         // Backward: f_c -> (geo, h); f_s -> query input; query -> table / points.
         let mut grads = grads;
         let d_rgb_in = &mut scratch.d_rgb_in[..rgb_in_dim * m];
@@ -801,8 +814,6 @@ impl<'a> SceneModel<'a> {
             }
         }
         on_stage(Stage::NetworksBackward);
-        let share = n as f32 / batch_points.max(n) as f32;
-        let w_g = self.config.loss.commitment * share;
         let l_g = self.encoder.commitment_loss(
             &mut scratch.query,
             w_g,
