@@ -168,7 +168,9 @@ done
 # ---------------------------------------------------------------- tables
 echo
 # getconf, not nproc: nproc reports OMP_NUM_THREADS, which is 1 here.
-echo "CPU: $(awk -F': ' '/model name/{print $2; exit}' /proc/cpuinfo), $(getconf _NPROCESSORS_ONLN) cores"
+# The vector extensions too: machines of one model name differ (with and without AVX-512).
+isa=$(awk '/^flags/{for (i = 2; i <= NF; i++) if ($i ~ /^(avx2|fma|avx512f)$/) printf "%s ", $i; exit}' /proc/cpuinfo)
+echo "CPU: $(awk -F': ' '/model name/{print $2; exit}' /proc/cpuinfo), $(getconf _NPROCESSORS_ONLN) cores, ${isa:-no AVX2}"
 printf '%-26s | %-7s | %5s | %4s | %6s | %8s | %9s | %8s | %8s\n' dataset method rate seed frames "evo cm" "qqslam cm" "Sim3 sc" "frames/s"
 printf -- '---------------------------+---------+-------+------+--------+----------+-----------+----------+---------\n'
 for r in "${ROWS[@]}"; do
