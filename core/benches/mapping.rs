@@ -22,15 +22,7 @@ fn rays(n: usize, rng: &mut SplitMix64) -> Vec<Ray> {
     out
 }
 
-const STAGES: [Stage; 7] = [
-    Stage::Sample,
-    Stage::Encode,
-    Stage::Networks,
-    Stage::Render,
-    Stage::NetworksBackward,
-    Stage::EncodeBackward,
-    Stage::Optimizer,
-];
+const STAGES: [Stage; Stage::ALL.len()] = Stage::ALL;
 
 fn stage_index(s: Stage) -> usize {
     STAGES.iter().position(|&t| t == s).unwrap_or(0)
@@ -63,12 +55,12 @@ fn main() {
 
     // Mapping.
     let reps = 8;
-    let mut stage_secs = [0.0f64; 7];
+    let mut stage_secs = [0.0f64; STAGES.len()];
     let mut totals = Vec::new();
     for it in 0..reps + 2 {
         let mut last = Instant::now();
         let start = last;
-        let mut local = [0.0f64; 7];
+        let mut local = [0.0f64; STAGES.len()];
         let mut on_stage = |s: Stage| {
             let now = Instant::now();
             local[stage_index(s)] += (now - last).as_secs_f64();
