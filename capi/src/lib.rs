@@ -648,7 +648,7 @@ fn default_config() -> qqslam_config {
 }
 
 fn aligned<T>(p: *const T) -> bool {
-    (p as usize) % align_of::<T>() == 0
+    (p as usize).is_multiple_of(align_of::<T>())
 }
 
 /// A checked, non-empty borrowed array of `len` elements (`len > 0`).

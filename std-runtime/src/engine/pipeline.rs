@@ -363,7 +363,7 @@ fn run_frames(
                     }
                     pb.inc(1);
                     let n = records.len();
-                    if n % 10 == 0 || n == indices.len() {
+                    if n.is_multiple_of(10) || n == indices.len() {
                         let fps = n as f64 / loop_start.elapsed().as_secs_f64();
                         pb.set_message(format!("{fps:.2} fps"));
                     }
