@@ -210,6 +210,12 @@ fn main() {
     let t_cb = time(reps, || {
         enc.codebook().forward(&g, N, &mut e, &mut ids).unwrap()
     });
+    // The same search in the build's own form, timed beside the run-time one.
+    qqslam_core::isa::limit(qqslam_core::isa::Isa::Build);
+    let t_cb_build = time(reps, || {
+        enc.codebook().forward(&g, N, &mut e, &mut ids).unwrap()
+    });
+    qqslam_core::isa::limit(qqslam_core::isa::Isa::Avx512);
     let t_ob_f = time(reps, || enc.oneblob().forward(&uq, N, &mut ob).unwrap());
     let t_tsdf = time(reps, || {
         vol.lookup(&uq, N, true, &mut t, Some(&mut tg)).unwrap()
@@ -277,7 +283,13 @@ fn main() {
     println!("  quantize                    {:8.3} ms", t_quant * 1e3);
     println!("  hash grid gather            {:8.3} ms", t_hash_f * 1e3);
     println!("  normalise                   {:8.3} ms", t_norm * 1e3);
-    println!("  codebook search (128 codes) {:8.3} ms", t_cb * 1e3);
+    println!(
+        "  codebook search (128 codes) {:8.3} ms  ({}; the build form {:.3} ms, {:.2}x)",
+        t_cb * 1e3,
+        qqslam_core::isa::active().name(),
+        t_cb_build * 1e3,
+        t_cb_build / t_cb
+    );
     println!("  one-blob                    {:8.3} ms", t_ob_f * 1e3);
     println!("  TSDF lookup + tanh + grad   {:8.3} ms", t_tsdf * 1e3);
     println!("stages (backward):");

@@ -11,6 +11,7 @@
 //! - [`camera`]: intrinsics, camera-to-world poses and borrowed RGB-D image views.
 //! - [`error`]: small `Copy` error enums, one per kind of operation.
 //! - [`geometry`]: the scene bound, shared by the encodings and the TSDF volume.
+//! - [`isa`]: vector extensions found at run time (CPUID), for kernels with a wider form.
 //! - [`nn`]: dense layers for tiny MLPs (scalar reference + SIMD), backward passes,
 //!   fixed-point storage.
 //! - [`optim`]: Adam over flat parameter slices.
@@ -34,6 +35,7 @@ pub mod encoding;
 pub mod error;
 pub mod fixed_map;
 pub mod geometry;
+pub mod isa;
 pub(crate) mod math;
 pub mod nn;
 pub mod optim;

@@ -17,6 +17,11 @@ use crate::rng::SplitMix64;
 use crate::simd::{load, store};
 use wide::f32x8;
 
+// Only beside a fused multiply-add build form: the wide form fuses too, and the
+// two must agree bit for bit.
+#[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
+mod avx512;
+
 /// Most codes a codebook may have.
 pub const MAX_CODES: usize = 1024;
 /// Widest code supported.
@@ -279,18 +284,52 @@ impl<'a> Codebook<'a> {
         }
         let codes: &[f32] = self.codes;
         let sq = &sq[..nc];
+        // Row by row: `e` is feature-major, so each feature's `lanes` values go
+        // to consecutive floats (point by point they would be `n` floats apart).
         let write = |i: usize, lanes: usize, id: [f32x8; 2], e: &mut [f32], ids: &mut [u32]| {
+            let lanes = lanes.min(16);
+            let mut start = [0usize; 16];
             for j in 0..lanes {
                 let id = id[j / 8].as_array()[j % 8] as usize;
                 ids[i + j] = id as u32;
-                let code = &codes[id * dim..(id + 1) * dim];
-                for (f, &v) in code.iter().enumerate() {
-                    e[f * n + i + j] = v;
+                start[j] = id * dim;
+            }
+            for f in 0..dim {
+                let Some(row) = e.get_mut(f * n + i..f * n + i + lanes) else {
+                    continue;
+                };
+                for (d, &s) in row.iter_mut().zip(&start) {
+                    *d = codes.get(s + f).copied().unwrap_or(0.0);
                 }
             }
         };
         let mut gv = [[f32x8::ZERO; MAX_CODE_DIM]; 2];
         let mut i = 0;
+        #[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
+        if crate::isa::active() == crate::isa::Isa::Avx512 {
+            while i + avx512::POINTS <= n {
+                let Some(id) = avx512::search(codes, sq, dim, g, n, i) else {
+                    break;
+                };
+                let halves: [[f32; 8]; 4] =
+                    core::array::from_fn(|h| core::array::from_fn(|l| id[8 * h + l]));
+                write(
+                    i,
+                    16,
+                    [f32x8::new(halves[0]), f32x8::new(halves[1])],
+                    e,
+                    ids,
+                );
+                write(
+                    i + 16,
+                    16,
+                    [f32x8::new(halves[2]), f32x8::new(halves[3])],
+                    e,
+                    ids,
+                );
+                i += avx512::POINTS;
+            }
+        }
         // 16 points (two lane groups) x 4 codes per block: 8 accumulators share
         // each code broadcast, 0.75 loads per FMA.
         while i + 16 <= n {
