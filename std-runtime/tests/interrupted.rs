@@ -124,6 +124,30 @@ fn an_interrupted_run_leaves_a_new_output_folder_uncreated() {
 }
 
 #[test]
+fn an_interrupted_ray_parallel_run_stops_while_frames_are_still_being_decoded() {
+    // The loader runs ahead of the loop with a 3-frame channel: stopped early
+    // in 20 frames, it is blocked on a full channel until the loop lets go of it.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let fixture = common::fixture("synthetic-tum");
+    let child = spawn(&[
+        "run",
+        "-q",
+        s(&fixture),
+        "-o",
+        s(&out),
+        "--schedule",
+        "ray-parallel",
+    ]);
+    std::thread::sleep(Duration::from_millis(1500));
+    signal(&child, libc::SIGINT);
+    let (code, err) = finish(child, Duration::from_secs(120));
+    assert_eq!(code, Some(130), "{err}");
+    assert!(err.contains("interrupted at frame"), "{err}");
+    assert!(!out.exists(), "{:?}", snapshot(&out).keys());
+}
+
+#[test]
 fn an_interrupted_forced_run_keeps_the_earlier_outputs_untouched() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
