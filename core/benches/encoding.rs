@@ -210,8 +210,32 @@ fn main() {
     let t_cb = time(reps, || {
         enc.codebook().forward(&g, N, &mut e, &mut ids).unwrap()
     });
-    // The same search in the build's own form, timed beside the run-time one.
+    // The same points in the chunks a run evaluates (the 7scenes preset's 12
+    // rays x 43 samples), each chunk's features feature-major on their own.
+    let chunk = 12 * 43;
+    let chunks: Vec<Vec<f32>> = (0..N / chunk)
+        .map(|c| {
+            (0..fd)
+                .flat_map(|f| {
+                    g[f * N + c * chunk..f * N + (c + 1) * chunk]
+                        .iter()
+                        .copied()
+                })
+                .collect()
+        })
+        .collect();
+    let mut time_chunks = || {
+        time(reps, || {
+            for gc in &chunks {
+                let (e, ids) = (&mut e[..fd * chunk], &mut ids[..chunk]);
+                enc.codebook().forward(gc, chunk, e, ids).unwrap();
+            }
+        })
+    };
+    let t_cb_chunks = time_chunks();
+    // The same searches in the build's own form, timed beside the run-time one.
     qqslam_core::isa::limit(qqslam_core::isa::Isa::Build);
+    let t_cb_chunks_build = time_chunks();
     let t_cb_build = time(reps, || {
         enc.codebook().forward(&g, N, &mut e, &mut ids).unwrap()
     });
@@ -289,6 +313,13 @@ fn main() {
         qqslam_core::isa::active().name(),
         t_cb_build * 1e3,
         t_cb_build / t_cb
+    );
+    println!(
+        "    in {}-point chunks          {:8.3} ms  (the build form {:.3} ms, {:.2}x)",
+        chunk,
+        t_cb_chunks * 1e3,
+        t_cb_chunks_build * 1e3,
+        t_cb_chunks_build / t_cb_chunks
     );
     println!("  one-blob                    {:8.3} ms", t_ob_f * 1e3);
     println!("  TSDF lookup + tanh + grad   {:8.3} ms", t_tsdf * 1e3);
