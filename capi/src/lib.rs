@@ -591,6 +591,8 @@ fn c_field(field: ConfigField) -> &'static core::ffi::CStr {
         | F::TrackingReferenceInterval
         | F::TrackingMaxLrScale
         | F::TrackingStopTolerance
+        | F::TrackingStratifiedSamples
+        | F::TrackingDepthMargin
         | F::BundleLrPose
         | F::BundleAdamMoments
         | F::RatesGrid

@@ -16,7 +16,7 @@ mod synthetic;
 pub use grads::ModelGrads;
 pub use model::{ChunkScratch, Ray, SceneConfig, SceneError, SceneModel, Stage};
 pub use optimizer::{
-    map_iteration, map_iteration_staged, sample_batch, MapLearningRates, MapOptimizer, MapScratch,
-    TableStep,
+    map_iteration, map_iteration_staged, sample_batch, sample_batch_with, MapLearningRates,
+    MapOptimizer, MapScratch, TableStep,
 };
 pub use synthetic::synthetic_rays;

@@ -95,7 +95,8 @@ impl Phase {
 
 /// Evaluates the loss of a batch of rays with its gradients.
 pub trait RayEvaluator {
-    /// `z` holds `rays.len() * per_ray` sample depths; `norm` the batch normalisers.
+    /// `z` holds `rays.len() * per_ray` sample depths (see
+    /// [`SceneModel::samples_per_ray`]); `norm` the batch normalisers.
     fn evaluate(
         &mut self,
         model: &SceneModel<'_>,
@@ -190,9 +191,8 @@ pub fn evaluate_chunks_staged(
     request: GradientRequest<'_, '_>,
     on_stage: &mut dyn FnMut(Stage),
 ) -> Result<LossTerms, SceneError> {
-    let cfg = model.config();
-    let per_ray = cfg.sampling.per_ray();
-    let cr = cfg.chunk_rays;
+    let per_ray = model.samples_per_ray(rays.len(), z.len())?;
+    let cr = model.config().chunk_rays;
     let mut terms = LossTerms::default();
     let (mut grads, poses) = match request {
         GradientRequest::Pose(p) => (None, Some(p)),

@@ -324,3 +324,71 @@ fn tracking_stops_when_the_loss_stalls_and_keeps_the_best_pose_so_far() {
     assert_eq!(stopped.best_iteration, arg);
     assert!(stopped.pose.is_finite());
 }
+
+/// `tracking.stratified_samples`: tracking with fewer stratified samples than
+/// the scene's is, bit for bit, tracking on a copy of the map whose scene
+/// samples that many for every ray: the same rays, sample depths, losses and
+/// pose, through chunk buffers planned for the larger count.
+#[test]
+fn tracking_with_fewer_stratified_samples_equals_a_scene_sampled_that_way() {
+    use qqslam_core::persist;
+    use qqslam_core::scene::SceneModel;
+    use qqslam_core::slam::Tracker;
+    let cfg = config();
+    let mut buf = Vec::new();
+    let pose0 = pose0();
+    let (slam, mut eval, _) = initialised(&mut buf, pose0);
+    let k = intrinsics();
+    let pose1 = Pose {
+        translation: pose0.translation + Vec3::new(0.02, -0.01, 0.01),
+        ..pose0
+    };
+    let (rgb1, depth1) = render(&pose1);
+    let frame1 = view(&rgb1, &depth1);
+    let fewer = cfg.scene.sampling.stratified / 2;
+    let track = |tracking: TrackingConfig,
+                 scene: &qqslam_core::scene::SceneConfig,
+                 model: &SceneModel<'_>,
+                 eval: &mut SerialEvaluator<'_>| {
+        let mut mem = vec![0u8; Tracker::plan(&tracking, scene).bytes()];
+        let mut tracker = Tracker::new(tracking, scene, &mut Arena::new(&mut mem)).unwrap();
+        let mut rng = SplitMix64::new(11);
+        tracker
+            .track(model, &frame1, &k, pose0, &mut rng, eval)
+            .unwrap()
+    };
+    let reduced = TrackingConfig {
+        stratified_samples: fewer,
+        ..cfg.tracking
+    };
+    let own = track(reduced, &cfg.scene, slam.model(), &mut eval);
+
+    let mut scene = cfg.scene;
+    scene.sampling.stratified = fewer;
+    let mut bytes = vec![0u8; persist::serialized_len(slam.model(), None)];
+    let n = persist::serialize(slam.model(), None, &mut bytes).unwrap();
+    let plan = SceneModel::plan(&scene)
+        .unwrap()
+        .then(SerialEvaluator::plan(&scene).unwrap());
+    let mut mem = vec![0u8; plan.bytes()];
+    let mut arena = Arena::new(&mut mem);
+    let mut copy = SceneModel::new(scene, &mut arena).unwrap();
+    persist::restore(&bytes[..n], &mut copy).unwrap();
+    let mut eval_copy = SerialEvaluator::new(&scene, &mut arena).unwrap();
+    let reference = track(cfg.tracking, &scene, &copy, &mut eval_copy);
+
+    assert_eq!(own.iterations, cfg.tracking.iterations);
+    assert_eq!(own.losses, reference.losses);
+    assert_eq!(own.pose, reference.pose);
+    // And it is not the full sampling under another name.
+    let full = track(cfg.tracking, &cfg.scene, slam.model(), &mut eval);
+    assert_ne!(own.losses, full.losses);
+    // More than the scene's is refused by the configuration check.
+    let mut too_many = cfg;
+    too_many.tracking.stratified_samples = cfg.scene.sampling.stratified + 1;
+    let e = too_many.validate().unwrap_err();
+    assert_eq!(
+        e.field().map(|f| f.path()),
+        Some("tracking.stratified_samples")
+    );
+}

@@ -553,6 +553,26 @@ impl<'a> SceneModel<'a> {
         )
     }
 
+    /// Samples per ray of a batch of `rays` rays with `samples` sample depths:
+    /// the same count on every ray, from 1 up to the scene's
+    /// `sampling.per_ray()` (the size the chunk buffers are planned for), so
+    /// tracking may sample fewer than mapping.
+    pub fn samples_per_ray(&self, rays: usize, samples: usize) -> Result<usize, SceneError> {
+        let most = self.config.sampling.per_ray();
+        let wrong = SceneError::Shape(ShapeError::Length {
+            expected: rays.saturating_mul(most),
+            got: samples,
+        });
+        if rays == 0 {
+            return if samples == 0 { Ok(most) } else { Err(wrong) };
+        }
+        let per_ray = samples / rays;
+        if !samples.is_multiple_of(rays) || !(1..=most).contains(&per_ray) {
+            return Err(wrong);
+        }
+        Ok(per_ray)
+    }
+
     /// [`Self::chunk_loss`], calling `on_stage(stage)` when each [`Stage`] *ends*
     /// (a runtime passes a clock here to profile; the core has none).
     pub fn chunk_loss_staged(
@@ -567,18 +587,17 @@ impl<'a> SceneModel<'a> {
         on_stage: &mut dyn FnMut(Stage),
     ) -> Result<LossTerms, SceneError> {
         let r = rays.len();
-        let per_ray = self.config.sampling.per_ray();
-        let n = r * per_ray;
         if r == 0 {
             return Ok(LossTerms::default());
         }
+        let per_ray = self.samples_per_ray(r, z.len())?;
+        let n = r * per_ray;
         if r > self.config.chunk_rays {
             return Err(SceneError::Shape(ShapeError::TooLarge {
                 got: r,
                 max: self.config.chunk_rays,
             }));
         }
-        check_len(z, n)?;
         scratch.check_fits(&self.sdf_spec, &self.rgb_spec, r, n)?;
         let b = self.config.backend;
         let geo = self.config.geo_features;

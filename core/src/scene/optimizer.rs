@@ -6,7 +6,7 @@ use super::model::{ChunkScratch, Ray, SceneConfig, SceneError, SceneModel, Stage
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::ShapeError;
 use crate::optim::{Adam, AdamConfig, AdamStep};
-use crate::render::{classify, sample_ray, LossNormalizers, LossTerms, SampleZone};
+use crate::render::{classify, sample_ray, LossNormalizers, LossTerms, SampleZone, SamplingConfig};
 use crate::rng::SplitMix64;
 
 /// Adam settings per parameter group.
@@ -178,18 +178,32 @@ pub fn sample_batch(
     z: &mut [f32],
     rng: &mut SplitMix64,
 ) -> Result<LossNormalizers, SceneError> {
-    let per_ray = config.sampling.per_ray();
+    sample_batch_with(&config.sampling, config.truncation, rays, z, rng)
+}
+
+/// [`sample_batch`] with another `sampling` than the scene's (tracking's, see
+/// `TrackingConfig::sampling`): `z` holds `rays.len() * sampling.per_ray()`
+/// depths, which the scene's chunk evaluation takes as long as that count is
+/// at most the scene's own.
+pub fn sample_batch_with(
+    sampling: &SamplingConfig,
+    truncation: f32,
+    rays: &[Ray],
+    z: &mut [f32],
+    rng: &mut SplitMix64,
+) -> Result<LossNormalizers, SceneError> {
+    let per_ray = sampling.per_ray();
     crate::error::check_len(z, rays.len() * per_ray)?;
     let mut norm = LossNormalizers::default();
     // `validate` keeps `per_ray >= 1`; max(1) drops the zero-chunk-size panic path.
     for (ray, zr) in rays.iter().zip(z.chunks_exact_mut(per_ray.max(1))) {
-        sample_ray(&config.sampling, ray.depth, &mut || rng.next_f32(), zr);
+        sample_ray(sampling, ray.depth, &mut || rng.next_f32(), zr);
         norm.rays += 1;
         let d = ray.depth;
         if d.is_finite() && d > 0.0 {
             norm.depth_rays += 1;
             for &zk in zr.iter() {
-                match classify(zk, d, config.truncation) {
+                match classify(zk, d, truncation) {
                     SampleZone::Free => norm.free_samples += 1,
                     SampleZone::Band => norm.band_samples += 1,
                     SampleZone::Behind => {}

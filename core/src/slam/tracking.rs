@@ -6,9 +6,9 @@ use super::pose_adam::{PoseAdam, PoseAdamConfig};
 use super::{GradientRequest, PoseGroups, RayEvaluator};
 use crate::arena::{Arena, ArenaPlan};
 use crate::camera::{FrameView, Intrinsics, Pose};
-use crate::render::{LossNormalizers, LossTerms};
+use crate::render::{LossNormalizers, LossTerms, SamplingConfig};
 use crate::rng::SplitMix64;
-use crate::scene::{sample_batch, Ray, SceneConfig, SceneError, SceneModel};
+use crate::scene::{sample_batch_with, Ray, SceneConfig, SceneError, SceneModel};
 use crate::tsdf::TsdfVolume;
 use glam::Vec3;
 
@@ -74,6 +74,15 @@ pub struct TrackingConfig {
     /// The relative loss decrease that counts as progress for `stop_patience`
     /// (in `0..1`).
     pub stop_tolerance: f32,
+    /// Stratified samples per tracking ray; 0: the scene's
+    /// `sampling.stratified`, which is also the most allowed (the chunk
+    /// buffers are sized for it). The near-surface samples, which carry most
+    /// of the pose's depth and colour signal, are the scene's either way.
+    pub stratified_samples: usize,
+    /// When positive, tracking's stratified samples of a ray with depth `d`
+    /// cover `[near, min(far, d + depth_margin)]` (as
+    /// `SamplingConfig::depth_margin` does for every ray); 0: the scene's.
+    pub depth_margin: f32,
 }
 
 impl Default for TrackingConfig {
@@ -94,6 +103,8 @@ impl Default for TrackingConfig {
             scale_iterations: true,
             stop_patience: 0,
             stop_tolerance: 0.0,
+            stratified_samples: 0,
+            depth_margin: 0.0,
         }
     }
 }
@@ -115,6 +126,27 @@ impl TrackingConfig {
             && self.max_lr_scale.is_finite()
             && self.max_lr_scale >= 1.0
             && (0.0..1.0).contains(&self.stop_tolerance)
+            && self.depth_margin.is_finite()
+            && self.depth_margin >= 0.0
+    }
+
+    /// The sampling of tracking rays: the scene's, with this configuration's
+    /// stratified count and depth margin where they are set.
+    #[must_use]
+    pub fn sampling(&self, scene: &SamplingConfig) -> SamplingConfig {
+        SamplingConfig {
+            stratified: if self.stratified_samples == 0 {
+                scene.stratified
+            } else {
+                self.stratified_samples.min(scene.stratified)
+            },
+            depth_margin: if self.depth_margin > 0.0 {
+                self.depth_margin
+            } else {
+                scene.depth_margin
+            },
+            ..*scene
+        }
     }
 
     /// The interval over the reference interval, or `None` when the
@@ -293,7 +325,11 @@ impl<'a> Tracker<'a> {
         ArenaPlan::new()
             .with::<Ray>(config.rays)
             .with::<Ray>(config.rays)
-            .with::<f32>(config.rays.saturating_mul(scene.sampling.per_ray()))
+            .with::<f32>(
+                config
+                    .rays
+                    .saturating_mul(config.sampling(&scene.sampling).per_ray()),
+            )
     }
 
     /// A tracker with its buffers carved from `arena`.
@@ -309,7 +345,11 @@ impl<'a> Tracker<'a> {
             config,
             rays: arena.alloc(config.rays)?,
             cast: arena.alloc(config.rays)?,
-            z: arena.alloc(config.rays.saturating_mul(scene.sampling.per_ray()))?,
+            z: arena.alloc(
+                config
+                    .rays
+                    .saturating_mul(config.sampling(&scene.sampling).per_ray()),
+            )?,
         })
     }
 
@@ -360,6 +400,7 @@ impl<'a> Tracker<'a> {
         cfg.adam.lr_rotation *= lr_scale;
         cfg.adam.lr_translation *= lr_scale;
         let scene = model.config();
+        let sampling = cfg.sampling(&scene.sampling);
         let mut pose = initial;
         let mut adam = PoseAdam::new();
         let mut result = TrackResult {
@@ -389,7 +430,7 @@ impl<'a> Tracker<'a> {
                     }
                     crate::error::copy_exact(self.cast, self.rays)?;
                 }
-                norm = sample_batch(scene, self.rays, self.z, rng)?;
+                norm = sample_batch_with(&sampling, scene.truncation, self.rays, self.z, rng)?;
             } else {
                 recast_rays(self.cast, &initial, &pose, self.rays);
             }

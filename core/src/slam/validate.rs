@@ -58,6 +58,8 @@ pub enum ConfigField {
     TrackingReferenceInterval,
     TrackingMaxLrScale,
     TrackingStopTolerance,
+    TrackingStratifiedSamples,
+    TrackingDepthMargin,
     BundleRays,
     BundleLrPose,
     BundleAdamMoments,
@@ -115,6 +117,8 @@ impl ConfigField {
             Self::TrackingReferenceInterval => "tracking.reference_interval",
             Self::TrackingMaxLrScale => "tracking.max_lr_scale",
             Self::TrackingStopTolerance => "tracking.stop_tolerance",
+            Self::TrackingStratifiedSamples => "tracking.stratified_samples",
+            Self::TrackingDepthMargin => "tracking.depth_margin",
             Self::BundleRays => "bundle.rays",
             Self::BundleLrPose => "bundle.pose_adam",
             Self::BundleAdamMoments => "bundle.pose_adam.beta",
@@ -438,6 +442,16 @@ impl SlamConfig {
             (0.0..1.0).contains(&tr.stop_tolerance),
             F::TrackingStopTolerance,
             Allowed::Rule("in 0..1"),
+        )?;
+        check(
+            tr.stratified_samples <= self.scene.sampling.stratified,
+            F::TrackingStratifiedSamples,
+            Allowed::Rule("at most the scene's stratified samples (0: the scene's)"),
+        )?;
+        check(
+            non_negative(tr.depth_margin),
+            F::TrackingDepthMargin,
+            Allowed::NonNegative,
         )?;
 
         let b = &self.bundle;

@@ -515,6 +515,14 @@ pub struct TrackingConfig {
     pub stop_patience: u32,
     /// Relative loss decrease that counts as progress for `stop_patience` (0..1).
     pub stop_tolerance: f32,
+    /// Stratified samples per tracking ray (0: `rendering.stratified_samples`,
+    /// which is also the most allowed); the near-surface samples stay
+    /// `rendering.surface_samples`.
+    pub stratified_samples: u32,
+    /// When positive, tracking's stratified samples end `depth_margin` metres
+    /// behind the ray's measured depth instead of at `rendering.far` (0: as
+    /// `rendering.depth_margin`).
+    pub depth_margin: f32,
     /// Iterations for the second frame, which has no motion estimate yet
     /// (`iterations..=64`; 0: `iterations`).
     pub warmup_iterations: u32,
@@ -553,6 +561,8 @@ impl Default for TrackingConfig {
             scale_iterations: t.scale_iterations,
             stop_patience: t.stop_patience as u32,
             stop_tolerance: t.stop_tolerance,
+            stratified_samples: t.stratified_samples as u32,
+            depth_margin: t.depth_margin,
             warmup_iterations: t.warmup_iterations as u32,
             resample_rays: t.resample_rays,
             refined_motion_model: c.refined_motion_model,

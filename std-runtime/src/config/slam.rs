@@ -124,6 +124,8 @@ fn core_config(cfg: &Config, bound: SceneBound) -> SlamConfig {
         scale_iterations: t.scale_iterations,
         stop_patience: t.stop_patience as usize,
         stop_tolerance: t.stop_tolerance,
+        stratified_samples: t.stratified_samples as usize,
+        depth_margin: t.depth_margin,
         min_valid_depth: if t.divergence_fallback {
             TrackingConfig::default().min_valid_depth
         } else {
@@ -255,6 +257,11 @@ pub fn toml_key(field: ConfigField) -> Option<(&'static str, &'static [&'static 
         F::TrackingReferenceInterval => ("tracking.reference_interval", &[]),
         F::TrackingMaxLrScale => ("tracking.max_lr_scale", &[]),
         F::TrackingStopTolerance => ("tracking.stop_tolerance", &[]),
+        F::TrackingStratifiedSamples => (
+            "tracking.stratified_samples",
+            &["rendering.stratified_samples"],
+        ),
+        F::TrackingDepthMargin => ("tracking.depth_margin", &[]),
         F::BundleRays => ("mapping.rays", &["mapping.first_rays"]),
         F::BundleLrPose => ("mapping.lr_pose", &[]),
         F::KeyframeMaxRays => ("mapping.keyframe_capacity", &[]),

@@ -147,8 +147,8 @@ impl<'a> ThreadedEvaluator<'a> {
         out: &mut [[f32; 6]],
         threads: usize,
     ) -> Result<LossTerms, SceneError> {
-        let cfg = model.config();
-        let (per_ray, cr) = (cfg.sampling.per_ray(), cfg.chunk_rays);
+        let per_ray = model.samples_per_ray(rays.len(), z.len())?;
+        let cr = model.config().chunk_rays;
         let chunks = rays.len().div_ceil(cr);
         let per_thread = chunks.div_ceil(threads);
         let batch_points = z.len();
@@ -213,7 +213,7 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
         // The whole batch is timed, whichever way it returns.
         let r = (|| -> Result<LossTerms, SceneError> {
             let cfg = model.config();
-            let per_ray = cfg.sampling.per_ray();
+            let per_ray = model.samples_per_ray(rays.len(), z.len())?;
             let chunks = rays.len().div_ceil(cfg.chunk_rays);
             let mut threads = self.workers.len().min(chunks.max(1));
             if threads > 1 && self.busy.is_some_and(|b| b.load(Ordering::Relaxed) > 0) {
