@@ -27,6 +27,7 @@ use crate::render::{pose_gradient_about, LossNormalizers, LossTerms};
 use crate::scene::{
     ChunkScratch, MapOptimizer, ModelGrads, Ray, SceneConfig, SceneError, SceneModel, Stage,
 };
+use crate::tsdf::{run_in_turn, FusePart};
 
 pub use bundle::{BundleAdjuster, BundleConfig, BundleReport};
 pub use frontend::{TrackedFrame, TrackingFrontEnd};
@@ -119,6 +120,18 @@ pub trait RayEvaluator {
         model: &mut SceneModel<'_>,
         grads: &ModelGrads<'_>,
     ) -> Result<(), SceneError>;
+
+    /// Parts a TSDF fusion pass is split into for [`Self::run_fusion`] (1: not split).
+    fn fusion_parts(&self) -> usize {
+        1
+    }
+
+    /// Runs the parts of one TSDF fusion pass. Each writes only its own slab
+    /// of the volume, so any order, or running them at once, gives the same
+    /// volume; the default runs them in turn on the calling thread.
+    fn run_fusion(&mut self, parts: &mut [FusePart<'_>]) {
+        run_in_turn(parts);
+    }
 
     /// The calling thread now works on `phase` until the next call. Only for
     /// profiling: the default ignores it, and nothing computed depends on it.

@@ -192,6 +192,69 @@ enum Storage<'a> {
     },
 }
 
+impl Storage<'_> {
+    /// The same storage, borrowed for a shorter time.
+    fn reborrow(&mut self) -> Storage<'_> {
+        match self {
+            Storage::F32 { sum, count } => Storage::F32 { sum, count },
+            Storage::Fixed { sum, count, value } => Storage::Fixed { sum, count, value },
+        }
+    }
+}
+
+impl<'a> Storage<'a> {
+    /// Vertices `[0, mid)` and `[mid, ..)` (`mid` capped at the length).
+    fn split_at(self, mid: usize) -> (Storage<'a>, Storage<'a>) {
+        fn cut<T>(v: &mut [T], mid: usize) -> (&mut [T], &mut [T]) {
+            let mid = mid.min(v.len());
+            v.split_at_mut_checked(mid).unwrap_or_default()
+        }
+        match self {
+            Storage::F32 { sum, count } => {
+                let (s0, s1) = cut(sum, mid);
+                let (c0, c1) = cut(count, mid);
+                (
+                    Storage::F32 { sum: s0, count: c0 },
+                    Storage::F32 { sum: s1, count: c1 },
+                )
+            }
+            Storage::Fixed { sum, count, value } => {
+                let (s0, s1) = cut(sum, mid);
+                let (c0, c1) = cut(count, mid);
+                let (v0, v1) = cut(value, mid);
+                (
+                    Storage::Fixed {
+                        sum: s0,
+                        count: c0,
+                        value: v0,
+                    },
+                    Storage::Fixed {
+                        sum: s1,
+                        count: c1,
+                        value: v1,
+                    },
+                )
+            }
+        }
+    }
+
+    /// This storage, leaving an empty one of the same kind behind.
+    fn take(&mut self) -> Storage<'a> {
+        let empty = match self {
+            Storage::F32 { .. } => Storage::F32 {
+                sum: &mut [],
+                count: &mut [],
+            },
+            Storage::Fixed { .. } => Storage::Fixed {
+                sum: &mut [],
+                count: &mut [],
+                value: &mut [],
+            },
+        };
+        core::mem::replace(self, empty)
+    }
+}
+
 /// The raw per-vertex storage of a volume (what [`TsdfVolume::data`] exposes), for
 /// serialisation; vertex `(i, j, k)` is element `i + res * (j + res * k)`.
 #[derive(Clone, Copy, Debug)]
@@ -409,12 +472,7 @@ impl<'a> TsdfVolume<'a> {
     /// World position of vertex `(i, j, k)`.
     #[must_use]
     pub fn vertex_position(&self, i: u32, j: u32, k: u32) -> Vec3 {
-        let b = self.bound.min;
-        Vec3::new(
-            b[0] + i as f32 * self.voxel[0],
-            b[1] + j as f32 * self.voxel[1],
-            b[2] + k as f32 * self.voxel[2],
-        )
+        vertex_at(self.bound.min, self.voxel, i, j, k)
     }
 
     /// Fused TSDF value of vertex `(i, j, k)` and its frame count (`None` outside).
@@ -514,6 +572,26 @@ impl<'a> TsdfVolume<'a> {
         })
     }
 
+    /// [`Self::refuse`] with each pass split as [`Self::integrate_in_parts`] says.
+    #[allow(clippy::too_many_arguments)]
+    pub fn refuse_in_parts(
+        &mut self,
+        depth: &DepthView<'_>,
+        k: &Intrinsics,
+        old_pose: &Pose,
+        new_pose: &Pose,
+        parts: usize,
+        run: &mut dyn FnMut(&mut [FusePart<'_>]),
+    ) -> Result<FuseStats, TsdfError> {
+        let a = self.integrate_in_parts(depth, k, old_pose, true, parts, run)?;
+        let b = self.integrate_in_parts(depth, k, new_pose, false, parts, run)?;
+        Ok(FuseStats {
+            visited: a.visited + b.visited,
+            updated: a.updated + b.updated,
+            saturated: a.saturated + b.saturated,
+        })
+    }
+
     /// Vertex index box `[lo, hi)` per axis that contains the camera frustum up
     /// to `zmax`; `None` when it misses the volume.
     fn frustum_box(
@@ -553,12 +631,20 @@ impl<'a> TsdfVolume<'a> {
         Some((a, b))
     }
 
-    fn integrate(
+    /// Adds (or with `remove`, removes) a depth image in up to `parts`
+    /// (at most [`MAX_FUSE_PARTS`]) independent slabs of vertex layers, which
+    /// `run` may run in any order or at once: each writes only its own
+    /// vertices, so the volume and the statistics are the same bits however
+    /// the parts are split or run. A part `run` leaves unrun runs on the
+    /// calling thread afterwards.
+    pub fn integrate_in_parts(
         &mut self,
         depth: &DepthView<'_>,
         k: &Intrinsics,
         pose: &Pose,
         remove: bool,
+        parts: usize,
+        run: &mut dyn FnMut(&mut [FusePart<'_>]),
     ) -> Result<FuseStats, TsdfError> {
         if depth.width() != k.width || depth.height() != k.height {
             return Err(TsdfError::ImageMismatch);
@@ -580,86 +666,65 @@ impl<'a> TsdfVolume<'a> {
             return Ok(stats);
         };
         let inv = pose.inverse();
-        let step_x = inv.rotation * Vec3::new(self.voxel[0], 0.0, 0.0);
-        let inv_trunc = 1.0 / trunc;
-        let empty_q = quantize(self.config.empty_value);
-        let (wpx, hpx) = (k.width as f32, k.height as f32);
-        let reach = zmax + trunc;
-        for kz in lo[2]..hi[2] {
-            for jy in lo[1]..hi[1] {
-                let start =
-                    inv.transform_point(self.vertex_position(lo[0] as u32, jy as u32, kz as u32));
-                let Some((a, b)) = row_in_view(start, step_x, hi[0] - lo[0], k, reach) else {
-                    continue;
-                };
-                // Stepped, not multiplied, to the first vertex: the same
-                // rounding as a walk over the whole row.
-                let mut pc = start;
-                for _ in 0..a {
-                    pc += step_x;
-                }
-                let row = self.index(0, jy, kz);
-                for ix in lo[0] + a..lo[0] + b {
-                    let p = pc;
-                    pc += step_x;
-                    stats.visited += 1;
-                    let Some((u, v)) = nearest_pixel(p, k, wpx, hpx) else {
-                        continue;
-                    };
-                    let Some(d) = depth.valid_at(u, v) else {
-                        continue;
-                    };
-                    let sdf = d - p.z;
-                    if sdf < -trunc {
-                        continue;
-                    }
-                    let t = (sdf * inv_trunc).min(1.0);
-                    // `frustum_box` keeps every axis below `resolution`, so
-                    // `idx < resolution^3`, the storage length: `get_mut` never misses.
-                    let idx = row + ix;
-                    match &mut self.storage {
-                        Storage::F32 { sum, count } => {
-                            let (Some(s), Some(c)) = (sum.get_mut(idx), count.get_mut(idx)) else {
-                                continue;
-                            };
-                            if remove {
-                                *s -= t;
-                                *c -= 1.0;
-                            } else {
-                                *s += t;
-                                *c += 1.0;
-                            }
-                        }
-                        Storage::Fixed { sum, count, value } => {
-                            let (Some(s), Some(c), Some(v)) =
-                                (sum.get_mut(idx), count.get_mut(idx), value.get_mut(idx))
-                            else {
-                                continue;
-                            };
-                            let q = math::round(t * FIXED_ONE) as i32;
-                            if remove {
-                                if *c == 0 {
-                                    stats.saturated += 1;
-                                    continue;
-                                }
-                                *s -= q;
-                                *c -= 1;
-                            } else {
-                                if *c == u16::MAX {
-                                    stats.saturated += 1;
-                                    continue;
-                                }
-                                *s += q;
-                                *c += 1;
-                            }
-                            *v = if *c == 0 { empty_q } else { average_q(*s, *c) };
-                        }
-                    }
-                    stats.updated += 1;
-                }
+        let pass = FusePass {
+            lo,
+            hi,
+            resolution: self.config.resolution as usize,
+            origin: self.bound.min,
+            voxel: self.voxel,
+            inv,
+            step_x: inv.rotation * Vec3::new(self.voxel[0], 0.0, 0.0),
+            trunc,
+            inv_trunc: 1.0 / trunc,
+            empty_q: quantize(self.config.empty_value),
+            reach: zmax + trunc,
+            remove,
+        };
+        let layer = pass.resolution * pass.resolution;
+        let layers = hi[2] - lo[2];
+        let n = parts.clamp(1, MAX_FUSE_PARTS).min(layers.max(1));
+        // The slabs' vertices, layer `lo[2]` on, cut into `n` runs of whole layers.
+        let (_, mut rest) = self.storage.reborrow().split_at(lo[2] * layer);
+        let mut first = lo[2];
+        let mut slabs: [FusePart<'_>; MAX_FUSE_PARTS] = core::array::from_fn(|p| {
+            // `n >= 1`; the checked division keeps the panic path out.
+            let share = (layers * (p + 1)).checked_div(n).unwrap_or(layers);
+            let end = if p < n { lo[2] + share } else { first };
+            let (own, tail) = rest.take().split_at((end - first) * layer);
+            rest = tail;
+            let part = FusePart {
+                pass,
+                depth: *depth,
+                k: *k,
+                storage: own,
+                layers: (first, end),
+                stats: FuseStats::default(),
+                done: false,
+            };
+            first = end;
+            part
+        });
+        let slabs = slabs.get_mut(..n).unwrap_or_default();
+        run(slabs);
+        for part in slabs.iter_mut() {
+            if !part.done {
+                part.run();
             }
+            stats.visited += part.stats.visited;
+            stats.updated += part.stats.updated;
+            stats.saturated += part.stats.saturated;
         }
         Ok(stats)
+    }
+
+    fn integrate(
+        &mut self,
+        depth: &DepthView<'_>,
+        k: &Intrinsics,
+        pose: &Pose,
+        remove: bool,
+    ) -> Result<FuseStats, TsdfError> {
+        self.integrate_in_parts(depth, k, pose, remove, 1, &mut run_in_turn)
     }
 
     /// Cell of normalised coordinate `u`: base vertex, fractions, and the
@@ -808,6 +873,160 @@ impl<'a> TsdfVolume<'a> {
             i += lanes;
         }
         Ok(())
+    }
+}
+
+/// World position of vertex `(i, j, k)` of a grid at `origin` with `voxel` spacing.
+#[inline(always)]
+fn vertex_at(origin: [f32; 3], voxel: [f32; 3], i: u32, j: u32, k: u32) -> Vec3 {
+    Vec3::new(
+        origin[0] + i as f32 * voxel[0],
+        origin[1] + j as f32 * voxel[1],
+        origin[2] + k as f32 * voxel[2],
+    )
+}
+
+/// Most parts one fusion pass splits into ([`TsdfVolume::integrate_in_parts`]).
+pub const MAX_FUSE_PARTS: usize = 16;
+
+/// Runs the parts of a fusion pass one after the other on the calling thread.
+pub fn run_in_turn(parts: &mut [FusePart<'_>]) {
+    for part in parts {
+        part.run();
+    }
+}
+
+/// What every part of one fusion pass shares: the frustum box, the camera and
+/// the grid's geometry.
+#[derive(Clone, Copy, Debug)]
+struct FusePass {
+    lo: [usize; 3],
+    hi: [usize; 3],
+    resolution: usize,
+    origin: [f32; 3],
+    voxel: [f32; 3],
+    inv: Pose,
+    step_x: Vec3,
+    trunc: f32,
+    inv_trunc: f32,
+    empty_q: i16,
+    reach: f32,
+    remove: bool,
+}
+
+/// One slab of vertex layers of a fusion pass, with the volume's storage of
+/// those layers borrowed mutably: parts of one pass touch disjoint memory and
+/// can run on different threads ([`TsdfVolume::integrate_in_parts`]).
+#[derive(Debug)]
+pub struct FusePart<'a> {
+    pass: FusePass,
+    depth: DepthView<'a>,
+    k: Intrinsics,
+    storage: Storage<'a>,
+    /// Vertex layers `[first, end)` along z.
+    layers: (usize, usize),
+    stats: FuseStats,
+    done: bool,
+}
+
+impl FusePart<'_> {
+    /// Fuses (or removes) the image on this part's vertices; a second call does nothing.
+    pub fn run(&mut self) {
+        if self.done {
+            return;
+        }
+        self.done = true;
+        let p = self.pass;
+        let r = p.resolution;
+        let base = self.layers.0 * r * r;
+        let (wpx, hpx) = (self.k.width as f32, self.k.height as f32);
+        let k = &self.k;
+        let stats = &mut self.stats;
+        for kz in self.layers.0..self.layers.1 {
+            for jy in p.lo[1]..p.hi[1] {
+                let start = p.inv.transform_point(vertex_at(
+                    p.origin,
+                    p.voxel,
+                    p.lo[0] as u32,
+                    jy as u32,
+                    kz as u32,
+                ));
+                let Some((a, b)) = row_in_view(start, p.step_x, p.hi[0] - p.lo[0], k, p.reach)
+                else {
+                    continue;
+                };
+                // Stepped, not multiplied, to the first vertex: the same
+                // rounding as a walk over the whole row.
+                let mut pc = start;
+                for _ in 0..a {
+                    pc += p.step_x;
+                }
+                // This part's storage starts at layer `layers.0`.
+                let row = r * (jy + r * kz) - base;
+                for ix in p.lo[0] + a..p.lo[0] + b {
+                    let pt = pc;
+                    pc += p.step_x;
+                    stats.visited += 1;
+                    let Some((u, v)) = nearest_pixel(pt, k, wpx, hpx) else {
+                        continue;
+                    };
+                    let Some(d) = self.depth.valid_at(u, v) else {
+                        continue;
+                    };
+                    let sdf = d - pt.z;
+                    if sdf < -p.trunc {
+                        continue;
+                    }
+                    let t = (sdf * p.inv_trunc).min(1.0);
+                    // Indices past this part's storage (none: the split follows
+                    // the layers) read `None` and are skipped, never a panic.
+                    let idx = row + ix;
+                    match &mut self.storage {
+                        Storage::F32 { sum, count } => {
+                            let (Some(s), Some(c)) = (sum.get_mut(idx), count.get_mut(idx)) else {
+                                continue;
+                            };
+                            if p.remove {
+                                *s -= t;
+                                *c -= 1.0;
+                            } else {
+                                *s += t;
+                                *c += 1.0;
+                            }
+                        }
+                        Storage::Fixed { sum, count, value } => {
+                            let (Some(s), Some(c), Some(v)) =
+                                (sum.get_mut(idx), count.get_mut(idx), value.get_mut(idx))
+                            else {
+                                continue;
+                            };
+                            let q = math::round(t * FIXED_ONE) as i32;
+                            if p.remove {
+                                if *c == 0 {
+                                    stats.saturated += 1;
+                                    continue;
+                                }
+                                *s -= q;
+                                *c -= 1;
+                            } else {
+                                if *c == u16::MAX {
+                                    stats.saturated += 1;
+                                    continue;
+                                }
+                                *s += q;
+                                *c += 1;
+                            }
+                            *v = if *c == 0 {
+                                p.empty_q
+                            } else {
+                                average_q(*s, *c)
+                            };
+                        }
+                    }
+                    stats.updated += 1;
+                }
+            }
+        }
     }
 }
 

@@ -337,3 +337,84 @@ fn observed_marks_what_the_camera_saw_and_nothing_behind_it() {
     vol32.fuse(&dv, &k, &pose).unwrap();
     assert!(vol32.observed(front) && !vol32.observed(back));
 }
+
+/// A fusion pass split into slabs ([`TsdfVolume::integrate_in_parts`]) gives
+/// the volume and statistics of the whole pass, bit for bit, whatever the
+/// number of parts, the order they run in, threads running them at once, or a
+/// runner that leaves some unrun; re-fusion in parts too.
+#[test]
+fn fusion_in_parts_equals_one_pass() {
+    use qqslam_core::tsdf::{run_in_turn, FusePart, MAX_FUSE_PARTS};
+    let k = intrinsics();
+    let pose_a = look_at(Vec3::new(1.1, 0.9, -0.4), Vec3::new(1.0, 1.0, 1.1));
+    let pose_b = look_at(Vec3::new(-0.2, 1.2, 0.5), Vec3::new(1.0, 1.0, 1.1));
+    let depth_a = render(&pose_a, &k, &sphere);
+    let depth_b = render(&pose_b, &k, &plane);
+    let da = DepthView::new(W, W, &depth_a).unwrap();
+    let db = DepthView::new(W, W, &depth_b).unwrap();
+    let moved = pose_a.compose(&Pose::exp([0.03, -0.02, 0.0173, 0.02, -0.025, 0.01]));
+    let backwards = |parts: &mut [FusePart<'_>]| {
+        for p in parts.iter_mut().rev() {
+            p.run();
+        }
+    };
+    let threaded = |parts: &mut [FusePart<'_>]| {
+        std::thread::scope(|s| {
+            for p in parts.iter_mut() {
+                s.spawn(move || p.run());
+            }
+        });
+    };
+    let every_other = |parts: &mut [FusePart<'_>]| {
+        for p in parts.iter_mut().step_by(2) {
+            p.run();
+        }
+    };
+    type Runner<'r> = &'r dyn Fn(&mut [FusePart<'_>]);
+    let runners: [(&str, Runner<'_>); 4] = [
+        ("in turn", &run_in_turn),
+        ("backwards", &backwards),
+        ("threads", &threaded),
+        ("every other", &every_other),
+    ];
+    for storage in [TsdfStorage::Fixed, TsdfStorage::F32] {
+        let mut b0 = Vec::new();
+        let mut whole = volume(&mut b0, storage);
+        let s_a = whole.fuse(&da, &k, &moved).unwrap();
+        let s_b = whole.fuse(&db, &k, &pose_b).unwrap();
+        let s_r = whole.refuse(&da, &k, &moved, &pose_a).unwrap();
+        assert!(s_a.updated > 0 && s_b.updated > 0 && s_r.updated > 0);
+        for parts in [1, 2, 3, 7, MAX_FUSE_PARTS, 1000] {
+            for (name, runner) in runners {
+                let mut b1 = Vec::new();
+                let mut split = volume(&mut b1, storage);
+                let mut run = |p: &mut [FusePart<'_>]| runner(p);
+                let a = split
+                    .integrate_in_parts(&da, &k, &moved, false, parts, &mut run)
+                    .unwrap();
+                let b = split
+                    .integrate_in_parts(&db, &k, &pose_b, false, parts, &mut run)
+                    .unwrap();
+                let r = split
+                    .refuse_in_parts(&da, &k, &moved, &pose_a, parts, &mut run)
+                    .unwrap();
+                assert_eq!(
+                    (a, b, r),
+                    (s_a, s_b, s_r),
+                    "{storage:?}, {parts} parts, {name}"
+                );
+                assert!(
+                    volumes_equal_exactly(&split, &whole),
+                    "{storage:?}, {parts} parts, {name}"
+                );
+            }
+        }
+        // The runner sees at most MAX_FUSE_PARTS parts, and more than one when asked.
+        let mut b2 = Vec::new();
+        let mut v = volume(&mut b2, storage);
+        let mut seen = 0;
+        v.integrate_in_parts(&da, &k, &pose_a, false, 4, &mut |p| seen = p.len())
+            .unwrap();
+        assert_eq!(seen, 4);
+    }
+}

@@ -118,11 +118,20 @@ impl<'a> Mapper<'a> {
         frame: &FrameView<'_>,
         k: &Intrinsics,
         pose: &Pose,
+        eval: &mut dyn RayEvaluator,
     ) -> Result<(), SceneError> {
         if !pose.is_finite() {
             return Err(SceneError::BadConfig);
         }
-        self.model.tsdf_mut().fuse(&frame.depth, k, pose)?;
+        let parts = eval.fusion_parts();
+        self.model.tsdf_mut().integrate_in_parts(
+            &frame.depth,
+            k,
+            pose,
+            false,
+            parts,
+            &mut |p| eval.run_fusion(p),
+        )?;
         Ok(())
     }
 
@@ -149,7 +158,15 @@ impl<'a> Mapper<'a> {
         };
         if self.config.fuse_tsdf {
             eval.enter(Phase::Fusion);
-            self.model.tsdf_mut().fuse(&frame.depth, k, &pose)?;
+            let parts = eval.fusion_parts();
+            self.model.tsdf_mut().integrate_in_parts(
+                &frame.depth,
+                k,
+                &pose,
+                false,
+                parts,
+                &mut |p| eval.run_fusion(p),
+            )?;
         }
         eval.enter(Phase::KeyframeStore);
         let slot = self.store.add(frame, k, &pose, index, rng)?;
@@ -168,9 +185,15 @@ impl<'a> Mapper<'a> {
         let refined = self.store.pose(slot).unwrap_or(pose);
         if self.config.fuse_tsdf && self.config.refuse_tsdf && refined != pose {
             eval.enter(Phase::Fusion);
-            self.model
-                .tsdf_mut()
-                .refuse(&frame.depth, k, &pose, &refined)?;
+            let parts = eval.fusion_parts();
+            self.model.tsdf_mut().refuse_in_parts(
+                &frame.depth,
+                k,
+                &pose,
+                &refined,
+                parts,
+                &mut |p| eval.run_fusion(p),
+            )?;
         }
         self.last_keyframe = slot;
         Ok(KeyframeOutcome {

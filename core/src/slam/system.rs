@@ -314,7 +314,7 @@ impl<'a> SlamSystem<'a> {
         let c = *self.config();
         if c.fuse_tsdf && c.fuse_every_frame {
             eval.enter(Phase::Fusion);
-            self.mapper.fuse_frame(frame, k, pose)?;
+            self.mapper.fuse_frame(frame, k, pose, eval)?;
         }
         Ok(())
     }

@@ -149,12 +149,15 @@ pub fn run(
                             (Ok(o), Some(r)) => {
                                 let slots = store_slots(m.keyframes());
                                 let depth = &job.frame.depth;
+                                let parts = map_eval.fusion_parts();
                                 r.after_keyframe(
                                     o.slot,
                                     depth,
                                     &slots,
                                     m.model_mut().tsdf_mut(),
                                     &k,
+                                    parts,
+                                    &mut |p| map_eval.run_fusion(p),
                                 )
                                 .map(|()| o)
                             }

@@ -16,6 +16,7 @@ use qqslam_core::scene::{
     ChunkScratch, MapOptimizer, ModelGrads, Ray, SceneConfig, SceneError, SceneModel,
 };
 use qqslam_core::slam::{evaluate_chunks_staged, GradientRequest, Phase, PoseGroups, RayEvaluator};
+use qqslam_core::tsdf::{run_in_turn, FusePart, MAX_FUSE_PARTS};
 use qqslam_core::Arena;
 use qqslam_core::ShapeError;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -100,6 +101,15 @@ impl<'a> ThreadedEvaluator<'a> {
     /// Threads used.
     pub fn threads(&self) -> usize {
         self.workers.len()
+    }
+
+    /// Threads a TSDF fusion pass runs on: all of them, unless the lender is busy.
+    fn fusion_threads(&self) -> usize {
+        if self.busy.is_some_and(|b| b.load(Ordering::Relaxed) > 0) {
+            1
+        } else {
+            self.workers.len()
+        }
     }
 
     /// Evaluates on the calling thread alone whenever `busy` is nonzero: the
@@ -417,6 +427,41 @@ impl RayEvaluator for ThreadedEvaluator<'_> {
         r
     }
 
+    fn fusion_parts(&self) -> usize {
+        let threads = self.fusion_threads();
+        if threads > 1 {
+            // Several slabs per thread: the frustum's cross-section, and so a
+            // slab's work, changes along the volume.
+            (FUSION_PARTS_PER_THREAD * threads).min(MAX_FUSE_PARTS)
+        } else {
+            1
+        }
+    }
+
+    fn run_fusion(&mut self, parts: &mut [FusePart<'_>]) {
+        let threads = self.fusion_threads().min(parts.len()).max(1);
+        if threads == 1 {
+            run_in_turn(parts);
+            return;
+        }
+        // Thread `t` takes parts `t, t + threads, ...`: near and far slabs mixed.
+        let mut lanes: Vec<Vec<&mut FusePart<'_>>> = (0..threads).map(|_| Vec::new()).collect();
+        for (i, part) in parts.iter_mut().enumerate() {
+            lanes[i % threads].push(part);
+        }
+        let jobs: Vec<_> = lanes
+            .into_iter()
+            .map(|lane| {
+                move || {
+                    for part in lane {
+                        part.run();
+                    }
+                }
+            })
+            .collect();
+        run_jobs(jobs);
+    }
+
     fn enter(&mut self, phase: Phase) {
         self.phases.enter(phase);
     }
@@ -492,6 +537,9 @@ fn join<R>(h: std::thread::ScopedJoinHandle<'_, R>) -> R {
     h.join()
         .unwrap_or_else(|payload| std::panic::resume_unwind(payload))
 }
+
+/// Slabs per thread of a TSDF fusion pass.
+const FUSION_PARTS_PER_THREAD: usize = 4;
 
 /// Below this many floats a split is not worth a thread spawn.
 const PARALLEL_MIN: usize = 1 << 16;

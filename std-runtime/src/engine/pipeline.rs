@@ -28,7 +28,7 @@ use glam::Vec3;
 use qqslam_core::camera::{Intrinsics, Pose};
 use qqslam_core::encoding::SceneBound;
 use qqslam_core::scene::SceneModel;
-use qqslam_core::slam::{FrameReport, KeyframeStore, Mapper, SlamConfig, SlamSystem};
+use qqslam_core::slam::{FrameReport, KeyframeStore, Mapper, RayEvaluator, SlamConfig, SlamSystem};
 use qqslam_core::Arena;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
@@ -453,7 +453,10 @@ fn run_frames(
                 if let (Some(r), Some(slot)) = (refusion.as_mut(), report.keyframe) {
                     let slots = store_slots(system.keyframes());
                     let tsdf = system.model_mut().tsdf_mut();
-                    r.after_keyframe(slot, &frame.depth, &slots, tsdf, &k)?;
+                    let parts = eval.fusion_parts();
+                    r.after_keyframe(slot, &frame.depth, &slots, tsdf, &k, parts, &mut |p| {
+                        eval.run_fusion(p)
+                    })?;
                 }
                 let ms = t.elapsed().as_secs_f64() * 1e3;
                 let mut record = FrameRecord::new(i, &frame, &report, ms);

@@ -10,7 +10,7 @@ use crate::report::summary::RefusionStats;
 use anyhow::{anyhow, Result};
 use qqslam_core::camera::{DepthView, Intrinsics, Pose};
 use qqslam_core::slam::KeyframeStore;
-use qqslam_core::tsdf::TsdfVolume;
+use qqslam_core::tsdf::{FusePart, TsdfVolume};
 use std::collections::VecDeque;
 use std::time::Instant;
 
@@ -58,7 +58,9 @@ impl Refusion {
     /// fused at, forgets keyframes whose slot went to a later frame, and re-fuses
     /// the kept keyframes the adjustment moved, within the budget.
     /// `slots[s]` is the store's frame index and pose in slot `s`
-    /// ([`store_slots`]).
+    /// ([`store_slots`]). Each re-fusion pass is split into `parts` slabs
+    /// that `run` runs (see `TsdfVolume::integrate_in_parts`).
+    #[allow(clippy::too_many_arguments)]
     pub fn after_keyframe(
         &mut self,
         slot: usize,
@@ -66,6 +68,8 @@ impl Refusion {
         slots: &[(u32, Pose)],
         tsdf: &mut TsdfVolume<'_>,
         k: &Intrinsics,
+        parts: usize,
+        run: &mut dyn FnMut(&mut [FusePart<'_>]),
     ) -> Result<()> {
         let keyframe = |s: usize| slots.get(s).copied();
         let Some((frame_index, fused_at)) = keyframe(slot) else {
@@ -108,7 +112,7 @@ impl Refusion {
             let kf = &mut self.kept[i];
             let view = DepthView::new(k.width, k.height, &kf.depth)
                 .map_err(|e| anyhow!("keyframe {}: depth image: {e:?}", kf.frame_index))?;
-            tsdf.refuse(&view, k, &kf.fused_at, &now)
+            tsdf.refuse_in_parts(&view, k, &kf.fused_at, &now, parts, run)
                 .map_err(|e| anyhow!("re-fusing keyframe {}: {e:?}", kf.frame_index))?;
             kf.fused_at = now;
             self.stats.refusions += 1;
@@ -131,7 +135,7 @@ pub fn store_slots(store: &KeyframeStore<'_>) -> Vec<(u32, Pose)> {
 mod tests {
     use super::*;
     use qqslam_core::encoding::SceneBound;
-    use qqslam_core::tsdf::{TsdfConfig as VolumeConfig, TsdfStorage};
+    use qqslam_core::tsdf::{run_in_turn, TsdfConfig as VolumeConfig, TsdfStorage};
     use qqslam_core::Arena;
 
     const W: u32 = 16;
@@ -208,14 +212,16 @@ mod tests {
         let refused = with_volume(|v| {
             let mut r = Refusion::new(&settings(4)).unwrap();
             fuse(v, &d0, &p0);
-            r.after_keyframe(0, &d0, &[(0, p0)], v, &k).unwrap();
+            r.after_keyframe(0, &d0, &[(0, p0)], v, &k, 1, &mut run_in_turn)
+                .unwrap();
             fuse(v, &d1, &p1);
-            r.after_keyframe(1, &d1, &[(0, p0), (5, p1)], v, &k)
+            r.after_keyframe(1, &d1, &[(0, p0), (5, p1)], v, &k, 1, &mut run_in_turn)
                 .unwrap();
             assert_eq!(r.stats().refusions, 0, "nothing moved yet");
             fuse(v, &d2, &p2);
             let slots = [(0, p0_moved), (5, p1_nudged), (10, p2)];
-            r.after_keyframe(2, &d2, &slots, v, &k).unwrap();
+            r.after_keyframe(2, &d2, &slots, v, &k, 1, &mut run_in_turn)
+                .unwrap();
             assert_eq!(r.stats().refusions, 1, "{:?}", r.stats());
             assert_eq!(r.stats().kept_max, 3);
             vertices(v)
@@ -250,19 +256,22 @@ mod tests {
         let (after_one, after_two) = with_volume(|v| {
             let mut r = Refusion::new(&settings(1)).unwrap();
             fuse(v, &d0, &p0);
-            r.after_keyframe(0, &d0, &[(0, p0)], v, &k).unwrap();
+            r.after_keyframe(0, &d0, &[(0, p0)], v, &k, 1, &mut run_in_turn)
+                .unwrap();
             fuse(v, &d1, &p1);
-            r.after_keyframe(1, &d1, &[(0, p0), (5, p1)], v, &k)
+            r.after_keyframe(1, &d1, &[(0, p0), (5, p1)], v, &k, 1, &mut run_in_turn)
                 .unwrap();
             fuse(v, &d2, &p2);
             let slots = [(0, p0_moved), (5, p1_moved), (10, p2)];
-            r.after_keyframe(2, &d2, &slots, v, &k).unwrap();
+            r.after_keyframe(2, &d2, &slots, v, &k, 1, &mut run_in_turn)
+                .unwrap();
             assert_eq!((r.stats().refusions, r.stats().deferred), (1, 1));
             let after_one = vertices(v);
             // The next keyframe's turn re-fuses the deferred one.
             fuse(v, &d2, &p2);
             let slots = [(0, p0_moved), (5, p1_moved), (10, p2), (15, p2)];
-            r.after_keyframe(3, &d2, &slots, v, &k).unwrap();
+            r.after_keyframe(3, &d2, &slots, v, &k, 1, &mut run_in_turn)
+                .unwrap();
             assert_eq!((r.stats().refusions, r.stats().deferred), (2, 1));
             (after_one, vertices(v))
         });
@@ -296,9 +305,11 @@ mod tests {
         with_volume(|v| {
             let mut r = Refusion::new(&settings(4)).unwrap();
             fuse(v, &d0, &p0);
-            r.after_keyframe(0, &d0, &[(0, p0)], v, &k).unwrap();
+            r.after_keyframe(0, &d0, &[(0, p0)], v, &k, 1, &mut run_in_turn)
+                .unwrap();
             fuse(v, &d1, &p1);
-            r.after_keyframe(0, &d1, &[(7, p1)], v, &k).unwrap();
+            r.after_keyframe(0, &d1, &[(7, p1)], v, &k, 1, &mut run_in_turn)
+                .unwrap();
             assert_eq!(r.stats().refusions, 0);
             assert_eq!(r.kept.len(), 1);
             assert_eq!(r.kept[0].frame_index, 7);
