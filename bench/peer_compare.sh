@@ -83,7 +83,7 @@ EVO_APE="$VENV/bin/evo_ape"
 mkdir -p "$OUT"
 
 # ---------------------------------------------------------------- helpers
-ROWS=()   # "dataset|method|rate|seed|frames|evo_cm|qq_cm|scale|fps"
+ROWS=()   # "dataset|method|rate|seed|frames|evo_cm|qq_cm|scale|fps|loop_fps"
 
 # evo ATE RMSE in cm (SE(3) Umeyama alignment, default association)
 evo_rmse_cm() {  # gt est log
@@ -138,7 +138,7 @@ for DATASET in "${DATASETS[@]}"; do
     ate=$(evo_rmse_cm "$gt" "$dir/est.txt" "$dir/evo.txt")
     read -r qq scale <<< "$(qq_eval "$gt" "$dir/est.txt" "$dir/qqslam-eval.txt")"
     say "evo ATE RMSE: $ate cm, Sim(3) scale $scale"
-    ROWS+=("$name|open3d|$rate|-|$frames|$ate|$qq|$scale|$fps")
+    ROWS+=("$name|open3d|$rate|-|$frames|$ate|$qq|$scale|$fps|$fps")
 
     [ "$HAVE_QQ" = 1 ] || continue
     # qqslam: the same command at every rate (its trajectory uses timestamps
@@ -153,13 +153,15 @@ for DATASET in "${DATASETS[@]}"; do
         est="$qdir/trajectory.txt"
         frames=$(grep -cvE '^\s*(#|$)' "$est")
         fps=$(awk -v n="$frames" -v a="$t0" -v b="$t1" 'BEGIN{printf "%.2f", n/(b-a)}')
+        # The SLAM loop alone (no start-up, depth evaluation or writing), from metrics.json.
+        loop_fps=$("$PY" -c 'import json,sys; m=json.load(open(sys.argv[1])); print("%.2f" % m["fps"])' "$qdir/metrics.json" 2>/dev/null || echo "-")
         ate=$(evo_rmse_cm "$gt" "$est" "$qdir/evo.txt")
         read -r qq scale <<< "$(qq_eval "$gt" "$est" "$qdir/qqslam-eval.txt")"
-        say "evo ATE RMSE: $ate cm, Sim(3) scale $scale, $fps frames/s"
-        ROWS+=("$name|qqslam|$rate|$seed|$frames|$ate|$qq|$scale|$fps")
+        say "evo ATE RMSE: $ate cm, Sim(3) scale $scale, $fps frames/s ($loop_fps in the loop)"
+        ROWS+=("$name|qqslam|$rate|$seed|$frames|$ate|$qq|$scale|$fps|$loop_fps")
       else
         say "qqslam run failed, see $qdir.log"
-        ROWS+=("$name|qqslam|$rate|$seed|0|fail|fail|fail|-")
+        ROWS+=("$name|qqslam|$rate|$seed|0|fail|fail|fail|-|-")
       fi
     done
   done
@@ -171,11 +173,11 @@ echo
 # The vector extensions too: machines of one model name differ (with and without AVX-512).
 isa=$(awk '/^flags/{for (i = 2; i <= NF; i++) if ($i ~ /^(avx2|fma|avx512f)$/) printf "%s ", $i; exit}' /proc/cpuinfo)
 echo "CPU: $(awk -F': ' '/model name/{print $2; exit}' /proc/cpuinfo), $(getconf _NPROCESSORS_ONLN) cores, ${isa:-no AVX2}"
-printf '%-26s | %-7s | %5s | %4s | %6s | %8s | %9s | %8s | %8s\n' dataset method rate seed frames "evo cm" "qqslam cm" "Sim3 sc" "frames/s"
-printf -- '---------------------------+---------+-------+------+--------+----------+-----------+----------+---------\n'
+printf '%-26s | %-7s | %5s | %4s | %6s | %8s | %9s | %8s | %8s | %8s\n' dataset method rate seed frames "evo cm" "qqslam cm" "Sim3 sc" "frames/s" "loop f/s"
+printf -- '---------------------------+---------+-------+------+--------+----------+-----------+----------+----------+---------\n'
 for r in "${ROWS[@]}"; do
-  IFS='|' read -r d m rt sd fr a q sc f <<< "$r"
-  printf '%-26s | %-7s | %3s Hz | %4s | %6s | %8s | %9s | %8s | %8s\n' "$d" "$m" "$rt" "$sd" "$fr" "$a" "$q" "$sc" "$f"
+  IFS='|' read -r d m rt sd fr a q sc f lf <<< "$r"
+  printf '%-26s | %-7s | %3s Hz | %4s | %6s | %8s | %9s | %8s | %8s | %8s\n' "$d" "$m" "$rt" "$sd" "$fr" "$a" "$q" "$sc" "$f" "$lf"
 done
 echo
 echo "Summary: mean +- sample standard deviation over the runs of each cell (Open3D: one run)"
@@ -183,15 +185,15 @@ printf '%s\n' "${ROWS[@]}" | awk -F'|' '
   $6 != "fail" {
     k = $1 "|" $3 "|" $2
     if (!(k in n)) order[++nk] = k
-    n[k]++; a[k] += $6; a2[k] += $6 * $6; s[k] += $8; s2[k] += $8 * $8; f[k] += $9
+    n[k]++; a[k] += $6; a2[k] += $6 * $6; s[k] += $8; s2[k] += $8 * $8; f[k] += $9; lf[k] += $10
   }
   function sd(sum, sq, c) { return c > 1 ? sqrt((sq - sum * sum / c) / (c - 1) > 0 ? (sq - sum * sum / c) / (c - 1) : 0) : 0 }
   END {
-    printf "%-26s | %6s | %-7s | %4s | %-16s | %-18s | %8s\n", "dataset", "rate", "method", "runs", "ATE evo cm", "Sim(3) scale", "frames/s"
+    printf "%-26s | %6s | %-7s | %4s | %-16s | %-18s | %8s | %8s\n", "dataset", "rate", "method", "runs", "ATE evo cm", "Sim(3) scale", "frames/s", "loop f/s"
     for (i = 1; i <= nk; i++) {
       k = order[i]; split(k, p, "|"); c = n[k]
-      printf "%-26s | %3s Hz | %-7s | %4d | %6.2f +- %-6.2f | %7.4f +- %-7.4f | %8.2f\n",
-        p[1], p[2], p[3], c, a[k] / c, sd(a[k], a2[k], c), s[k] / c, sd(s[k], s2[k], c), f[k] / c
+      printf "%-26s | %3s Hz | %-7s | %4d | %6.2f +- %-6.2f | %7.4f +- %-7.4f | %8.2f | %8.2f\n",
+        p[1], p[2], p[3], c, a[k] / c, sd(a[k], a2[k], c), s[k] / c, sd(s[k], s2[k], c), f[k] / c, lf[k] / c
     }
   }'
-echo "(frames/s: Open3D = tracking+integration+raycast on CPU, OMP_NUM_THREADS=$OMP_NUM_THREADS, image loading excluded; qqslam = wall time of 'qqslam run', 2 threads)"
+echo "(frames/s: Open3D = tracking+integration+raycast on CPU, OMP_NUM_THREADS=$OMP_NUM_THREADS, image loading excluded (its loop f/s is the same figure); qqslam = wall time of 'qqslam run', 2 threads; its loop f/s = metrics.json's fps: the frame loop from the first frame's decoding to the last pose, without start-up, the depth evaluation and writing)"
