@@ -102,6 +102,33 @@ fn pose0() -> Pose {
     )
 }
 
+/// The room seen from `pose0` moved by (2, -1, 1) cm: the frame the
+/// tracker tests start from `pose0`.
+fn shifted_view(pose0: &Pose) -> (Vec<u8>, Vec<f32>) {
+    render(&Pose {
+        translation: pose0.translation + Vec3::new(0.02, -0.01, 0.01),
+        ..*pose0
+    })
+}
+
+/// One `track` of `frame` from `start` by a fresh tracker with `tracking`.
+fn track_once(
+    tracking: TrackingConfig,
+    scene: &qqslam_core::scene::SceneConfig,
+    model: &qqslam_core::scene::SceneModel<'_>,
+    frame: &FrameView<'_>,
+    start: Pose,
+    eval: &mut SerialEvaluator<'_>,
+) -> qqslam_core::slam::TrackResult {
+    use qqslam_core::slam::Tracker;
+    let mut mem = vec![0u8; Tracker::plan(&tracking, scene).bytes()];
+    let mut tracker = Tracker::new(tracking, scene, &mut Arena::new(&mut mem)).unwrap();
+    let mut rng = SplitMix64::new(7);
+    tracker
+        .track(model, frame, &intrinsics(), start, &mut rng, eval)
+        .unwrap()
+}
+
 #[test]
 fn tracking_recovers_a_perturbed_pose() {
     let cfg = config();
@@ -257,17 +284,11 @@ fn a_longer_frame_interval_scales_the_tracking_steps_for_that_frame_only() {
 /// recomputed here from the full run's losses.
 #[test]
 fn tracking_stops_when_the_loss_stalls_and_keeps_the_best_pose_so_far() {
-    use qqslam_core::slam::Tracker;
     let cfg = config();
     let mut buf = Vec::new();
     let pose0 = pose0();
     let (slam, mut eval, _) = initialised(&mut buf, pose0);
-    let k = intrinsics();
-    let pose1 = Pose {
-        translation: pose0.translation + Vec3::new(0.02, -0.01, 0.01),
-        ..pose0
-    };
-    let (rgb1, depth1) = render(&pose1);
+    let (rgb1, depth1) = shifted_view(&pose0);
     let frame1 = view(&rgb1, &depth1);
     let (patience, tolerance) = (2usize, 0.01f32);
     let mut results = Vec::new();
@@ -277,14 +298,14 @@ fn tracking_stops_when_the_loss_stalls_and_keeps_the_best_pose_so_far() {
             stop_tolerance: tolerance,
             ..cfg.tracking
         };
-        let mut mem = vec![0u8; Tracker::plan(&tracking, &cfg.scene).bytes()];
-        let mut tracker = Tracker::new(tracking, &cfg.scene, &mut Arena::new(&mut mem)).unwrap();
-        let mut rng = SplitMix64::new(7);
-        results.push(
-            tracker
-                .track(slam.model(), &frame1, &k, pose0, &mut rng, &mut eval)
-                .unwrap(),
-        );
+        results.push(track_once(
+            tracking,
+            &cfg.scene,
+            slam.model(),
+            &frame1,
+            pose0,
+            &mut eval,
+        ));
     }
     let (full, stopped) = (results[0], results[1]);
     assert_eq!(full.iterations, cfg.tracking.iterations);
@@ -333,29 +354,15 @@ fn tracking_stops_when_the_loss_stalls_and_keeps_the_best_pose_so_far() {
 fn tracking_with_fewer_stratified_samples_equals_a_scene_sampled_that_way() {
     use qqslam_core::persist;
     use qqslam_core::scene::SceneModel;
-    use qqslam_core::slam::Tracker;
     let cfg = config();
     let mut buf = Vec::new();
     let pose0 = pose0();
     let (slam, mut eval, _) = initialised(&mut buf, pose0);
-    let k = intrinsics();
-    let pose1 = Pose {
-        translation: pose0.translation + Vec3::new(0.02, -0.01, 0.01),
-        ..pose0
-    };
-    let (rgb1, depth1) = render(&pose1);
+    let (rgb1, depth1) = shifted_view(&pose0);
     let frame1 = view(&rgb1, &depth1);
     let fewer = cfg.scene.sampling.stratified / 2;
-    let track = |tracking: TrackingConfig,
-                 scene: &qqslam_core::scene::SceneConfig,
-                 model: &SceneModel<'_>,
-                 eval: &mut SerialEvaluator<'_>| {
-        let mut mem = vec![0u8; Tracker::plan(&tracking, scene).bytes()];
-        let mut tracker = Tracker::new(tracking, scene, &mut Arena::new(&mut mem)).unwrap();
-        let mut rng = SplitMix64::new(11);
-        tracker
-            .track(model, &frame1, &k, pose0, &mut rng, eval)
-            .unwrap()
+    let track = |tracking, scene, model: &SceneModel<'_>, eval: &mut SerialEvaluator<'_>| {
+        track_once(tracking, scene, model, &frame1, pose0, eval)
     };
     let reduced = TrackingConfig {
         stratified_samples: fewer,
