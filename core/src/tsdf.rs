@@ -563,13 +563,7 @@ impl<'a> TsdfVolume<'a> {
         old_pose: &Pose,
         new_pose: &Pose,
     ) -> Result<FuseStats, TsdfError> {
-        let a = self.unfuse(depth, k, old_pose)?;
-        let b = self.fuse(depth, k, new_pose)?;
-        Ok(FuseStats {
-            visited: a.visited + b.visited,
-            updated: a.updated + b.updated,
-            saturated: a.saturated + b.saturated,
-        })
+        self.refuse_in_parts(depth, k, old_pose, new_pose, 1, &mut run_in_turn)
     }
 
     /// [`Self::refuse`] with each pass split as [`Self::integrate_in_parts`] says.

@@ -158,15 +158,7 @@ impl<'a> Mapper<'a> {
         };
         if self.config.fuse_tsdf {
             eval.enter(Phase::Fusion);
-            let parts = eval.fusion_parts();
-            self.model.tsdf_mut().integrate_in_parts(
-                &frame.depth,
-                k,
-                &pose,
-                false,
-                parts,
-                &mut |p| eval.run_fusion(p),
-            )?;
+            self.fuse_frame(frame, k, &pose, eval)?;
         }
         eval.enter(Phase::KeyframeStore);
         let slot = self.store.add(frame, k, &pose, index, rng)?;
