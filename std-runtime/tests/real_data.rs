@@ -12,10 +12,10 @@ use qqslam::engine::pipeline::{run, Mode, RunOptions};
 use std::path::{Path, PathBuf};
 
 const SEGMENT: &str = "7scenes-redkitchen-600-799";
-/// ATE RMSE bound, metres (measured: 1.26 cm).
-const MAX_ATE: f64 = 0.015;
-/// Bound on |Sim(3) scale - 1| (measured: scale 1.0242).
-const MAX_SCALE_ERROR: f64 = 0.03;
+/// ATE RMSE bound, metres (measured: 1.09 cm).
+const MAX_ATE: f64 = 0.013;
+/// Bound on |Sim(3) scale - 1| (measured: scale 1.0129).
+const MAX_SCALE_ERROR: f64 = 0.02;
 
 fn segment() -> Option<PathBuf> {
     let root = std::env::var_os("QQSLAM_SHARED_DATA")

@@ -38,6 +38,21 @@ pub const VARIANTS: &[(&str, &[&str])] = &[
     ),
 ];
 
+/// Set on every row before the command line's `--set` and the row's own
+/// overrides: the table's rows are relative to the paper's full model, and a
+/// preset may switch one of its components off (the `7scenes` preset's codebook).
+pub const PAPER_COMPONENTS: &[&str] = &["codebook.enabled=true"];
+
+/// A row's `--set` list: [`PAPER_COMPONENTS`], then the command line's, then the row's.
+fn row_set(command_line: &[String], overrides: &[&str]) -> Vec<String> {
+    PAPER_COMPONENTS
+        .iter()
+        .map(|s| s.to_string())
+        .chain(command_line.iter().cloned())
+        .chain(overrides.iter().map(|s| s.to_string()))
+        .collect()
+}
+
 /// The paper's figure for a row: ATE RMSE (cm) averaged over its four
 /// ScanNet scenes (Table "Ablation study"), and the full model's figure in the
 /// same table, so that a row's effect reads as a ratio on any dataset.
@@ -314,7 +329,7 @@ pub fn run(
             source.preset =
                 Some(crate::app::commands::default_preset(&a.dataset, a.format)?.to_string());
         }
-        source.set.extend(overrides.iter().map(|s| s.to_string()));
+        source.set = row_set(&source.set, overrides);
         let mut cfg = source.resolve()?;
         if a.format.is_some() {
             cfg.dataset.format = a.format;
@@ -855,6 +870,41 @@ mod tests {
             );
         }
         assert_eq!(paper_figure("paper"), None);
+    }
+
+    /// On a preset that switches a paper component off (the `7scenes`
+    /// codebook) the rows still start from the paper's full model, and the
+    /// command line's keys still apply.
+    #[test]
+    fn rows_start_from_the_papers_components() {
+        let resolve = |user: &[&str], row: &str| {
+            let (_, overrides) = VARIANTS.iter().find(|(n, _)| *n == row).unwrap();
+            let user: Vec<String> = user.iter().map(|s| s.to_string()).collect();
+            crate::config::Config::resolve(Some("7scenes"), None, &row_set(&user, overrides))
+                .unwrap()
+        };
+        let preset = crate::config::Config::resolve(Some("7scenes"), None, &[]).unwrap();
+        assert!(!preset.codebook.enabled);
+        let full = resolve(&[], "Full Model");
+        assert!(full.codebook.enabled);
+        assert!(!resolve(&[], "w/o Codebook").codebook.enabled);
+        assert_eq!(resolve(&[], "64 codes").codebook.size, 64);
+        assert!(resolve(&[], "64 codes").codebook.enabled);
+        let user = resolve(
+            &["codebook.size=256", "codebook.enabled=false"],
+            "Full Model",
+        );
+        assert_eq!(user.codebook.size, 256);
+        assert!(
+            !user.codebook.enabled,
+            "the command line overrides the base"
+        );
+        let paper = crate::config::Config::resolve(Some("7scenes"), None, &["method=paper".into()])
+            .unwrap();
+        assert!(
+            paper.codebook.enabled,
+            "--method paper restores the codebook"
+        );
     }
 
     /// Every row's overrides resolve on every dataset preset into a
