@@ -753,33 +753,87 @@ impl<'a> TsdfVolume<'a> {
         v
     }
 
-    /// Requests from memory the cells that [`Self::lookup`] reads for the (up
-    /// to) 8 points from `i` on: their gathers miss the cache, and asking a
-    /// block ahead overlaps them with the current block's arithmetic.
+    /// [`Self::cell`] of the (up to) 8 points of `rows` from `i` on, 8 lanes at
+    /// a time (bit for bit the scalar function's results), with the cells'
+    /// vertices requested from memory now: the gathers of a block miss the
+    /// cache, and asking a block ahead overlaps them with the previous block's
+    /// arithmetic. Lanes past the end hold the cell of `u = 0`.
     #[inline(always)]
-    fn prefetch_cells(&self, [ux, uy, uz]: [&[f32]; 3], i: usize) {
+    fn cells(&self, [ux, uy, uz]: [&[f32]; 3], i: usize) -> Cells {
+        let n = ux.len();
+        let lanes = n.saturating_sub(i).min(8);
+        let r1 = f32x8::splat((self.config.resolution - 1) as f32);
+        let mut cells = Cells::EMPTY;
+        let mut base = [[0i32; 8]; 3];
+        for (d, row) in [ux, uy, uz].into_iter().enumerate() {
+            let u = simd::load(row.get(i..i + lanes).unwrap_or_default());
+            let x = u * r1;
+            let nan = x.is_nan();
+            // NaN lands at 0 with a zero derivative, as in `cell` (the fast
+            // min and max differ from `clamp` only on NaN lanes).
+            let xc = nan.select(f32x8::ZERO, x.fast_max(f32x8::ZERO).fast_min(r1));
+            // Unordered: NaN lanes count as clamped too.
+            let clamped = xc.simd_ne(x);
+            cells.live[d] = clamped.select(f32x8::ZERO, r1);
+            let b = xc.floor().min(r1 - f32x8::ONE);
+            cells.frac[d] = xc - b;
+            base[d] = b.trunc_int().to_array();
+        }
         let r = self.config.resolution as usize;
-        let rows = ux.iter().zip(uy).zip(uz).skip(i).take(8);
-        for ((&x, &y), &z) in rows {
-            let (base, _, _) = self.cell([x, y, z]);
-            let i0 = self.index(base[0], base[1], base[2]);
+        for (j, i0) in cells.base.iter_mut().enumerate().take(lanes) {
+            // In `0..resolution - 1` on every axis: the casts are exact.
+            *i0 = self.index(
+                base[0][j] as usize,
+                base[1][j] as usize,
+                base[2][j] as usize,
+            );
             // Corners x and x + 1 share a cache line nearly always.
             for off in [0, r, r * r, r + r * r] {
                 match &self.storage {
                     Storage::F32 { sum, count } => {
-                        if let (Some(a), Some(b)) = (sum.get(i0 + off), count.get(i0 + off)) {
-                            simd::prefetch(a);
-                            simd::prefetch(b);
+                        simd::prefetch_at(sum, *i0 + off);
+                        simd::prefetch_at(count, *i0 + off);
+                    }
+                    Storage::Fixed { value, .. } => simd::prefetch_at(value, *i0 + off),
+                }
+            }
+        }
+        cells
+    }
+
+    /// The 8 vertex values of each of the first `lanes` cells of `cells` (row
+    /// `c`: corner bit 0 = x, 1 = y, 2 = z), as [`Self::cell_values`] reads them.
+    #[inline(always)]
+    fn cells_values(&self, cells: &Cells, lanes: usize) -> [f32x8; 8] {
+        let mut v = [[0.0f32; 8]; 8];
+        match &self.storage {
+            Storage::Fixed { value, .. } => {
+                let r = self.config.resolution as usize;
+                let empty = self.config.empty_fixed();
+                let mut q = [[empty; 8]; 8];
+                for (j, &i0) in cells.base.iter().enumerate().take(lanes) {
+                    // Corners x and x + 1 are neighbours in memory: one read each.
+                    for (pair, off) in [0, r, r * r, r + r * r].into_iter().enumerate() {
+                        if let Some(&[a, b]) = value.get(i0 + off..i0 + off + 2) {
+                            q[2 * pair][j] = a;
+                            q[2 * pair + 1][j] = b;
                         }
                     }
-                    Storage::Fixed { value, .. } => {
-                        if let Some(a) = value.get(i0 + off) {
-                            simd::prefetch(a);
-                        }
+                }
+                let one = f32x8::splat(FIXED_ONE);
+                return q.map(|c| f32x8::new(c.map(f32::from)) / one);
+            }
+            Storage::F32 { .. } => {
+                let r = self.config.resolution as usize;
+                for (j, &i0) in cells.base.iter().enumerate().take(lanes) {
+                    for (c, vc) in v.iter_mut().enumerate() {
+                        vc[j] =
+                            self.value_at(i0 + (c & 1) + r * (((c >> 1) & 1) + r * ((c >> 2) & 1)));
                     }
                 }
             }
         }
+        v.map(f32x8::new)
     }
 
     /// Trilinear TSDF at normalised coordinate `u` (clamped to the bound) and its
@@ -810,7 +864,6 @@ impl<'a> TsdfVolume<'a> {
             got: u.len(),
         };
         let rows = soa_rows(u, n).ok_or(short)?;
-        let [ux, uy, uz] = rows;
         let mut grad = match grad {
             Some(g) => {
                 check_len(g, 3 * n)?;
@@ -823,31 +876,15 @@ impl<'a> TsdfVolume<'a> {
             None => None,
         };
         let mut i = 0;
-        self.prefetch_cells(rows, 0);
+        let mut next = self.cells(rows, 0);
         while i < n {
             let lanes = (n - i).min(8);
-            self.prefetch_cells(rows, i + lanes);
-            let mut v = [[0.0f32; 8]; 8];
-            let mut fr = [[0.0f32; 8]; 3];
-            let mut live = [[0.0f32; 8]; 3];
-            let block = ux.iter().zip(uy).zip(uz).skip(i).take(lanes);
-            for (j, ((&x, &y), &z)) in block.enumerate() {
-                let (base, f, l) = self.cell([x, y, z]);
-                let vals = self.cell_values(base);
-                for c in 0..8 {
-                    v[c][j] = vals[c];
-                }
-                for d in 0..3 {
-                    fr[d][j] = f[d];
-                    live[d][j] = l[d];
-                }
-            }
-            let (mut t, g) = trilinear(v.map(f32x8::new), fr.map(f32x8::new));
-            let mut g = [
-                g[0] * f32x8::new(live[0]),
-                g[1] * f32x8::new(live[1]),
-                g[2] * f32x8::new(live[2]),
-            ];
+            let cells = next;
+            next = self.cells(rows, i + lanes);
+            let v = self.cells_values(&cells, lanes);
+            let (fr, live) = (cells.frac, cells.live);
+            let (mut t, g) = trilinear(v, fr);
+            let mut g = [g[0] * live[0], g[1] * live[1], g[2] * live[2]];
             if apply_tanh {
                 t = t.tanh();
                 let s = f32x8::ONE - t * t;
@@ -868,6 +905,23 @@ impl<'a> TsdfVolume<'a> {
         }
         Ok(())
     }
+}
+
+/// The cells of 8 points: the index of each base vertex, the fractions and
+/// the derivative scales per axis (see [`TsdfVolume::cell`]).
+#[derive(Clone, Copy)]
+struct Cells {
+    base: [usize; 8],
+    frac: [f32x8; 3],
+    live: [f32x8; 3],
+}
+
+impl Cells {
+    const EMPTY: Self = Self {
+        base: [0; 8],
+        frac: [f32x8::ZERO; 3],
+        live: [f32x8::ZERO; 3],
+    };
 }
 
 /// World position of vertex `(i, j, k)` of a grid at `origin` with `voxel` spacing.

@@ -418,3 +418,82 @@ fn fusion_in_parts_equals_one_pass() {
         assert_eq!(seen, 4);
     }
 }
+
+/// The batch lookup (8 points at a time) against the one-point `sample`, bit
+/// for bit, on a fused sphere: values, tanh and gradients, at random points,
+/// at the bound's faces and vertices, outside it and at non-finite input, for
+/// batch lengths that leave a ragged last block.
+#[test]
+fn batch_lookup_equals_single_samples_bit_for_bit() {
+    for storage in [TsdfStorage::Fixed, TsdfStorage::F32] {
+        let mut buf = Vec::new();
+        let mut vol = volume(&mut buf, storage);
+        let k = intrinsics();
+        let pose = look_at(Vec3::new(1.0, 1.0, -0.2), Vec3::new(1.0, 1.0, 1.1));
+        let depth = render(&pose, &k, &sphere);
+        vol.fuse(&DepthView::new(W, W, &depth).unwrap(), &k, &pose)
+            .unwrap();
+        let mut pts: Vec<[f32; 3]> = Vec::new();
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        for _ in 0..301 {
+            let mut p = [0f32; 3];
+            for x in &mut p {
+                state = state
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                *x = (state >> 40) as f32 / (1u64 << 24) as f32 * 1.2 - 0.1;
+            }
+            pts.push(p);
+        }
+        let edge = [
+            0.0,
+            -0.0,
+            1.0,
+            1.0 - f32::EPSILON,
+            0.5,
+            f32::NAN,
+            f32::INFINITY,
+            -1e30,
+        ];
+        for &a in &edge {
+            for &b in &[0.0, 1.0, 0.25, f32::NAN] {
+                pts.push([a, b, 1.0 - b]);
+                pts.push([b, a, 0.5]);
+                pts.push([0.5, b, a]);
+            }
+        }
+        // A vertex of the grid exactly, on every axis.
+        let v = 17.0 / (RES - 1) as f32;
+        pts.push([v, v, v]);
+        for n in [pts.len(), 1, 7, 9, 16] {
+            let mut u = vec![0f32; 3 * n];
+            for (i, p) in pts.iter().take(n).enumerate() {
+                for d in 0..3 {
+                    u[d * n + i] = p[d];
+                }
+            }
+            for tanh in [false, true] {
+                let mut out = vec![0f32; n];
+                let mut grad = vec![0f32; 3 * n];
+                vol.lookup(&u, n, tanh, &mut out, Some(&mut grad)).unwrap();
+                for (i, p) in pts.iter().take(n).enumerate() {
+                    let (t, g) = vol.sample(*p);
+                    let (t, g) = if tanh {
+                        let th = wide::f32x8::splat(t).tanh().to_array()[0];
+                        let s = 1.0 - th * th;
+                        (th, g.map(|x| x * s))
+                    } else {
+                        (t, g)
+                    };
+                    let got = [out[i], grad[i], grad[n + i], grad[2 * n + i]];
+                    let want = [t, g[0], g[1], g[2]];
+                    assert_eq!(
+                        got.map(f32::to_bits),
+                        want.map(f32::to_bits),
+                        "{storage:?} point {p:?} (tanh {tanh}, n {n}): {got:?} against {want:?}"
+                    );
+                }
+            }
+        }
+    }
+}

@@ -134,15 +134,10 @@ pub(crate) fn gather_pairs(lt: &[[f32; 2]], idx: &[u32; 8]) -> [f32x8; 2] {
     }
 }
 
-/// Asks the CPU to bring the cache line holding `v` closer (a hint: no effect on
-/// any result, and a no-op where the target has no prefetch instruction).
-#[inline(always)]
-pub(crate) fn prefetch<T>(v: &T) {
-    prefetch_at(core::slice::from_ref(v), 0);
-}
-
-/// [`prefetch`] of element `i` of `s` without a bounds check: an index past
-/// the end only names an address, which a prefetch may (it never faults).
+/// Asks the CPU to bring the cache line holding element `i` of `s` closer (a
+/// hint: no effect on any result, and a no-op where the target has no prefetch
+/// instruction). No bounds check: an index past the end only names an address,
+/// which a prefetch may (it never faults).
 #[inline(always)]
 pub(crate) fn prefetch_at<T>(s: &[T], i: usize) {
     let p = s.as_ptr().wrapping_add(i);
@@ -277,7 +272,6 @@ mod tests {
     #[test]
     fn prefetch_past_the_end_does_not_fault() {
         let s = [1.0f32; 4];
-        prefetch(&s[0]);
         prefetch_at(&s, 3);
         prefetch_at(&s, 1 << 20);
         prefetch_at(&s[..0], 0);
