@@ -60,6 +60,22 @@ pub fn quartic_cdf(v: f32, n: f32) -> f32 {
     (15.0 / 16.0 * w * (1.0 - 2.0 / 3.0 * w2 + 0.2 * w2 * w2) + 0.5).clamp(0.0, 1.0)
 }
 
+/// The first bin of the window of coordinate `x` ([`OneBlob::windows`], `nb`
+/// bins): `floor(x nb) - 2`, one more from the bin's middle on, mod `nb`.
+#[inline]
+fn window_start(x: f32, nb: i64) -> u8 {
+    let t = x * nb as f32;
+    let f = crate::math::floor(t);
+    // Saturating cast; far outside [0, 1] every bin is 0 anyway (and a
+    // NaN compares false).
+    let upper_half = i64::from(t - f >= 0.5);
+    // Saturating: `f` of -inf (or below -2^63) casts to i64::MIN.
+    (f as i64)
+        .saturating_sub(2)
+        .saturating_add(upper_half)
+        .rem_euclid(nb) as u8
+}
+
 impl OneBlob {
     /// An encoder with `bins` bins per axis (`1..=MAX_BINS`; METHOD.md: 16).
     pub fn new(bins: u32) -> Result<Self, EncodingError> {
@@ -109,17 +125,27 @@ impl OneBlob {
             starts.fill(0);
             return Ok(());
         }
-        for (s, &x) in starts.iter_mut().zip(u) {
-            let t = x * nb as f32;
-            let f = crate::math::floor(t);
-            // Saturating cast; far outside [0, 1] every bin is 0 anyway (and a
-            // NaN compares false).
-            let upper_half = i64::from(t - f >= 0.5);
-            // Saturating: `f` of -inf (or below -2^63) casts to i64::MIN.
-            *s = (f as i64)
-                .saturating_sub(2)
-                .saturating_add(upper_half)
-                .rem_euclid(nb) as u8;
+        let nbf = f32x8::splat(nb as f32);
+        let (mut xs, mut ss) = (u.chunks_exact(8), starts.chunks_exact_mut(8));
+        for (x8, s8) in (&mut xs).zip(&mut ss) {
+            let t = load(x8) * nbf;
+            // Below 2^23 in magnitude (so no NaN either), `floor` here and
+            // `math::floor` agree and the floor fits an i32.
+            if !t.abs().simd_lt(f32x8::splat(8_388_608.0)).all() {
+                for (s, &x) in s8.iter_mut().zip(x8) {
+                    *s = window_start(x, nb);
+                }
+                continue;
+            }
+            let f = t.floor();
+            let upper = (t - f).simd_ge(f32x8::splat(0.5)).to_bitmask();
+            for (j, (s, fj)) in s8.iter_mut().zip(f.trunc_int().to_array()).enumerate() {
+                let m = i64::from(fj) - 2 + i64::from((upper >> j) & 1);
+                *s = m.rem_euclid(nb) as u8;
+            }
+        }
+        for (s, &x) in ss.into_remainder().iter_mut().zip(xs.remainder()) {
+            *s = window_start(x, nb);
         }
         Ok(())
     }
@@ -432,6 +458,62 @@ mod tests {
 
     /// Found by the `capi` fuzz target: a coordinate of -inf (a point far
     /// outside the bound) overflowed the window arithmetic.
+    #[test]
+    fn windows_eight_at_a_time_equal_the_scalar_rule() {
+        const LEN: usize = 3 * 1400;
+        let mut u = [0f32; LEN];
+        let special = [
+            f32::NAN,
+            0.0,
+            -0.0,
+            1.0,
+            0.5,
+            1e-9,
+            -1e-9,
+            1e6,
+            -1e6,
+            3e38,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            524_288.0,
+            524_287.9,
+        ];
+        let mut len = 0;
+        for x in special {
+            u[len] = x;
+            len += 1;
+        }
+        // Bin middles and boundaries exactly, and their neighbours.
+        for k in 0..=32 {
+            let x = k as f32 / 32.0;
+            for v in [
+                x,
+                f32::from_bits(x.to_bits() + 1),
+                f32::from_bits(x.to_bits().max(1) - 1),
+            ] {
+                u[len] = v;
+                len += 1;
+            }
+        }
+        for (i, v) in u.iter_mut().enumerate().skip(len) {
+            *v = i as f32 / LEN as f32 * 1.4 - 0.2;
+        }
+        for bins in [16u32, 5, 7] {
+            let ob = OneBlob::new(bins).unwrap();
+            for n in [LEN / 3, 1, 5, 8, 9] {
+                let mut starts = [99u8; LEN];
+                ob.windows(&u[..3 * n], n, &mut starts[..3 * n]).unwrap();
+                for (i, (&s, &x)) in starts[..3 * n].iter().zip(&u).enumerate() {
+                    assert_eq!(
+                        s,
+                        window_start(x, i64::from(bins)),
+                        "bins {bins}, n {n}, u[{i}] = {x}"
+                    );
+                }
+            }
+        }
+    }
+
     #[test]
     fn windows_of_extreme_coordinates_are_in_range() {
         let ob = OneBlob::new(16).unwrap();
