@@ -741,14 +741,22 @@ impl<'a> TsdfVolume<'a> {
         (base, fr, live)
     }
 
-    /// Values of the 8 vertices of the cell at `base` (corner bit 0 = x, 1 = y, 2 = z).
+    /// Offsets from a cell's base vertex to the first vertex of each of its 4
+    /// x-neighbour pairs (pair `p` holds corners `2p` and `2p + 1`).
     #[inline(always)]
-    fn cell_values(&self, base: [usize; 3]) -> [f32; 8] {
-        let i0 = self.index(base[0], base[1], base[2]);
+    fn pair_offsets(&self) -> [usize; 4] {
         let r = self.config.resolution as usize;
+        [0, r, r * r, r + r * r]
+    }
+
+    /// Values of the 8 vertices of the cell whose base vertex has index `i0`
+    /// (corner bit 0 = x, 1 = y, 2 = z).
+    #[inline(always)]
+    fn cell_values(&self, i0: usize) -> [f32; 8] {
         let mut v = [0.0f32; 8];
-        for (c, vc) in v.iter_mut().enumerate() {
-            *vc = self.value_at(i0 + (c & 1) + r * (((c >> 1) & 1) + r * ((c >> 2) & 1)));
+        for (pair, off) in self.pair_offsets().into_iter().enumerate() {
+            v[2 * pair] = self.value_at(i0 + off);
+            v[2 * pair + 1] = self.value_at(i0 + off + 1);
         }
         v
     }
@@ -779,7 +787,7 @@ impl<'a> TsdfVolume<'a> {
             cells.frac[d] = xc - b;
             base[d] = b.trunc_int().to_array();
         }
-        let r = self.config.resolution as usize;
+        let offsets = self.pair_offsets();
         for (j, i0) in cells.base.iter_mut().enumerate().take(lanes) {
             // In `0..resolution - 1` on every axis: the casts are exact.
             *i0 = self.index(
@@ -788,7 +796,7 @@ impl<'a> TsdfVolume<'a> {
                 base[2][j] as usize,
             );
             // Corners x and x + 1 share a cache line nearly always.
-            for off in [0, r, r * r, r + r * r] {
+            for off in offsets {
                 match &self.storage {
                     Storage::F32 { sum, count } => {
                         simd::prefetch_at(sum, *i0 + off);
@@ -808,12 +816,11 @@ impl<'a> TsdfVolume<'a> {
         let mut v = [[0.0f32; 8]; 8];
         match &self.storage {
             Storage::Fixed { value, .. } => {
-                let r = self.config.resolution as usize;
                 let empty = self.config.empty_fixed();
                 let mut q = [[empty; 8]; 8];
                 for (j, &i0) in cells.base.iter().enumerate().take(lanes) {
                     // Corners x and x + 1 are neighbours in memory: one read each.
-                    for (pair, off) in [0, r, r * r, r + r * r].into_iter().enumerate() {
+                    for (pair, off) in self.pair_offsets().into_iter().enumerate() {
                         if let Some(&[a, b]) = value.get(i0 + off..i0 + off + 2) {
                             q[2 * pair][j] = a;
                             q[2 * pair + 1][j] = b;
@@ -824,11 +831,9 @@ impl<'a> TsdfVolume<'a> {
                 return q.map(|c| f32x8::new(c.map(f32::from)) / one);
             }
             Storage::F32 { .. } => {
-                let r = self.config.resolution as usize;
                 for (j, &i0) in cells.base.iter().enumerate().take(lanes) {
-                    for (c, vc) in v.iter_mut().enumerate() {
-                        vc[j] =
-                            self.value_at(i0 + (c & 1) + r * (((c >> 1) & 1) + r * ((c >> 2) & 1)));
+                    for (vc, x) in v.iter_mut().zip(self.cell_values(i0)) {
+                        vc[j] = x;
                     }
                 }
             }
@@ -841,7 +846,7 @@ impl<'a> TsdfVolume<'a> {
     #[must_use]
     pub fn sample(&self, u: [f32; 3]) -> (f32, [f32; 3]) {
         let (base, fr, live) = self.cell(u);
-        let (t, g) = trilinear(self.cell_values(base), fr);
+        let (t, g) = trilinear(self.cell_values(self.index(base[0], base[1], base[2])), fr);
         (t, [g[0] * live[0], g[1] * live[1], g[2] * live[2]])
     }
 

@@ -66,13 +66,17 @@ pub fn quartic_cdf(v: f32, n: f32) -> f32 {
 fn window_start(x: f32, nb: i64) -> u8 {
     let t = x * nb as f32;
     let f = crate::math::floor(t);
-    // Saturating cast; far outside [0, 1] every bin is 0 anyway (and a
-    // NaN compares false).
-    let upper_half = i64::from(t - f >= 0.5);
-    // Saturating: `f` of -inf (or below -2^63) casts to i64::MIN.
-    (f as i64)
-        .saturating_sub(2)
-        .saturating_add(upper_half)
+    // Saturating cast: `f` of -inf (or below -2^63) casts to i64::MIN; far
+    // outside [0, 1] every bin is 0 anyway (and a NaN compares false).
+    wrap_window(f as i64, t - f >= 0.5, nb)
+}
+
+/// [`window_start`] from the floor `f` of `x nb` and whether `x nb` lies in
+/// the upper half of its bin (saturating, so that any `f` is in range).
+#[inline(always)]
+fn wrap_window(f: i64, upper_half: bool, nb: i64) -> u8 {
+    f.saturating_sub(2)
+        .saturating_add(i64::from(upper_half))
         .rem_euclid(nb) as u8
 }
 
@@ -140,8 +144,7 @@ impl OneBlob {
             let f = t.floor();
             let upper = (t - f).simd_ge(f32x8::splat(0.5)).to_bitmask();
             for (j, (s, fj)) in s8.iter_mut().zip(f.trunc_int().to_array()).enumerate() {
-                let m = i64::from(fj) - 2 + i64::from((upper >> j) & 1);
-                *s = m.rem_euclid(nb) as u8;
+                *s = wrap_window(i64::from(fj), (upper >> j) & 1 == 1, nb);
             }
         }
         for (s, &x) in ss.into_remainder().iter_mut().zip(xs.remainder()) {
@@ -456,8 +459,6 @@ mod tests {
         }
     }
 
-    /// Found by the `capi` fuzz target: a coordinate of -inf (a point far
-    /// outside the bound) overflowed the window arithmetic.
     #[test]
     fn windows_eight_at_a_time_equal_the_scalar_rule() {
         const LEN: usize = 3 * 1400;
@@ -514,6 +515,8 @@ mod tests {
         }
     }
 
+    /// Found by the `capi` fuzz target: a coordinate of -inf (a point far
+    /// outside the bound) overflowed the window arithmetic.
     #[test]
     fn windows_of_extreme_coordinates_are_in_range() {
         let ob = OneBlob::new(16).unwrap();
