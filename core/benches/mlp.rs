@@ -1,11 +1,14 @@
 //! MLP kernel benchmark: forward and forward+backward throughput of the two
 //! QQ-SLAM networks at the tracking batch (1024 rays x 43 samples = 44 032
-//! points), scalar vs SIMD, as a fraction of this machine's FMA peak measured in
-//! the same run with a register-resident loop.
+//! points), scalar vs SIMD (the build's 8-lane form and, on a processor with
+//! AVX-512F, the 16-lane form chosen at run time), each as a fraction of this
+//! machine's FMA peak for its vector width, measured in the same run with a
+//! register-resident loop.
 //!
 //! Run: `cargo bench -p qqslam-core --bench mlp` (single thread; numbers are
 //! medians of repeated runs).
 
+use qqslam_core::isa::{self, Isa};
 use qqslam_core::nn::{Activation, Backend, MlpScratch, MlpSpec};
 use qqslam_core::Arena;
 use std::hint::black_box;
@@ -52,15 +55,54 @@ fn fma_peak() -> f64 {
     (iters * 12 * 8 * 2) as f64 / secs / 1e9
 }
 
+/// [`fma_peak`] for 16-lane AVX-512F vectors, `None` without them.
+fn fma_peak_avx512() -> Option<f64> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm512_fmadd_ps, _mm512_set1_ps};
+        #[target_feature(enable = "avx512f")]
+        fn chains(iters: u64) -> f32 {
+            let mut acc = [_mm512_set1_ps(0.0); 12];
+            let a = _mm512_set1_ps(black_box(0.999_999));
+            let b = _mm512_set1_ps(black_box(1e-7));
+            for _ in 0..iters {
+                for x in acc.iter_mut() {
+                    *x = _mm512_fmadd_ps(*x, a, b);
+                }
+            }
+            black_box(acc);
+            0.0
+        }
+        if isa::detected() != Isa::Avx512 {
+            return None;
+        }
+        let iters = 20_000_000u64;
+        // SAFETY: `detected` found AVX-512F enabled by the operating system.
+        #[allow(unsafe_code)]
+        let secs = time(5, || {
+            black_box(unsafe { chains(iters) });
+        });
+        Some((iters * 12 * 16 * 2) as f64 / secs / 1e9)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    None
+}
+
 struct Row {
     name: &'static str,
-    backend: Backend,
+    backend: &'static str,
     chunk: usize,
     fwd: f64,
     fwd_bwd: f64,
 }
 
-fn bench_mlp(name: &'static str, spec: &MlpSpec, backend: Backend, chunk: usize) -> Row {
+fn bench_mlp(
+    name: &'static str,
+    spec: &MlpSpec,
+    (label, backend, form): (&'static str, Backend, Isa),
+    chunk: usize,
+) -> Row {
+    isa::limit(form);
     let chunks = POINTS.div_ceil(chunk);
     let mut state = 0x1234_5678u32;
     let mut rnd = move || {
@@ -110,10 +152,11 @@ fn bench_mlp(name: &'static str, spec: &MlpSpec, backend: Backend, chunk: usize)
         }
     });
     black_box(&grads);
+    isa::limit(Isa::Avx512);
     let pts = (chunks * chunk) as f64;
     Row {
         name,
-        backend,
+        backend: label,
         chunk,
         fwd: pts / fwd,
         fwd_bwd: pts / fwd_bwd,
@@ -122,8 +165,20 @@ fn bench_mlp(name: &'static str, spec: &MlpSpec, backend: Backend, chunk: usize)
 
 fn main() {
     let peak = fma_peak();
+    let peak16 = fma_peak_avx512();
     println!("qqslam MLP benchmark, 1 thread, batch {POINTS} points (1024 rays x 43 samples)");
     println!("measured FMA peak (register-resident f32x8 mul_add loop): {peak:.1} GFLOP/s");
+    let mut forms = vec![
+        ("Scalar", Backend::Scalar, Isa::Build, peak),
+        ("Simd8", Backend::Simd, Isa::Build, peak),
+    ];
+    match peak16 {
+        Some(p) => {
+            println!("measured FMA peak (the same in 16-lane AVX-512F vectors): {p:.1} GFLOP/s");
+            forms.push(("Simd16", Backend::Simd, Isa::Avx512, p));
+        }
+        None => println!("no AVX-512F here: the 8-lane form is the only SIMD form"),
+    }
     let sdf = MlpSpec::new(&[81, 32, 16], Activation::Relu, Activation::Identity, false).unwrap();
     let rgb = MlpSpec::new(
         &[63, 32, 32, 3],
@@ -147,15 +202,15 @@ fn main() {
     let mut results = Vec::new();
     for (name, spec) in [("81-32-16", &sdf), ("63-32-32-3", &rgb)] {
         for &chunk in &[POINTS, 43 * 12] {
-            for backend in [Backend::Scalar, Backend::Simd] {
-                let r = bench_mlp(name, spec, backend, chunk);
+            for &(label, backend, form, peak) in &forms {
+                let r = bench_mlp(name, spec, (label, backend, form), chunk);
                 let macs = spec.macs_per_point() as f64;
                 let gf = r.fwd * 2.0 * macs / 1e9;
                 let gfb = r.fwd_bwd * 6.0 * macs / 1e9;
                 println!(
                     "{:<12} {:>7} {:>6} {:>12.2} {:>9.1} {:>6.1}% {:>12.2} {:>9.1} {:>6.1}%",
                     r.name,
-                    format!("{:?}", r.backend),
+                    r.backend,
                     r.chunk,
                     r.fwd / 1e6,
                     gf,
@@ -168,15 +223,18 @@ fn main() {
             }
         }
     }
-    println!("\nSIMD / scalar speed-up (same network and chunk):");
-    for pair in results.chunks(2) {
-        println!(
-            "  {:<12} chunk {:>6}: forward {:.2}x, forward+backward {:.2}x",
-            pair[0].name,
-            pair[0].chunk,
-            pair[1].fwd / pair[0].fwd,
-            pair[1].fwd_bwd / pair[0].fwd_bwd
-        );
+    println!("\nspeed-up over the scalar form (same network and chunk):");
+    for group in results.chunks(forms.len()) {
+        for r in &group[1..] {
+            println!(
+                "  {:<12} chunk {:>6} {:<7}: forward {:.2}x, forward+backward {:.2}x",
+                r.name,
+                r.chunk,
+                r.backend,
+                r.fwd / group[0].fwd,
+                r.fwd_bwd / group[0].fwd_bwd
+            );
+        }
     }
     println!(
         "(FLOPs: forward 2*MACs per point, forward+backward 6*MACs: input and weight gradients.)"

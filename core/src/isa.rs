@@ -6,9 +6,10 @@
 //! in one run and for reproducing a narrower machine. Every form computes the
 //! same bits: the choice changes speed only.
 //!
-//! Kernels with a wider form: the codebook's nearest-code search
-//! ([`crate::encoding::Codebook::forward`], AVX-512F; in builds with FMA, whose
-//! fused arithmetic it repeats).
+//! Kernels with a wider form (AVX-512F, in builds with FMA, whose fused
+//! arithmetic they repeat): the dense layer product and the weight gradient
+//! of [`crate::nn::kernels`] (also under the sparse first layer), and the
+//! codebook's nearest-code search ([`crate::encoding::Codebook::forward`]).
 
 use core::sync::atomic::{AtomicU8, Ordering};
 

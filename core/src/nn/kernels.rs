@@ -5,6 +5,8 @@
 //!
 //! Notation: `W` is `out x in` row-major, `x` is `in x n`, `y`/`dz` are `out x n`.
 
+#[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
+mod avx512;
 pub mod scalar;
 pub mod simd;
 pub mod sparse;

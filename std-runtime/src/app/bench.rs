@@ -11,12 +11,17 @@
 //! `optimizer_step`. Each timed call runs one iteration, so it leaves out the
 //! keyframe pose steps taken every `pose_every` iterations (a few 6-vector
 //! Adam updates).
+//!
+//! With several kernel forms ([`qqslam_core::isa`]) the forms take turns
+//! iteration by iteration, so a drift of the machine's speed during the run
+//! reaches each of them alike.
 
 use crate::engine::parallel::{ThreadedEvaluator, WorkerMemory};
 use anyhow::Result;
 use qqslam_core::camera::{DepthView, FrameView, Intrinsics, Pose, RgbView};
 use qqslam_core::encoding::{QueryConfig, SceneBound};
 use qqslam_core::glam::Vec3;
+use qqslam_core::isa::{self, Isa};
 use qqslam_core::rng::SplitMix64;
 use qqslam_core::scene::{
     sample_batch, synthetic_rays, MapLearningRates, MapOptimizer, Ray, SceneConfig, SceneModel,
@@ -34,6 +39,8 @@ use std::time::Instant;
 pub struct StepTimes {
     /// Threads.
     pub threads: usize,
+    /// Kernel form ([`Isa::name`]).
+    pub form: &'static str,
     /// Tracking iteration (1024 rays), median ms.
     pub tracking_ms: f64,
     /// Mapping iteration (2048 rays), median ms.
@@ -82,8 +89,35 @@ pub fn bench_config() -> SceneConfig {
     }
 }
 
-/// Times `iters` tracking and mapping iterations on `threads` threads.
-pub fn step_times(threads: usize, iters: usize) -> Result<StepTimes> {
+/// Restores the widest kernel form when dropped (also on an early error).
+struct FormGuard;
+
+impl FormGuard {
+    fn set(form: Isa) -> Self {
+        isa::limit(form);
+        FormGuard
+    }
+}
+
+impl Drop for FormGuard {
+    fn drop(&mut self) {
+        isa::limit(Isa::Avx512);
+    }
+}
+
+/// The kernel forms to time: the active one, or with `all` every form the
+/// processor runs, narrowest first.
+fn forms(all: bool) -> Vec<Isa> {
+    if all && isa::detected() > Isa::Build {
+        vec![Isa::Build, isa::detected()]
+    } else {
+        vec![isa::active()]
+    }
+}
+
+/// Times `iters` tracking and mapping iterations on `threads` threads under
+/// each of `forms` (alternating): one entry per form.
+pub fn step_times(threads: usize, iters: usize, forms: &[Isa]) -> Result<Vec<StepTimes>> {
     let cfg = bench_config();
     let bundle_cfg = BundleConfig::default();
     let store_cfg = KeyframeStoreConfig {
@@ -126,8 +160,10 @@ pub fn step_times(threads: usize, iters: usize) -> Result<StepTimes> {
         let pose = Pose::exp([0.2 * s, -0.1 * s, 0.3 * s, 0.1 * s, -0.2 * s, 0.05 * s]);
         current = store.add(&frame, &k, &pose, i, &mut rng)?;
     }
-    let mut map_ms = Vec::new();
+    let mut map_ms = vec![Vec::new(); forms.len()];
     for it in 0..iters + 2 {
+        let (f, form) = (it % forms.len(), forms[it % forms.len()]);
+        let _form = FormGuard::set(form);
         let t = Instant::now();
         bundle.run(
             &mut model,
@@ -141,13 +177,15 @@ pub fn step_times(threads: usize, iters: usize) -> Result<StepTimes> {
             &mut eval,
         )?;
         if it >= 2 {
-            map_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            map_ms[f].push(t.elapsed().as_secs_f64() * 1e3);
         }
     }
-    let mut track_ms = Vec::new();
+    let mut track_ms = vec![Vec::new(); forms.len()];
     let mut pose = Pose::IDENTITY;
     let mut adam = PoseAdam::new();
     for it in 0..iters + 2 {
+        let (f, form) = (it % forms.len(), forms[it % forms.len()]);
+        let _form = FormGuard::set(form);
         let b = &track_batches[it % 4];
         let t = Instant::now();
         let zb = &mut z[..b.len() * per_ray];
@@ -167,39 +205,65 @@ pub fn step_times(threads: usize, iters: usize) -> Result<StepTimes> {
         )?;
         adam.step(&PoseAdamConfig::default(), &mut pose, g[0]);
         if it >= 2 {
-            track_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            track_ms[f].push(t.elapsed().as_secs_f64() * 1e3);
         }
     }
-    Ok(StepTimes {
-        threads,
-        tracking_ms: median(track_ms),
-        mapping_ms: median(map_ms),
-    })
+    Ok(forms
+        .iter()
+        .zip(track_ms.into_iter().zip(map_ms))
+        .map(|(form, (t, m))| StepTimes {
+            threads,
+            form: form.name(),
+            tracking_ms: median(t),
+            mapping_ms: median(m),
+        })
+        .collect())
 }
 
 /// Runs the benchmark and prints a table (and, with reference times, the ratios).
 pub fn run(
     threads: &[usize],
     iters: usize,
+    all_forms: bool,
     torch_tracking_ms: Option<f64>,
     torch_mapping_ms: Option<f64>,
 ) -> Result<Vec<StepTimes>> {
+    let forms = forms(all_forms);
+    // Two forms alternate: each gets `iters` iterations of its own.
+    let per_form = iters * forms.len();
     println!("qqslam step benchmark (torch_step_bench.py setting), median of {iters} iterations");
     println!(
-        "{:>7} {:>14} {:>14}",
-        "threads", "tracking ms", "mapping ms"
+        "{:>7} {:>12} {:>14} {:>14}",
+        "threads", "kernels", "tracking ms", "mapping ms"
     );
     let mut out = Vec::new();
     for &t in threads {
-        let s = step_times(t, iters)?;
+        let rows = step_times(t, per_form, &forms)?;
+        for s in &rows {
+            println!(
+                "{:>7} {:>12} {:>14.1} {:>14.1}",
+                s.threads, s.form, s.tracking_ms, s.mapping_ms
+            );
+        }
+        if let [narrow, wide] = &rows[..] {
+            println!(
+                "{:>7} {:>12} {:>13.2}x {:>13.2}x",
+                t,
+                "speed-up",
+                narrow.tracking_ms / wide.tracking_ms,
+                narrow.mapping_ms / wide.mapping_ms
+            );
+        }
+        out.extend(rows);
+    }
+    if all_forms && forms.len() == 1 {
         println!(
-            "{:>7} {:>14.1} {:>14.1}",
-            s.threads, s.tracking_ms, s.mapping_ms
+            "(only one kernel form on this processor: {})",
+            forms[0].name()
         );
-        out.push(s);
     }
     if let (Some(tt), Some(tm)) = (torch_tracking_ms, torch_mapping_ms) {
-        for s in &out {
+        for s in out.iter().filter(|s| s.form == isa::active().name()) {
             println!(
                 "PyTorch / qqslam on {} threads: tracking {:.1}x, mapping {:.1}x (PyTorch {tt:.1} / {tm:.1} ms)",
                 s.threads,

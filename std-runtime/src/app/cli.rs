@@ -102,6 +102,12 @@ pub struct BenchArgs {
     /// Timed iterations per measurement (median reported).
     #[arg(long, default_value_t = 10)]
     pub iters: usize,
+    /// Time every kernel form this processor runs (the build's 8-lane vectors
+    /// and, with AVX-512F, the 16-lane ones), alternating iteration by
+    /// iteration, and print their ratio: a comparison the machine's drift
+    /// cannot bias.
+    #[arg(long)]
+    pub forms: bool,
     /// PyTorch tracking iteration, ms (from torch_step_bench.py), to print ratios.
     #[arg(long)]
     pub torch_tracking_ms: Option<f64>,
@@ -418,6 +424,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let r = crate::app::bench::run(
                 &a.threads,
                 a.iters.max(1),
+                a.forms,
                 a.torch_tracking_ms,
                 a.torch_mapping_ms,
             )?;

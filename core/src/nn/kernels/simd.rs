@@ -25,6 +25,12 @@ pub(crate) fn gemm(
     n: usize,
     accumulate: bool,
 ) {
+    #[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
+    if crate::isa::active() == crate::isa::Isa::Avx512
+        && super::avx512::gemm(a, bias, m_dim, k_dim, x, y, n, accumulate)
+    {
+        return;
+    }
     let n8 = n - n % LANES;
     let args = GemmArgs {
         a,
@@ -217,6 +223,12 @@ pub(crate) fn weight_grad_cols(
     dw_stride: usize,
     col0: usize,
 ) {
+    #[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
+    if crate::isa::active() == crate::isa::Isa::Avx512
+        && super::avx512::weight_grad_cols(dz, x, out_dim, in_dim, n, dw, dw_stride, col0)
+    {
+        return;
+    }
     let n8 = n - n % LANES;
     let mut o0 = 0;
     while o0 < out_dim {
