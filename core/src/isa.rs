@@ -54,7 +54,8 @@ static DETECTED: AtomicU8 = AtomicU8::new(0);
 /// The cap [`limit`] set (the widest form by default).
 static LIMIT: AtomicU8 = AtomicU8::new(Isa::Avx512.code());
 
-/// The widest form this processor and operating system run.
+/// The widest form this processor and operating system run ([`Isa::Build`]
+/// in a build without FMA, which has no wider forms).
 #[must_use]
 pub fn detected() -> Isa {
     let c = DETECTED.load(Ordering::Relaxed);
@@ -77,7 +78,7 @@ pub fn limit(max: Isa) {
     LIMIT.store(max.code(), Ordering::Relaxed);
 }
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
 #[allow(unsafe_code)]
 fn probe() -> Isa {
     use core::arch::x86_64::{__cpuid, __cpuid_count, _xgetbv};
@@ -105,7 +106,7 @@ fn probe() -> Isa {
     }
 }
 
-#[cfg(not(target_arch = "x86_64"))]
+#[cfg(not(all(target_arch = "x86_64", target_feature = "fma")))]
 fn probe() -> Isa {
     Isa::Build
 }

@@ -513,3 +513,42 @@ fn localize_tracks_frames_the_map_never_saw_in_the_tracking_only_budget() {
         none.display()
     );
 }
+
+#[test]
+fn bench_forms_times_every_kernel_form_this_processor_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("forms.json");
+    let (ok, stdout, err) = qqslam(&[
+        "bench",
+        "-q",
+        "--threads",
+        "1",
+        "--iters",
+        "1",
+        "--forms",
+        "--json",
+        s(&json),
+    ]);
+    assert!(ok, "{err}");
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = rows.as_array().unwrap();
+    let forms: Vec<&str> = rows.iter().map(|r| r["form"].as_str().unwrap()).collect();
+    #[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
+    let wide = std::arch::is_x86_feature_detected!("avx512f");
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "fma")))]
+    let wide = false;
+    if wide {
+        assert_eq!(forms, ["build target", "avx512f"], "{stdout}");
+        assert!(stdout.contains("speed-up"), "{stdout}");
+    } else {
+        assert_eq!(forms, ["build target"], "{stdout}");
+        assert!(stdout.contains("only one kernel form"), "{stdout}");
+    }
+    for r in rows {
+        for key in ["tracking_ms", "mapping_ms"] {
+            let ms = r[key].as_f64().unwrap();
+            assert!(ms.is_finite() && ms > 0.0, "{key} {ms}");
+        }
+    }
+}
