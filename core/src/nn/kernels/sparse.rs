@@ -104,20 +104,24 @@ impl SparseRows<'_> {
     /// of them) is a run of consecutive rows.
     #[inline(always)]
     fn axis_rows(&self, d: usize, i: usize, n: usize, mut f: impl FnMut(usize)) {
+        for run in self.axis_runs(d, i, n) {
+            for r in run {
+                f(r);
+            }
+        }
+    }
+
+    /// [`Self::axis_rows`] as two runs of rows, in order (the second empty
+    /// unless the window wraps), for loops without a closure.
+    #[inline(always)]
+    fn axis_runs(&self, d: usize, i: usize, n: usize) -> [core::ops::Range<usize>; 2] {
         let w = self.window.min(self.bins);
         let s = usize::from(self.starts[d * n + i]);
         let base = d * self.bins;
         if s + w <= self.bins {
-            for r in base + s..base + s + w {
-                f(r);
-            }
+            [base + s..base + s + w, 0..0]
         } else {
-            for r in base + s..base + self.bins {
-                f(r);
-            }
-            for r in base..base + s + w - self.bins {
-                f(r);
-            }
+            [base + s..base + self.bins, base..base + s + w - self.bins]
         }
     }
 
@@ -525,30 +529,39 @@ fn weight_grad_block<const C: usize>(
     sums.fill(0.0);
     let ids = blk.codes.map_or(&[][..], |c| c.ids);
     let xb = &x[blk.start * n..blk.end() * n];
-    // As 8-float vectors: a row's update is one checked slice, not C checked
-    // loads and stores (`cols * ps` is a multiple of 8).
-    let dwt8: &mut [[f32; 8]] = bytemuck::try_cast_slice_mut(&mut *dwt).unwrap_or(&mut []);
-    let mut i0 = 0;
-    while i0 < n {
-        let lanes = (n - i0).min(8);
-        let g = columns::<C>(dz, out_dim, n, i0, lanes);
-        for (p, gp) in g.iter().enumerate().take(lanes) {
-            let i = i0 + p;
-            blk.rows(i, n, |r| {
-                let vv = f32x8::splat(xb[r * n + i]);
-                for (gv, d) in gp.iter().zip(&mut dwt8[r * C..(r + 1) * C]) {
-                    *d = vv.mul_add(*gv, f32x8::new(*d)).to_array();
+    {
+        // Rows of `C` 8-float vectors (`cols * ps` and `count * ps` are
+        // multiples of 8): a row's update is one checked row of fixed length,
+        // not a checked slice or C checked loads and stores, and the window
+        // rows are plain loops (this block ran 1.3-1.5x slower with either).
+        let dwt8: &mut [[f32; 8]] = bytemuck::try_cast_slice_mut(&mut *dwt).unwrap_or(&mut []);
+        let (dwt_rows, _) = dwt8.as_chunks_mut::<C>();
+        let sums8: &mut [[f32; 8]] = bytemuck::try_cast_slice_mut(&mut *sums).unwrap_or(&mut []);
+        let (sum_rows, _) = sums8.as_chunks_mut::<C>();
+        let mut i0 = 0;
+        while i0 < n {
+            let lanes = (n - i0).min(8);
+            let g = columns::<C>(dz, out_dim, n, i0, lanes);
+            for (p, gp) in g.iter().enumerate().take(lanes) {
+                let i = i0 + p;
+                for d in 0..3 {
+                    for r in blk.axis_runs(d, i, n).into_iter().flatten() {
+                        if let (Some(row), Some(&x)) = (dwt_rows.get_mut(r), xb.get(r * n + i)) {
+                            let vv = f32x8::splat(x);
+                            for (d, gv) in row.iter_mut().zip(gp) {
+                                *d = vv.mul_add(*gv, f32x8::new(*d)).to_array();
+                            }
+                        }
+                    }
                 }
-            });
-            if let Some(&id) = ids.get(i) {
-                for (c, gv) in gp.iter().enumerate() {
-                    let at = id as usize * ps + 8 * c;
-                    let upd = load_at(sums, at) + *gv;
-                    store_at(sums, at, upd);
+                if let Some(row) = ids.get(i).and_then(|&id| sum_rows.get_mut(id as usize)) {
+                    for (d, gv) in row.iter_mut().zip(gp) {
+                        *d = (f32x8::new(*d) + *gv).to_array();
+                    }
                 }
             }
+            i0 += lanes;
         }
-        i0 += lanes;
     }
     for j in 0..cols {
         for o in 0..out_dim {
