@@ -164,8 +164,7 @@ fn the_wide_kernels_under_the_sparse_first_layer_give_the_build_forms_bits() {
         (32, 32, 3, 37, 32),
         (13, 15, 0, 16, 10),
         (32, 0, 3, 65, 0),
-        // Odd numbers of 8-output vectors: the wide form's last vector is
-        // half used.
+        // Odd numbers of 8-output vectors, and the widest sparse layer.
         (20, 12, 2, 23, 12),
         (5, 4, 0, 9, 4),
         (64, 0, 0, 40, 0),
