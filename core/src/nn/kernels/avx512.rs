@@ -329,8 +329,8 @@ unsafe fn wg_tile<const MO: usize>(
         let at = 8 * b;
         let mut xv = [_mm512_setzero_ps(); P];
         for (p, xv) in xv.iter_mut().enumerate() {
-            // SAFETY: rows `column(c) < in_dim` of `x` hold `n >= 8 blocks`
-            // floats (the caller's checks).
+            // SAFETY: rows `column(c) < in_dim` of `x` hold `n >= 8 * blocks`
+            // floats (the caller's checks), so the 8 from `at` are inside.
             *xv = unsafe { pair(x_rows[2 * p].add(at), x_rows[2 * p + 1].add(at)) };
         }
         for (row, d) in acc.iter_mut().zip(&d_rows) {

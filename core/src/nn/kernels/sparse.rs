@@ -548,15 +548,15 @@ fn weight_grad_block<const C: usize>(
                     for r in blk.axis_runs(d, i, n).into_iter().flatten() {
                         if let (Some(row), Some(&x)) = (dwt_rows.get_mut(r), xb.get(r * n + i)) {
                             let vv = f32x8::splat(x);
-                            for (d, gv) in row.iter_mut().zip(gp) {
-                                *d = vv.mul_add(*gv, f32x8::new(*d)).to_array();
+                            for (acc, gv) in row.iter_mut().zip(gp) {
+                                *acc = vv.mul_add(*gv, f32x8::new(*acc)).to_array();
                             }
                         }
                     }
                 }
                 if let Some(row) = ids.get(i).and_then(|&id| sum_rows.get_mut(id as usize)) {
-                    for (d, gv) in row.iter_mut().zip(gp) {
-                        *d = (f32x8::new(*d) + *gv).to_array();
+                    for (sum, gv) in row.iter_mut().zip(gp) {
+                        *sum = (f32x8::new(*sum) + *gv).to_array();
                     }
                 }
             }
