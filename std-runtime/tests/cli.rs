@@ -543,7 +543,7 @@ fn bench_forms_times_every_kernel_form_this_processor_runs() {
         assert!(stdout.contains("speed-up"), "{stdout}");
     } else {
         assert_eq!(forms, ["build target"], "{stdout}");
-        assert!(stdout.contains("only one kernel form"), "{stdout}");
+        assert!(stdout.contains("one kernel form to time"), "{stdout}");
     }
     for r in rows {
         for key in ["tracking_ms", "mapping_ms"] {
@@ -551,4 +551,21 @@ fn bench_forms_times_every_kernel_form_this_processor_runs() {
             assert!(ms.is_finite() && ms > 0.0, "{key} {ms}");
         }
     }
+    // `--kernels build` leaves only the build's form, on any processor.
+    let (ok, stdout, err) = qqslam(&[
+        "--kernels",
+        "build",
+        "bench",
+        "-q",
+        "--threads",
+        "1",
+        "--iters",
+        "1",
+        "--forms",
+    ]);
+    assert!(ok, "{err}");
+    assert!(
+        stdout.contains("one kernel form to time: build target"),
+        "{stdout}"
+    );
 }

@@ -89,27 +89,29 @@ pub fn bench_config() -> SceneConfig {
     }
 }
 
-/// Restores the widest kernel form when dropped (also on an early error).
-struct FormGuard;
+/// Restores the kernel form active before it when dropped (also on an early
+/// error).
+struct FormGuard(Isa);
 
 impl FormGuard {
     fn set(form: Isa) -> Self {
+        let before = isa::active();
         isa::limit(form);
-        FormGuard
+        FormGuard(before)
     }
 }
 
 impl Drop for FormGuard {
     fn drop(&mut self) {
-        isa::limit(Isa::Avx512);
+        isa::limit(self.0);
     }
 }
 
 /// The kernel forms to time: the active one, or with `all` every form the
-/// processor runs, narrowest first.
+/// processor runs up to the active one (`--kernels`), narrowest first.
 fn forms(all: bool) -> Vec<Isa> {
-    if all && isa::detected() > Isa::Build {
-        vec![Isa::Build, isa::detected()]
+    if all && isa::active() > Isa::Build {
+        vec![Isa::Build, isa::active()]
     } else {
         vec![isa::active()]
     }
@@ -258,7 +260,7 @@ pub fn run(
     }
     if all_forms && forms.len() == 1 {
         println!(
-            "(only one kernel form on this processor: {})",
+            "(one kernel form to time: {}; a wider one needs AVX-512F and `--kernels widest`)",
             forms[0].name()
         );
     }

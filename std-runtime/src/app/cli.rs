@@ -14,9 +14,23 @@ pub struct Cli {
     /// No progress bars.
     #[arg(long, short, global = true)]
     pub quiet: bool,
+    /// Kernel forms: the widest this processor runs (AVX-512F where it has
+    /// it), or only the build's own (8-lane AVX2) ones. Results are the same
+    /// bits either way; only the speed differs.
+    #[arg(long, global = true, value_enum, default_value_t = Kernels::Widest)]
+    pub kernels: Kernels,
     /// The subcommand.
     #[command(subcommand)]
     pub command: Command,
+}
+
+/// `--kernels`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Kernels {
+    /// The widest form the processor runs.
+    Widest,
+    /// The build's own form only.
+    Build,
 }
 
 /// The subcommands.
@@ -383,6 +397,9 @@ pub struct InfoArgs {
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     let q = cli.quiet;
+    if cli.kernels == Kernels::Build {
+        qqslam_core::isa::limit(qqslam_core::isa::Isa::Build);
+    }
     match cli.command {
         Command::Synth(a) => crate::app::commands::synth(&a, q),
         Command::Eval(a) => crate::app::commands::eval(&a, q),

@@ -728,6 +728,7 @@ fn finish_run(
         dataset: dataset_path.to_path_buf(),
         frames: records.len(),
         threads,
+        kernels: qqslam_core::isa::active().name(),
         fps: records.len() as f64 / loop_seconds,
         schedule: times.schedule,
         concurrent: times.concurrent,

@@ -121,6 +121,8 @@ pub struct RunSummary {
     pub frames: usize,
     /// Threads used.
     pub threads: usize,
+    /// Kernel form the run used (`qqslam_core::isa::Isa::name`).
+    pub kernels: &'static str,
     /// How tracking and mapping shared the threads.
     pub schedule: Schedule,
     /// Where the time went under the concurrent schedule.
