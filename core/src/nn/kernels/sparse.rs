@@ -260,17 +260,20 @@ fn columns<const C: usize>(
 ) -> [[f32x8; C]; 8] {
     let mut g = [[f32x8::ZERO; C]; 8];
     for c in 0..C {
-        let rows: [f32x8; 8] = core::array::from_fn(|l| {
+        // A loop, not `array::from_fn`: its closure was left out of line, a
+        // call per load.
+        let mut rows = [f32x8::ZERO; 8];
+        for (l, row) in rows.iter_mut().enumerate() {
             let o = 8 * c + l;
             if o >= out_dim {
-                return f32x8::ZERO;
+                break;
             }
-            if lanes == 8 {
+            *row = if lanes == 8 {
                 load_at(dz, o * n + i0)
             } else {
                 load_part(dz, o * n + i0, lanes)
-            }
-        });
+            };
+        }
         let t = f32x8::transpose(rows);
         for p in 0..8 {
             g[p][c] = t[p];
