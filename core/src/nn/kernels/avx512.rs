@@ -252,12 +252,23 @@ pub(super) fn weight_grad_cols(
             // SAFETY: `detected` found AVX-512F with its register state enabled
             // by the operating system; the tile reads rows `o0..o0 + rows` of
             // `dz` and `k0..k0 + cols` of `x`, all inside (checked above).
+            // As many column pairs as `cols` needs: a narrow column range (the
+            // few dense columns beside a sparse block) must not pay for six.
+            macro_rules! tile {
+                ($mo:literal) => {
+                    match cols.div_ceil(2) {
+                        3 => wg_tile::<$mo, 3>(&t, o0, k0, cols, &mut sums),
+                        2 => wg_tile::<$mo, 2>(&t, o0, k0, cols, &mut sums),
+                        _ => wg_tile::<$mo, 1>(&t, o0, k0, cols, &mut sums),
+                    }
+                };
+            }
             unsafe {
                 match rows {
-                    4 => wg_tile::<4>(&t, o0, k0, cols, &mut sums),
-                    3 => wg_tile::<3>(&t, o0, k0, cols, &mut sums),
-                    2 => wg_tile::<2>(&t, o0, k0, cols, &mut sums),
-                    _ => wg_tile::<1>(&t, o0, k0, cols, &mut sums),
+                    4 => tile!(4),
+                    3 => tile!(3),
+                    2 => tile!(2),
+                    _ => tile!(1),
                 }
             }
             for (r, row) in sums.iter().enumerate().take(rows) {
@@ -296,8 +307,8 @@ fn ragged_end(m: &[f32], row: usize, n: usize) -> [f32; 8] {
     v
 }
 
-/// The sums of `dz[o0 + r] . x[k0 + c]` for `r < MO`, `c < cols <= 6`, into
-/// `sums[r][c]`: three vectors of column pairs per row, low half column
+/// The sums of `dz[o0 + r] . x[k0 + c]` for `r < MO`, `c < cols <= 2 P`, into
+/// `sums[r][c]`: `P <= 3` vectors of column pairs per row, low half column
 /// `2 p`, high half `2 p + 1`, so each half is the 8-lane form's accumulator
 /// of its weight. A column past `cols` repeats the last one, and its sum is
 /// not used.
@@ -308,22 +319,22 @@ fn ragged_end(m: &[f32], row: usize, n: usize) -> [f32; 8] {
 /// `k0 + cols <= in_dim`, `cols >= 1`.
 #[inline]
 #[target_feature(enable = "avx512f")]
-unsafe fn wg_tile<const MO: usize>(
+unsafe fn wg_tile<const MO: usize, const P: usize>(
     t: &WeightGrad<'_>,
     o0: usize,
     k0: usize,
     cols: usize,
     sums: &mut [[f32; 6]; 4],
 ) {
-    const P: usize = 3;
     let (n, blocks) = (t.n, t.blocks);
     let column = |c: usize| k0 + c.min(cols - 1);
     // Row starts as pointers: the block loop then has no bounds checks, whose
     // branches made LLVM keep an accumulator in memory.
     let d_rows: [*const f32; MO] =
         core::array::from_fn(|r| t.dz.as_ptr().wrapping_add((o0 + r) * n));
-    let x_rows: [*const f32; 2 * P] =
-        core::array::from_fn(|c| t.x.as_ptr().wrapping_add(column(c) * n));
+    let x_rows: [[*const f32; 2]; P] = core::array::from_fn(|p| {
+        [2 * p, 2 * p + 1].map(|c| t.x.as_ptr().wrapping_add(column(c) * n))
+    });
     let mut acc = [[_mm512_setzero_ps(); P]; MO];
     for b in 0..blocks {
         let at = 8 * b;
@@ -331,7 +342,8 @@ unsafe fn wg_tile<const MO: usize>(
         for (p, xv) in xv.iter_mut().enumerate() {
             // SAFETY: rows `column(c) < in_dim` of `x` hold `n >= 8 * blocks`
             // floats (the caller's checks), so the 8 from `at` are inside.
-            *xv = unsafe { pair(x_rows[2 * p].add(at), x_rows[2 * p + 1].add(at)) };
+            let [lo, hi] = x_rows[p];
+            *xv = unsafe { pair(lo.add(at), hi.add(at)) };
         }
         for (row, d) in acc.iter_mut().zip(&d_rows) {
             // SAFETY: as for `x`, rows `o0 + r < out_dim` of `dz`.
