@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::TestRng;
+use common::{OneBlobInput, TestRng};
 use qqslam_core::encoding::{
     HashGrid, HashGridConfig, QueryConfig, QueryEncoder, QueryGrads, QueryScratch, SceneBound,
     TsdfMode,
@@ -129,7 +129,7 @@ fn query_forward_for_point_grads_matches_forward() {
 #[test]
 fn sparse_oneblob_layer_matches_dense() {
     use qqslam_core::encoding::OneBlob;
-    use qqslam_core::nn::kernels::sparse::{self, CodeRows, SparseRows};
+    use qqslam_core::nn::kernels::sparse::{self, SparseRows};
     use qqslam_core::nn::kernels::{backward_input, forward, weight_grad};
     use qqslam_core::nn::{Activation, Backend};
     let ob = OneBlob::new(16).unwrap();
@@ -152,30 +152,16 @@ fn sparse_oneblob_layer_matches_dense() {
         {
             u[j] = *v;
         }
-        let mut x = rng.vec(in_dim * n, -1.0, 1.0);
-        ob.forward(&u, n, &mut x[before * n..(before + 3 * bins) * n])
-            .unwrap();
-        let mut starts = vec![0u8; 3 * n];
-        ob.windows(&u, n, &mut starts).unwrap();
-        // Rows 0..code_dim: code ids[i] of a 128-code book.
-        let codes = rng.vec(128 * code_dim, -1.0, 1.0);
-        let ids: Vec<u32> = (0..n).map(|i| ((i * 37 + 5) % 128) as u32).collect();
-        for f in 0..code_dim {
-            for i in 0..n {
-                x[f * n + i] = codes[ids[i] as usize * code_dim + f];
-            }
-        }
-        let blk = SparseRows {
-            start: before,
-            bins,
-            window: ob.window(),
-            starts: &starts,
-            codes: (code_dim > 0).then_some(CodeRows {
-                dim: code_dim,
-                codes: &codes,
-                ids: &ids,
-            }),
-        };
+        let input = OneBlobInput::new(
+            &u,
+            n,
+            rng.vec(in_dim * n, -1.0, 1.0),
+            before,
+            rng.vec(128 * code_dim, -1.0, 1.0),
+            code_dim,
+        );
+        let x = &input.x;
+        let blk = input.rows();
         // The block really is sparse: most entries lie outside the windows.
         let nonzero = x[before * n..(before + 3 * bins) * n]
             .iter()
@@ -193,12 +179,12 @@ fn sparse_oneblob_layer_matches_dense() {
             out_dim,
             in_dim,
             Activation::Identity,
-            &x,
+            x,
             &mut y_dense,
             n,
         )
         .unwrap();
-        sparse::forward(&w, out_dim, in_dim, &x, &mut y_sparse, n, &blk, &mut buf).unwrap();
+        sparse::forward(&w, out_dim, in_dim, x, &mut y_sparse, n, &blk, &mut buf).unwrap();
         close(&y_sparse, &y_dense, 1e-5, "forward");
 
         let dz = rng.vec(out_dim * n, -1.0, 1.0);
@@ -207,7 +193,7 @@ fn sparse_oneblob_layer_matches_dense() {
         weight_grad(
             Backend::Simd,
             &dz,
-            &x,
+            x,
             out_dim,
             in_dim,
             n,
@@ -215,7 +201,7 @@ fn sparse_oneblob_layer_matches_dense() {
             None,
         )
         .unwrap();
-        sparse::weight_grad(&dz, &x, out_dim, in_dim, n, &mut gw_sparse, &blk, &mut buf).unwrap();
+        sparse::weight_grad(&dz, x, out_dim, in_dim, n, &mut gw_sparse, &blk, &mut buf).unwrap();
         close(&gw_sparse, &gw_dense, 1e-5, "weight grad");
 
         let mut dx_dense = vec![0f32; in_dim * n];

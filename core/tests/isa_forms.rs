@@ -3,9 +3,12 @@
 //! A mutant check: the wide gemm's fused multiply-add split into a product and
 //! a sum, or its weight-gradient halves swapped, fails these.
 
-use qqslam_core::encoding::{CodeInit, Codebook, CodebookConfig, OneBlob};
+mod common;
+
+use common::{OneBlobInput, ONEBLOB_BINS};
+use qqslam_core::encoding::{CodeInit, Codebook, CodebookConfig};
 use qqslam_core::isa::{self, Isa};
-use qqslam_core::nn::kernels::sparse::{self, CodeRows, SparseRows};
+use qqslam_core::nn::kernels::sparse::{self, SparseRows};
 use qqslam_core::nn::kernels::{backward_input, backward_input_rows, forward, weight_grad};
 use qqslam_core::nn::{Activation, Backend};
 use qqslam_core::rng::SplitMix64;
@@ -154,7 +157,6 @@ fn the_wide_kernels_under_the_sparse_first_layer_give_the_build_forms_bits() {
     if !wide_form_exists() {
         return;
     }
-    let ob = OneBlob::new(16).unwrap();
     let mut rng = SplitMix64::new(8);
     // (out, rows before the block, rows after, points, code rows): the dense
     // column ranges either side of the block are the wide kernels' strided
@@ -169,32 +171,18 @@ fn the_wide_kernels_under_the_sparse_first_layer_give_the_build_forms_bits() {
         (5, 4, 0, 9, 4),
         (64, 0, 0, 40, 0),
     ] {
-        let bins = 16;
+        let bins = ONEBLOB_BINS;
         let in_dim = before + 3 * bins + after;
         let u: Vec<f32> = (0..3 * n).map(|_| rng.next_f32()).collect();
-        let mut x = values(&mut rng, in_dim * n, -1.0, 1.0);
-        ob.forward(&u, n, &mut x[before * n..(before + 3 * bins) * n])
-            .unwrap();
-        let mut starts = vec![0u8; 3 * n];
-        ob.windows(&u, n, &mut starts).unwrap();
-        let codes = values(&mut rng, 128 * code_dim, -1.0, 1.0);
-        let ids: Vec<u32> = (0..n).map(|i| ((i * 37 + 5) % 128) as u32).collect();
-        for f in 0..code_dim {
-            for i in 0..n {
-                x[f * n + i] = codes[ids[i] as usize * code_dim + f];
-            }
-        }
-        let blk = SparseRows {
-            start: before,
-            bins,
-            window: ob.window(),
-            starts: &starts,
-            codes: (code_dim > 0).then_some(CodeRows {
-                dim: code_dim,
-                codes: &codes,
-                ids: &ids,
-            }),
-        };
+        let input = OneBlobInput::new(
+            &u,
+            n,
+            values(&mut rng, in_dim * n, -1.0, 1.0),
+            before,
+            values(&mut rng, 128 * code_dim, -1.0, 1.0),
+            code_dim,
+        );
+        let (x, blk) = (&input.x, input.rows());
         let w = values(&mut rng, out_dim * in_dim, -0.5, 0.5);
         let dz = values(&mut rng, out_dim * n, -1.0, 1.0);
         let dw0 = values(&mut rng, out_dim * in_dim, -1.0, 1.0);
@@ -203,9 +191,9 @@ fn the_wide_kernels_under_the_sparse_first_layer_give_the_build_forms_bits() {
                 let mut buf =
                     vec![0f32; SparseRows::scratch_len_with_codes(bins, out_dim, 128, code_dim)];
                 let mut y = vec![0.0; out_dim * n];
-                sparse::forward(&w, out_dim, in_dim, &x, &mut y, n, &blk, &mut buf).unwrap();
+                sparse::forward(&w, out_dim, in_dim, x, &mut y, n, &blk, &mut buf).unwrap();
                 let mut dw = dw0.clone();
-                sparse::weight_grad(&dz, &x, out_dim, in_dim, n, &mut dw, &blk, &mut buf).unwrap();
+                sparse::weight_grad(&dz, x, out_dim, in_dim, n, &mut dw, &blk, &mut buf).unwrap();
                 let mut dx = vec![0.25; in_dim * n];
                 sparse::backward_input(
                     &w, out_dim, in_dim, in_dim, &dz, &mut dx, n, &blk, &mut buf,
