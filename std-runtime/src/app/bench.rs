@@ -117,8 +117,8 @@ fn forms(all: bool) -> Vec<Isa> {
     }
 }
 
-/// Times `iters` tracking and mapping iterations on `threads` threads under
-/// each of `forms` (alternating): one entry per form.
+/// Times `iters` tracking and mapping iterations in all on `threads` threads,
+/// the `forms` taking turns: one entry per form.
 pub fn step_times(threads: usize, iters: usize, forms: &[Isa]) -> Result<Vec<StepTimes>> {
     let cfg = bench_config();
     let bundle_cfg = BundleConfig::default();
@@ -231,8 +231,8 @@ pub fn run(
     torch_mapping_ms: Option<f64>,
 ) -> Result<Vec<StepTimes>> {
     let forms = forms(all_forms);
-    // Two forms alternate: each gets `iters` iterations of its own.
-    let per_form = iters * forms.len();
+    // The forms take turns: each gets `iters` iterations of its own.
+    let total = iters * forms.len();
     println!("qqslam step benchmark (torch_step_bench.py setting), median of {iters} iterations");
     println!(
         "{:>7} {:>12} {:>14} {:>14}",
@@ -240,7 +240,7 @@ pub fn run(
     );
     let mut out = Vec::new();
     for &t in threads {
-        let rows = step_times(t, per_form, &forms)?;
+        let rows = step_times(t, total, &forms)?;
         for s in &rows {
             println!(
                 "{:>7} {:>12} {:>14.1} {:>14.1}",
