@@ -203,6 +203,43 @@ fn main() {
         enc.quantizer().forward(&pts, N, &mut u, &mut uq2).unwrap()
     });
     let t_hash_f = time(reps, || enc.grid().forward(&uq, N, &mut g).unwrap());
+    // The hash grid's forward in a run's 516-point chunks (each chunk's
+    // positions axis-major on their own), with and without the Jacobian
+    // tracking asks for, in both kernel forms alternating.
+    let grid = enc.grid();
+    let hash_chunk = 12 * 43;
+    let u_chunks: Vec<Vec<f32>> = (0..N / hash_chunk)
+        .map(|c| {
+            (0..3)
+                .flat_map(|d| uq[d * N + c * hash_chunk..d * N + (c + 1) * hash_chunk].to_vec())
+                .collect()
+        })
+        .collect();
+    let mut out_c = vec![0f32; grid.dim() * hash_chunk];
+    let mut jac_c = vec![0f32; grid.jacobian_len(hash_chunk)];
+    let mut hash_forms = |jacobian: bool| {
+        let mut run = || {
+            for uc in &u_chunks {
+                if jacobian {
+                    grid.forward_with_jacobian(uc, hash_chunk, &mut out_c, &mut jac_c)
+                        .unwrap();
+                } else {
+                    grid.forward(uc, hash_chunk, &mut out_c).unwrap();
+                }
+            }
+            black_box(&out_c);
+        };
+        let (mut wide, mut build) = (f64::INFINITY, f64::INFINITY);
+        for _ in 0..5 {
+            wide = wide.min(time(reps.div_ceil(5), &mut run));
+            qqslam_core::isa::limit(qqslam_core::isa::Isa::Build);
+            build = build.min(time(reps.div_ceil(5), &mut run));
+            qqslam_core::isa::limit(qqslam_core::isa::Isa::Avx512);
+        }
+        (wide, build)
+    };
+    let t_hash_chunks = hash_forms(false);
+    let t_hash_jac_chunks = hash_forms(true);
     // Re-normalising already unit vectors is the same work as the first pass.
     let t_norm = time(reps, || {
         normalize_features(&mut g, fd, N, &mut norms).unwrap()
@@ -306,6 +343,20 @@ fn main() {
     println!("stages (forward):");
     println!("  quantize                    {:8.3} ms", t_quant * 1e3);
     println!("  hash grid gather            {:8.3} ms", t_hash_f * 1e3);
+    for (what, (wide, build)) in [
+        ("features", t_hash_chunks),
+        ("+ Jacobian", t_hash_jac_chunks),
+    ] {
+        println!(
+            "    {:<10} in {}-point chunks {:7.3} ms  ({}; the build form {:.3} ms, {:.2}x)",
+            what,
+            hash_chunk,
+            wide * 1e3,
+            qqslam_core::isa::active().name(),
+            build * 1e3,
+            build / wide
+        );
+    }
     println!("  normalise                   {:8.3} ms", t_norm * 1e3);
     println!(
         "  codebook search (128 codes) {:8.3} ms  ({}; the build form {:.3} ms, {:.2}x)",

@@ -6,6 +6,7 @@
 mod common;
 
 use common::{OneBlobInput, ONEBLOB_BINS};
+use qqslam_core::encoding::hashgrid::{HashGrid, HashGridConfig};
 use qqslam_core::encoding::{CodeInit, Codebook, CodebookConfig};
 use qqslam_core::isa::{self, Isa};
 use qqslam_core::nn::kernels::sparse::{self, SparseRows};
@@ -270,6 +271,60 @@ fn the_wide_codebook_search_picks_the_codes_of_the_build_form() {
                 ids_wide.iter().step_by(9).all(|&id| id == 0),
                 "the tie goes to id 0"
             );
+        }
+    }
+}
+
+#[test]
+fn the_wide_hash_grid_forward_gives_the_build_forms_features_and_jacobian() {
+    let _turn = FORM.lock().unwrap_or_else(|e| e.into_inner());
+    if !wide_form_exists() {
+        return;
+    }
+    // (levels, log2 T, base, finest): the 7scenes preset's grid (dense levels of
+    // sizes that are no power of two, then hashed ones), a small table every
+    // level of which is hashed, and a grid whose levels are all dense.
+    for (levels, log2_t, base, finest) in [(16, 16, 16, 400.0), (4, 8, 16, 64.0), (3, 19, 4, 12.0)]
+    {
+        let cfg = HashGridConfig {
+            init_range: 0.5,
+            ..HashGridConfig::with_finest(levels, log2_t, base, finest)
+        };
+        let mut buf = vec![0u8; HashGrid::plan(&cfg).bytes()];
+        let mut arena = Arena::new(&mut buf);
+        let grid = HashGrid::new(cfg, &mut arena, 9).unwrap();
+        let mut rng = SplitMix64::new(21);
+        // Whole 16-point vectors, 8-lane remainders and 1-point batches.
+        for n in [1, 7, 8, 15, 16, 17, 40, 516] {
+            // Inside the unit cube, on its faces, a little outside it, and
+            // non-finite: the forms must index and wrap alike.
+            let mut u: Vec<f32> = (0..3 * n).map(|_| rng.uniform(-0.05, 1.05)).collect();
+            for (j, special) in [0.0, 1.0, -0.0, f32::NAN, 1e30, -1e30, 0.999_999_9]
+                .into_iter()
+                .enumerate()
+            {
+                if let Some(x) = u.get_mut(5 * j + 2) {
+                    *x = special;
+                }
+            }
+            let run = |form: Isa| {
+                under(form, || {
+                    let mut out = vec![0.5; grid.dim() * n];
+                    grid.forward(&u, n, &mut out).unwrap();
+                    let mut out_j = vec![0.5; grid.dim() * n];
+                    let mut jac = vec![0.5; grid.jacobian_len(n)];
+                    grid.forward_with_jacobian(&u, n, &mut out_j, &mut jac)
+                        .unwrap();
+                    [out, out_j, jac].map(|v| bits(&v))
+                })
+            };
+            let (build, wide) = (run(Isa::Build), run(Isa::Avx512));
+            for (name, (b, w)) in ["features", "features beside the Jacobian", "Jacobian"]
+                .iter()
+                .zip(build.iter().zip(&wide))
+            {
+                assert!(b == w, "{name}, {levels} levels of 2^{log2_t}, {n} points");
+            }
         }
     }
 }

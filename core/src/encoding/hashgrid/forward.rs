@@ -92,6 +92,17 @@ impl HashGrid<'_> {
             // Rows 2l and 2l + 1 of `out` (`dim * n`, checked by the callers).
             let rows = part_mut(out, 2 * l * n, 2 * n)?;
             let (o0, o1) = rows.split_at_mut_checked(n).ok_or(EncodingError::BadGrid)?;
+            #[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
+            if crate::isa::active() == crate::isa::Isa::Avx512 {
+                let jl: &mut [f32] = if JAC {
+                    part_mut(jac, 6 * l * n, 6 * n)?
+                } else {
+                    &mut []
+                };
+                if super::avx512::forward_level::<JAC>(level, lt, u, n, o0, o1, jl) {
+                    continue;
+                }
+            }
             let s = f32x8::splat(level.scale);
             let mut i = 0;
             let mut pair = CornerPair::new();
