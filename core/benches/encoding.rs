@@ -203,9 +203,11 @@ fn main() {
         enc.quantizer().forward(&pts, N, &mut u, &mut uq2).unwrap()
     });
     let t_hash_f = time(reps, || enc.grid().forward(&uq, N, &mut g).unwrap());
-    // The hash grid's forward in a run's 516-point chunks (each chunk's
-    // positions axis-major on their own), with and without the Jacobian
-    // tracking asks for, in both kernel forms alternating.
+    // The hash grid in a run's 516-point chunks (each chunk's positions
+    // axis-major on their own): the forward with and without the Jacobian
+    // tracking asks for, the backward to the table (mapping) and to the table
+    // and the points (bundle adjustment's pose steps), in both kernel forms
+    // alternating.
     let grid = enc.grid();
     let hash_chunk = 12 * 43;
     let u_chunks: Vec<Vec<f32>> = (0..N / hash_chunk)
@@ -215,19 +217,38 @@ fn main() {
                 .collect()
         })
         .collect();
+    let d_out_c: Vec<f32> = (0..grid.dim() * hash_chunk)
+        .map(|_| rng.uniform(-1e-3, 1e-3))
+        .collect();
     let mut out_c = vec![0f32; grid.dim() * hash_chunk];
     let mut jac_c = vec![0f32; grid.jacobian_len(hash_chunk)];
-    let mut hash_forms = |jacobian: bool| {
+    let mut du_c = vec![0f32; 3 * hash_chunk];
+    let mut grad_c = vec![0f32; grid.table().len()];
+    #[derive(Clone, Copy)]
+    enum HashPass {
+        Features,
+        Jacobian,
+        Table,
+        TableAndPoints,
+    }
+    let mut hash_forms = |pass: HashPass| {
         let mut run = || {
             for uc in &u_chunks {
-                if jacobian {
-                    grid.forward_with_jacobian(uc, hash_chunk, &mut out_c, &mut jac_c)
-                        .unwrap();
-                } else {
-                    grid.forward(uc, hash_chunk, &mut out_c).unwrap();
+                let n = hash_chunk;
+                match pass {
+                    HashPass::Features => grid.forward(uc, n, &mut out_c).unwrap(),
+                    HashPass::Jacobian => grid
+                        .forward_with_jacobian(uc, n, &mut out_c, &mut jac_c)
+                        .unwrap(),
+                    HashPass::Table => grid
+                        .backward(uc, n, &d_out_c, Some(&mut grad_c), None)
+                        .unwrap(),
+                    HashPass::TableAndPoints => grid
+                        .backward(uc, n, &d_out_c, Some(&mut grad_c), Some(&mut du_c))
+                        .unwrap(),
                 }
             }
-            black_box(&out_c);
+            black_box((&out_c, &grad_c));
         };
         let (mut wide, mut build) = (f64::INFINITY, f64::INFINITY);
         for _ in 0..5 {
@@ -238,8 +259,12 @@ fn main() {
         }
         (wide, build)
     };
-    let t_hash_chunks = hash_forms(false);
-    let t_hash_jac_chunks = hash_forms(true);
+    let t_hash_forms = [
+        ("features", hash_forms(HashPass::Features)),
+        ("+ Jacobian", hash_forms(HashPass::Jacobian)),
+        ("to table", hash_forms(HashPass::Table)),
+        ("+ points", hash_forms(HashPass::TableAndPoints)),
+    ];
     // Re-normalising already unit vectors is the same work as the first pass.
     let t_norm = time(reps, || {
         normalize_features(&mut g, fd, N, &mut norms).unwrap()
@@ -343,10 +368,7 @@ fn main() {
     println!("stages (forward):");
     println!("  quantize                    {:8.3} ms", t_quant * 1e3);
     println!("  hash grid gather            {:8.3} ms", t_hash_f * 1e3);
-    for (what, (wide, build)) in [
-        ("features", t_hash_chunks),
-        ("+ Jacobian", t_hash_jac_chunks),
-    ] {
+    for (what, (wide, build)) in t_hash_forms {
         println!(
             "    {:<10} in {}-point chunks {:7.3} ms  ({}; the build form {:.3} ms, {:.2}x)",
             what,

@@ -276,7 +276,7 @@ fn the_wide_codebook_search_picks_the_codes_of_the_build_form() {
 }
 
 #[test]
-fn the_wide_hash_grid_forward_gives_the_build_forms_features_and_jacobian() {
+fn the_wide_hash_grid_gives_the_build_forms_features_jacobian_and_gradients() {
     let _turn = FORM.lock().unwrap_or_else(|e| e.into_inner());
     if !wide_form_exists() {
         return;
@@ -307,6 +307,7 @@ fn the_wide_hash_grid_forward_gives_the_build_forms_features_and_jacobian() {
                     *x = special;
                 }
             }
+            let d_out = values(&mut rng, grid.dim() * n, -1.0, 1.0);
             let run = |form: Isa| {
                 under(form, || {
                     let mut out = vec![0.5; grid.dim() * n];
@@ -315,13 +316,32 @@ fn the_wide_hash_grid_forward_gives_the_build_forms_features_and_jacobian() {
                     let mut jac = vec![0.5; grid.jacobian_len(n)];
                     grid.forward_with_jacobian(&u, n, &mut out_j, &mut jac)
                         .unwrap();
-                    [out, out_j, jac].map(|v| bits(&v))
+                    // Backward: to the table alone (mapping), to the points
+                    // alone, and to both (bundle adjustment's pose steps).
+                    let table0 = values(&mut rng.clone(), grid.table().len(), -1.0, 1.0);
+                    let mut tg = table0.clone();
+                    grid.backward(&u, n, &d_out, Some(&mut tg), None).unwrap();
+                    let mut du = vec![0.25; 3 * n];
+                    grid.backward(&u, n, &d_out, None, Some(&mut du)).unwrap();
+                    let mut tg_both = table0;
+                    let mut du_both = vec![-0.5; 3 * n];
+                    grid.backward(&u, n, &d_out, Some(&mut tg_both), Some(&mut du_both))
+                        .unwrap();
+                    [out, out_j, jac, tg, du, tg_both, du_both].map(|v| bits(&v))
                 })
             };
             let (build, wide) = (run(Isa::Build), run(Isa::Avx512));
-            for (name, (b, w)) in ["features", "features beside the Jacobian", "Jacobian"]
-                .iter()
-                .zip(build.iter().zip(&wide))
+            for (name, (b, w)) in [
+                "features",
+                "features beside the Jacobian",
+                "Jacobian",
+                "table gradient",
+                "input gradient",
+                "table gradient beside the input's",
+                "input gradient beside the table's",
+            ]
+            .iter()
+            .zip(build.iter().zip(&wide))
             {
                 assert!(b == w, "{name}, {levels} levels of 2^{log2_t}, {n} points");
             }

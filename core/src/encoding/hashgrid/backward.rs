@@ -9,6 +9,18 @@ use crate::error::check_len;
 use crate::simd::{gather_pairs, load, store};
 use wide::f32x8;
 
+/// `lg[idx[j]] += pairs[j]` for every `j` in order, an entry's two features
+/// in one two-float add (the same sums as two scalar adds). Indices past `lg`
+/// are skipped (the corners keep every index in the level).
+#[inline(always)]
+pub(super) fn scatter_add_pairs(lg: &mut [[f32; 2]], idx: &[u32], pairs: &[[f32; 2]]) {
+    for (&i, &p) in idx.iter().zip(pairs) {
+        if let Some(e) = lg.get_mut(i as usize) {
+            *e = [e[0] + p[0], e[1] + p[1]];
+        }
+    }
+}
+
 impl HashGrid<'_> {
     /// `d_u += J^T d_out` with the Jacobian of [`Self::forward_with_jacobian`]
     /// (at the same points): the input part of [`Self::backward`] without
@@ -77,6 +89,21 @@ impl HashGrid<'_> {
             };
             let d0 = &d_out[2 * l * n..(2 * l + 1) * n];
             let d1 = &d_out[(2 * l + 1) * n..(2 * l + 2) * n];
+            #[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
+            if crate::isa::active() == crate::isa::Isa::Avx512
+                && super::avx512::backward_level(
+                    level,
+                    lt,
+                    u,
+                    n,
+                    d0,
+                    d1,
+                    lg.as_deref_mut(),
+                    d_u.as_deref_mut(),
+                )
+            {
+                continue;
+            }
             let s = f32x8::splat(level.scale);
             let mut i = 0;
             // The scatter's entries when there is one, else the gather's.
@@ -104,11 +131,11 @@ impl HashGrid<'_> {
                     if let Some(lg) = lg.as_deref_mut() {
                         let a0 = (w[k] * g0).to_array();
                         let a1 = (w[k] * g1).to_array();
-                        for j in 0..lanes {
-                            let e = &mut lg[row[j] as usize];
-                            e[0] += a0[j];
-                            e[1] += a1[j];
+                        let mut pairs = [[0.0f32; 2]; 8];
+                        for j in 0..8 {
+                            pairs[j] = [a0[j], a1[j]];
                         }
+                        scatter_add_pairs(lg, &row[..lanes], &pairs[..lanes]);
                     }
                     if want_du {
                         // dL/dfrac_d = sum_c (d w_c / d frac_d) (g . feat_c).
