@@ -80,6 +80,38 @@ fn wrap_window(f: i64, upper_half: bool, nb: i64) -> u8 {
         .rem_euclid(nb) as u8
 }
 
+/// `k / nb` for `k` in `0..=nb` (the bins' edges; past `nb`: 0).
+#[inline(always)]
+fn bin_edges(nb: usize) -> [f32; MAX_BINS + 1] {
+    let mut edges = [0.0f32; MAX_BINS + 1];
+    for (k, e) in edges.iter_mut().enumerate().take(nb.min(MAX_BINS) + 1) {
+        *e = k as f32 / nb as f32;
+    }
+    edges
+}
+
+/// `sum_k g(k) (C'(k/n - x) - C'((k+1)/n - x))` over the `nb` bins, bin by
+/// bin (`d bin_k / dx`, with `pdf` the density `C'`).
+#[inline(always)]
+fn pdf_chain(
+    x: f32x8,
+    nf: f32x8,
+    edges: &[f32; MAX_BINS + 1],
+    nb: usize,
+    pdf: impl Fn(f32x8, f32x8) -> f32x8,
+    g: impl Fn(usize) -> f32x8,
+) -> f32x8 {
+    let edge = |k: usize| f32x8::splat(edges.get(k).copied().unwrap_or(1.0));
+    let mut left = pdf(edge(0) - x, nf);
+    let mut acc = f32x8::ZERO;
+    for k in 0..nb {
+        let right = pdf(edge(k + 1) - x, nf);
+        acc = g(k).mul_add(left - right, acc);
+        left = right;
+    }
+    acc
+}
+
 impl OneBlob {
     /// An encoder with `bins` bins per axis (`1..=MAX_BINS`; METHOD.md: 16).
     pub fn new(bins: u32) -> Result<Self, EncodingError> {
@@ -168,6 +200,8 @@ impl OneBlob {
         check_len(out, batch_len(self.dim(), n)?)?;
         let nb = self.bins as usize;
         let nf = f32x8::splat(nb as f32);
+        let edges = bin_edges(nb);
+        let edge = |k: usize| f32x8::splat(edges.get(k).copied().unwrap_or(1.0));
         let mut i = 0;
         while i < n {
             let lanes = (n - i).min(8);
@@ -176,20 +210,18 @@ impl OneBlob {
                 let x = load(xs);
                 if self.interior(xs) {
                     // Wrap terms are exactly 0 and 1 here: same result, a third of the work.
-                    let mut left = cdf8(f32x8::ZERO - x, nf) + f32x8::ONE;
+                    let mut left = cdf8(edge(0) - x, nf) + f32x8::ONE;
                     for k in 0..nb {
-                        let b = f32x8::splat((k + 1) as f32 / nb as f32);
-                        let right = cdf8(b - x, nf) + f32x8::ONE;
+                        let right = cdf8(edge(k + 1) - x, nf) + f32x8::ONE;
                         let row = (d * nb + k) * n + i;
                         store(part_mut(out, row, lanes)?, right - left);
                         left = right;
                     }
                     continue;
                 }
-                let mut left = wrapped(f32x8::ZERO - x, nf, cdf8);
+                let mut left = wrapped(edge(0) - x, nf, cdf8);
                 for k in 0..nb {
-                    let b = f32x8::splat((k + 1) as f32 / nb as f32);
-                    let right = wrapped(b - x, nf, cdf8);
+                    let right = wrapped(edge(k + 1) - x, nf, cdf8);
                     let row = (d * nb + k) * n + i;
                     store(part_mut(out, row, lanes)?, right - left);
                     left = right;
@@ -214,30 +246,24 @@ impl OneBlob {
         check_len(d_u, len)?;
         let nb = self.bins as usize;
         let nf = f32x8::splat(nb as f32);
+        let edges = bin_edges(nb);
         let mut i = 0;
         while i < n {
             let lanes = (n - i).min(8);
             for d in 0..3 {
                 let xs = part(u, d * n + i, lanes)?;
                 let x = load(xs);
-                // Interior points: the wrapped densities are exactly 0.
-                let pdf: fn(f32x8, f32x8) -> f32x8 = if self.interior(xs) {
-                    pdf8
-                } else {
-                    wrapped_pdf8
-                };
-                // d bin_k / dx = C'(k/n - x) - C'((k+1)/n - x).
-                let mut left = pdf(f32x8::ZERO - x, nf);
-                let mut acc = f32x8::ZERO;
-                for k in 0..nb {
-                    let b = f32x8::splat((k + 1) as f32 / nb as f32);
-                    let right = pdf(b - x, nf);
+                let g = |k: usize| {
                     let row = (d * nb + k) * n + i;
                     // In bounds: `row + lanes <= 3 nb n`, the length checked above.
-                    let g = load(&d_out[row..row + lanes]);
-                    acc = g.mul_add(left - right, acc);
-                    left = right;
-                }
+                    load(&d_out[row..row + lanes])
+                };
+                // Interior points: the wrapped densities are exactly 0.
+                let acc = if self.interior(xs) {
+                    pdf_chain(x, nf, &edges, nb, pdf8, g)
+                } else {
+                    pdf_chain(x, nf, &edges, nb, wrapped_pdf8, g)
+                };
                 let dst = part_mut(d_u, d * n + i, lanes)?;
                 let prev = load(dst);
                 store(dst, prev + acc);
@@ -419,6 +445,62 @@ mod tests {
                 }
                 for j in 0..8 {
                     assert_eq!(d_u[d * n + j].to_bits(), acc.to_array()[j].to_bits());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn interior_fast_path_gives_the_general_formulas_bits_for_any_spread_and_bin_count() {
+        // Blocks of 8 interior coordinates spread from one bin to all of them,
+        // the adversarial ones among them, for several bin counts (the bin
+        // edges come from a table); the last block of each batch is partial.
+        let mut rng = crate::rng::SplitMix64::new(17);
+        let adversarial = adversarial_coordinates();
+        for bins in [16u32, 5, 8, 32, 64] {
+            let ob = OneBlob::new(bins).unwrap();
+            let nb = bins as usize;
+            let (lo, hi) = (2.0 / nb as f32, 1.0 - 2.0 / nb as f32);
+            let mut interior = adversarial
+                .iter()
+                .copied()
+                .filter(|x| (lo..=hi).contains(x));
+            for spread in [0.0f32, 0.01, 0.1, 0.3, 1.0] {
+                const N: usize = 8 * 6 + 5;
+                let n = N;
+                let mut u = [0.0f32; 3 * N];
+                for block in u.chunks_mut(8) {
+                    let centre = rng.uniform(lo, hi);
+                    for v in block.iter_mut() {
+                        let x = centre + spread * rng.uniform(-0.5, 0.5) * (hi - lo);
+                        *v = interior.next().unwrap_or(x).clamp(lo, hi);
+                    }
+                }
+                let mut out_buf = [0.5f32; 3 * MAX_BINS * N];
+                let out = &mut out_buf[..3 * nb * n];
+                ob.forward(&u, n, out).unwrap();
+                let nf = f32x8::splat(nb as f32);
+                for d in 0..3 {
+                    for i in (0..n).step_by(8) {
+                        let lanes = (n - i).min(8);
+                        let x = load(&u[d * n + i..d * n + i + lanes]);
+                        let mut left = wrapped(f32x8::ZERO - x, nf, cdf8);
+                        for k in 0..nb {
+                            let b = f32x8::splat((k + 1) as f32 / nb as f32);
+                            let right = wrapped(b - x, nf, cdf8);
+                            let want = (right - left).to_array();
+                            for j in 0..lanes {
+                                let got = out[(d * nb + k) * n + i + j];
+                                assert_eq!(
+                                    got.to_bits(),
+                                    want[j].to_bits(),
+                                    "{bins} bins, spread {spread}, axis {d}, point {}, bin {k}",
+                                    i + j
+                                );
+                            }
+                            left = right;
+                        }
+                    }
                 }
             }
         }
