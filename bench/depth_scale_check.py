@@ -15,7 +15,10 @@ truth (`qqslam eval`, evo -as) is then about 1 / s.
 Prints per sequence: pairs used, s with a bootstrap 90% interval, 1 / s, the
 median rotation disagreement, ICP's median fitness, and a second fit that
 also allows the poses to be of a frame offset from the depth camera (a lever
-arm x: t_gt = k t_icp + (R - I) x), its k (= 1 / s without an offset) and |x|. A synthetic sequence
+arm x: t_gt = k t_icp + (R - I) x), its k (= 1 / s without an offset) and |x|,
+and s fitted per camera axis: lateral (x, y) and forward (z), with the forward
+components' share of the squared translation (a depth scale error moves both
+alike, a focal-length error only the lateral ones). A synthetic sequence
 (`qqslam synth --layout 7scenes`), whose depth and poses agree by
 construction, gives s = 1 within its interval: the check of the check.
 """
@@ -131,8 +134,15 @@ def check(folder, gap, every, voxel, min_baseline, seed):
     lo, hi = np.percentile(boot, [5, 95])
     baseline = float(np.median(np.linalg.norm(b, axis=1)))
     k_lever, x_lever = lever_arm_fit(a, b, np.array(r_gt))
+    # Per camera axis: a depth scale error moves all three alike, an error of
+    # the focal length only the lateral (x, y) components; one calibration
+    # error would give the same pair of scales on every sequence.
+    s_xy = float(np.sum(a[:, :2] * b[:, :2]) / np.sum(b[:, :2] ** 2))
+    s_z = float(np.sum(a[:, 2] * b[:, 2]) / np.sum(b[:, 2] ** 2))
+    share_z = float(np.sum(b[:, 2] ** 2) / np.sum(b * b))
     return folder, len(b), (
-        s, lo, hi, baseline, float(np.median(rot)), float(np.median(fit)), k_lever, x_lever
+        s, lo, hi, baseline, float(np.median(rot)), float(np.median(fit)), k_lever, x_lever,
+        s_xy, s_z, share_z,
     )
 
 
@@ -165,16 +175,16 @@ def main():
         if not os.path.isdir(d):
             sys.exit(f"{d}: not a folder")
     print(f"{'sequence':32} {'pairs':>5} {'median |t| m':>12} {'s (90% CI)':>26} {'1/s':>7} {'rot. deg':>8} {'fitness':>7}"
-          f"  {'with a lever arm: 1/s':>21} {'arm cm':>6}")
+          f"  {'with a lever arm: 1/s':>21} {'arm cm':>6}  {'s lateral':>9} {'s forward':>9} {'forward share':>13}")
     for d in args.datasets:
         name, n, r = check(d, args.gap, args.every, args.voxel, args.min_baseline, args.seed)
         label = os.path.basename(os.path.normpath(name))
         if r is None:
             print(f"{label:32} {n:>5}  too few pairs with a baseline and an ICP fit")
             continue
-        s, lo, hi, base, rot, fit, k, x = r
+        s, lo, hi, base, rot, fit, k, x, s_xy, s_z, share_z = r
         print(f"{label:32} {n:>5} {base:>12.3f} {s:>8.4f} ({lo:.4f}-{hi:.4f}) {1 / s:>7.4f} {rot:>8.2f} {fit:>7.2f}"
-              f"  {k:>21.4f} {100 * np.linalg.norm(x):>6.1f}")
+              f"  {k:>21.4f} {100 * np.linalg.norm(x):>6.1f}  {s_xy:>9.4f} {s_z:>9.4f} {share_z:>13.2f}")
 
 
 if __name__ == "__main__":
