@@ -41,19 +41,14 @@ pub(super) fn forward_level<const JAC: bool>(
     o1: &mut [f32],
     jac: &mut [f32],
 ) -> bool {
-    let size = level.size as usize;
-    // Gather offsets are signed 32-bit entry indices, all below `size`.
-    if n == 0 || size == 0 || lt.len() < size || level.size > i32::MAX as u32 {
+    if level_and_points_fit(level, lt, u, n).is_none() {
         return false;
     }
-    let Some(u_len) = n.checked_mul(3) else {
-        return false;
-    };
     let jac_len = if JAC { n.checked_mul(6) } else { Some(0) };
     let Some(jac_len) = jac_len else {
         return false;
     };
-    if u.len() < u_len || o0.len() < n || o1.len() < n || jac.len() < jac_len {
+    if o0.len() < n || o1.len() < n || jac.len() < jac_len {
         return false;
     }
     if detected() != Isa::Avx512 {
@@ -71,6 +66,18 @@ pub(super) fn forward_level<const JAC: bool>(
     // function touches.
     unsafe { forward_level_avx512::<JAC>(level, lt, u.as_ptr(), n, &out) };
     true
+}
+
+/// The checks both passes make: a non-empty batch with `3 n` positions in
+/// `u`, and a level whose entries are all in `lt` and within reach of a
+/// gather's signed 32-bit offsets. `Some(3 n)` when they hold.
+fn level_and_points_fit(level: &Level, lt: &[[f32; 2]], u: &[f32], n: usize) -> Option<usize> {
+    let size = level.size as usize;
+    if n == 0 || size == 0 || lt.len() < size || level.size > i32::MAX as u32 {
+        return None;
+    }
+    let u_len = n.checked_mul(3)?;
+    (u.len() >= u_len).then_some(u_len)
 }
 
 /// Where one level's results go (lengths checked by [`forward_level`]).
@@ -210,6 +217,23 @@ unsafe fn prefetch(c: &Corners16, lt: &[[f32; 2]]) {
     }
 }
 
+/// The corners of the block of points from `i` on, with the entries of `lt`
+/// they will touch requested from memory at hashed levels (dense levels are
+/// coarse, and their blocks share cache lines: see the 8-lane form).
+///
+/// # Safety
+/// As [`corners`].
+#[inline(always)]
+unsafe fn block(level: &Level, u: *const f32, n: usize, i: usize, lt: &[[f32; 2]]) -> Corners16 {
+    // SAFETY: the caller's contract.
+    let c = unsafe { corners(level, u, n, i) };
+    if !level.dense {
+        // SAFETY: AVX-512F, the caller's contract.
+        unsafe { prefetch(&c, lt) };
+    }
+    c
+}
+
 /// Both features of the 16 entries `idx`, lane order kept.
 ///
 /// # Safety
@@ -282,20 +306,14 @@ unsafe fn forward_level_avx512<const JAC: bool>(
 ) {
     let s = _mm512_set1_ps(level.scale);
     let one = _mm512_set1_ps(1.0);
-    // SAFETY (every `corners` and `prefetch` call): this function runs with
-    // AVX-512F; `u` holds `3 n` floats and `i < n`.
-    let mut next = unsafe { corners(level, u, n, 0) };
-    if !level.dense {
-        unsafe { prefetch(&next, lt) };
-    }
+    // SAFETY (every `block` call): this function runs with AVX-512F; `u`
+    // holds `3 n` floats and `i < n`.
+    let mut next = unsafe { block(level, u, n, 0, lt) };
     let mut i = 0;
     while i < n {
         let c = next;
         if i + LANES < n {
-            next = unsafe { corners(level, u, n, i + LANES) };
-            if !level.dense {
-                unsafe { prefetch(&next, lt) };
-            }
+            next = unsafe { block(level, u, n, i + LANES, lt) };
         }
         let m = lane_mask(n, i);
         let fr = &c.frac;
@@ -365,15 +383,11 @@ pub(super) fn backward_level(
     table_grad: Option<&mut [[f32; 2]]>,
     d_u: Option<&mut [f32]>,
 ) -> bool {
-    let size = level.size as usize;
-    if n == 0 || size == 0 || lt.len() < size || level.size > i32::MAX as u32 {
-        return false;
-    }
-    let Some(u_len) = n.checked_mul(3) else {
+    let Some(u_len) = level_and_points_fit(level, lt, u, n) else {
         return false;
     };
-    if u.len() < u_len
-        || d0.len() < n
+    let size = level.size as usize;
+    if d0.len() < n
         || d1.len() < n
         || table_grad.as_deref().is_some_and(|g| g.len() < size)
         || d_u.as_deref().is_some_and(|g| g.len() < u_len)
@@ -424,27 +438,16 @@ unsafe fn backward_level_avx512(
     let pairs_lo = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
     let pairs_hi = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
     let want_du = grads.du.is_some();
-    // SAFETY (every `corners` and `prefetch` call): this function runs with
-    // AVX-512F; `u` holds `3 n` floats and `i < n`. The prefetched entries are
-    // the scatter's when there is one, else the gather's (as the 8-lane form).
-    let mut next = unsafe { corners(level, u, n, 0) };
-    if !level.dense {
-        match grads.table.as_deref() {
-            Some(lg) => unsafe { prefetch(&next, lg) },
-            None => unsafe { prefetch(&next, lt) },
-        }
-    }
+    // SAFETY (every `block` call): this function runs with AVX-512F; `u`
+    // holds `3 n` floats and `i < n`. The prefetched entries are the
+    // scatter's when there is one, else the gather's (as the 8-lane form).
+    let mut next = unsafe { block(level, u, n, 0, grads.table.as_deref().unwrap_or(lt)) };
     let mut i = 0;
     while i < n {
         let c = next;
         if i + LANES < n {
-            next = unsafe { corners(level, u, n, i + LANES) };
-            if !level.dense {
-                match grads.table.as_deref() {
-                    Some(lg) => unsafe { prefetch(&next, lg) },
-                    None => unsafe { prefetch(&next, lt) },
-                }
-            }
+            let touched = grads.table.as_deref().unwrap_or(lt);
+            next = unsafe { block(level, u, n, i + LANES, touched) };
         }
         let m = lane_mask(n, i);
         let lanes = (n - i).min(LANES);
