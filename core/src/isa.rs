@@ -9,8 +9,8 @@
 //! Kernels with a wider form (AVX-512F, in builds with FMA, whose fused
 //! arithmetic they repeat): the dense layer product and the weight gradient
 //! of [`crate::nn::kernels`] (also under the sparse first layer), the hash
-//! grid's forward with and without its Jacobian
-//! ([`crate::encoding::hashgrid::HashGrid::forward`]), and the codebook's
+//! grid's forward with and without its Jacobian and its backward
+//! ([`crate::encoding::hashgrid::HashGrid`]), and the codebook's
 //! nearest-code search ([`crate::encoding::Codebook::forward`]).
 
 use core::sync::atomic::{AtomicU8, Ordering};

@@ -1,11 +1,14 @@
 //! One level of the forward pass ([`super::HashGrid::forward`] and
-//! [`super::HashGrid::forward_with_jacobian`]) on 16 points at a time in
-//! AVX-512F vectors, the table entries fetched by the processor's gathers
-//! (two per corner) instead of 8 loads and shuffles per 8 points. Every lane
-//! sees the 8-lane form's operations in the same order (positions, floors,
-//! integer hashing, weights as `(wx wy) wz`, one fused multiply-add per corner
-//! in corner order, the Jacobian's differences and lerps), so the bits are the
-//! same. Only in builds with FMA, whose fused arithmetic it repeats.
+//! [`super::HashGrid::forward_with_jacobian`]) and of the backward pass
+//! ([`super::HashGrid::backward`]) on 16 points at a time in AVX-512F vectors,
+//! the table entries fetched by the processor's gathers (two per corner)
+//! instead of 8 loads and shuffles per 8 points. Every lane sees the 8-lane
+//! form's operations in the same order (positions, floors, integer hashing,
+//! weights as `(wx wy) wz`, one fused multiply-add per corner in corner order,
+//! the Jacobian's differences and lerps), and the scatter into the table
+//! gradient adds in the 8-lane form's order (8 points corner by corner, then
+//! the next 8), so the bits are the same. Only in builds with FMA, whose fused
+//! arithmetic it repeats.
 #![allow(unsafe_code)]
 
 use super::backward::scatter_add_pairs;

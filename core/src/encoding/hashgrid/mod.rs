@@ -16,14 +16,14 @@
 //! hot in cache): positions, weights and their derivatives are `f32x8`, corner
 //! indices are computed in integer lanes and the gathers/scatters are scalar.
 //! Where [`crate::isa::active`] is AVX-512F, the forward (with or without the
-//! Jacobian) runs 16 points at a time with the processor's gathers instead,
-//! giving the same bits.
+//! Jacobian) and the backward run 16 points at a time, with the processor's
+//! gathers and the scatter in the 8-lane form's order, giving the same bits.
 //! Backward recomputes corner indices instead of caching them (8 x u32 per point
 //! and level would be 22 MB for 44 032 points, more traffic than the hashing).
 //!
 //! Files by concern: `config` (hyper-parameters and the level table), `hash`
 //! (corner indices and weights, scalar and 8-lane), `forward` (features and
-//! their Jacobian), `avx512` (the forward's 16-lane form), `backward` (to the
+//! their Jacobian), `avx512` (both passes' 16-lane form), `backward` (to the
 //! table and to the input) and `normalize` (the unit-length feature
 //! normalisation).
 // Index loops over lanes/corners read better than zipped iterators in these kernels.
