@@ -90,6 +90,12 @@ fn bin_edges(nb: usize) -> [f32; MAX_BINS + 1] {
     edges
 }
 
+/// Edge `k` of [`bin_edges`] in every lane.
+#[inline(always)]
+fn edge(edges: &[f32; MAX_BINS + 1], k: usize) -> f32x8 {
+    f32x8::splat(edges.get(k).copied().unwrap_or(1.0))
+}
+
 /// `sum_k g(k) (C'(k/n - x) - C'((k+1)/n - x))` over the `nb` bins, bin by
 /// bin (`d bin_k / dx`, with `pdf` the density `C'`).
 #[inline(always)]
@@ -101,11 +107,10 @@ fn pdf_chain(
     pdf: impl Fn(f32x8, f32x8) -> f32x8,
     g: impl Fn(usize) -> f32x8,
 ) -> f32x8 {
-    let edge = |k: usize| f32x8::splat(edges.get(k).copied().unwrap_or(1.0));
-    let mut left = pdf(edge(0) - x, nf);
+    let mut left = pdf(edge(edges, 0) - x, nf);
     let mut acc = f32x8::ZERO;
     for k in 0..nb {
-        let right = pdf(edge(k + 1) - x, nf);
+        let right = pdf(edge(edges, k + 1) - x, nf);
         acc = g(k).mul_add(left - right, acc);
         left = right;
     }
@@ -201,7 +206,6 @@ impl OneBlob {
         let nb = self.bins as usize;
         let nf = f32x8::splat(nb as f32);
         let edges = bin_edges(nb);
-        let edge = |k: usize| f32x8::splat(edges.get(k).copied().unwrap_or(1.0));
         let mut i = 0;
         while i < n {
             let lanes = (n - i).min(8);
@@ -210,18 +214,18 @@ impl OneBlob {
                 let x = load(xs);
                 if self.interior(xs) {
                     // Wrap terms are exactly 0 and 1 here: same result, a third of the work.
-                    let mut left = cdf8(edge(0) - x, nf) + f32x8::ONE;
+                    let mut left = cdf8(edge(&edges, 0) - x, nf) + f32x8::ONE;
                     for k in 0..nb {
-                        let right = cdf8(edge(k + 1) - x, nf) + f32x8::ONE;
+                        let right = cdf8(edge(&edges, k + 1) - x, nf) + f32x8::ONE;
                         let row = (d * nb + k) * n + i;
                         store(part_mut(out, row, lanes)?, right - left);
                         left = right;
                     }
                     continue;
                 }
-                let mut left = wrapped(edge(0) - x, nf, cdf8);
+                let mut left = wrapped(edge(&edges, 0) - x, nf, cdf8);
                 for k in 0..nb {
-                    let right = wrapped(edge(k + 1) - x, nf, cdf8);
+                    let right = wrapped(edge(&edges, k + 1) - x, nf, cdf8);
                     let row = (d * nb + k) * n + i;
                     store(part_mut(out, row, lanes)?, right - left);
                     left = right;

@@ -263,6 +263,32 @@ unsafe fn gather_pairs16(lt: &[[f32; 2]], idx: __m512i) -> [__m512; 2] {
     ]
 }
 
+/// Per axis, the weights `1 - frac` and `frac` of the lower and upper corner.
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn axis_weights(frac: &[__m512; 3]) -> [[__m512; 2]; 3] {
+    let one = _mm512_set1_ps(1.0);
+    let [x, y, z] = *frac;
+    [
+        [_mm512_sub_ps(one, x), x],
+        [_mm512_sub_ps(one, y), y],
+        [_mm512_sub_ps(one, z), z],
+    ]
+}
+
+/// The trilinear weight of each corner (bit 0 = x, bit 1 = y, bit 2 = z),
+/// `(wx wy) wz` as the 8-lane form's `weights`.
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn corner_weights(aw: &[[__m512; 2]; 3]) -> [__m512; 8] {
+    let [wx, wy, wz] = aw;
+    let mut w = [_mm512_setzero_ps(); 8];
+    for (k, wk) in w.iter_mut().enumerate() {
+        *wk = _mm512_mul_ps(_mm512_mul_ps(wx[k & 1], wy[(k >> 1) & 1]), wz[(k >> 2) & 1]);
+    }
+    w
+}
+
 /// `-x` as `wide` negates: the sign bit flipped (so `-(+0) = -0`).
 #[inline]
 #[target_feature(enable = "avx512f")]
@@ -308,7 +334,6 @@ unsafe fn forward_level_avx512<const JAC: bool>(
     out: &Out,
 ) {
     let s = _mm512_set1_ps(level.scale);
-    let one = _mm512_set1_ps(1.0);
     // SAFETY (every `block` call): this function runs with AVX-512F; `u`
     // holds `3 n` floats and `i < n`.
     let mut next = unsafe { block(level, u, n, 0, lt) };
@@ -320,13 +345,11 @@ unsafe fn forward_level_avx512<const JAC: bool>(
         }
         let m = lane_mask(n, i);
         let fr = &c.frac;
-        let wx = [_mm512_sub_ps(one, fr[0]), fr[0]];
-        let wy = [_mm512_sub_ps(one, fr[1]), fr[1]];
-        let wz = [_mm512_sub_ps(one, fr[2]), fr[2]];
+        let w = corner_weights(&axis_weights(fr));
         let (mut a0, mut a1) = (_mm512_setzero_ps(), _mm512_setzero_ps());
         let mut feats = [[_mm512_setzero_ps(); 8]; 2];
         for k in 0..8 {
-            let w = _mm512_mul_ps(_mm512_mul_ps(wx[k & 1], wy[(k >> 1) & 1]), wz[(k >> 2) & 1]);
+            let w = w[k];
             // SAFETY: `corners` keeps every index below `level.size <= lt.len()`.
             let [f0, f1] = unsafe { gather_pairs16(lt, c.idx[k]) };
             a0 = _mm512_fmadd_ps(w, f0, a0);
@@ -436,11 +459,9 @@ unsafe fn backward_level_avx512(
     grads: &mut Grads<'_>,
 ) {
     let s = _mm512_set1_ps(level.scale);
-    let one = _mm512_set1_ps(1.0);
     // Output lanes 0-7 and 8-15 of (a0, a1), as entry pairs in lane order.
     let pairs_lo = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
     let pairs_hi = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
-    let want_du = grads.du.is_some();
     // SAFETY (every `block` call): this function runs with AVX-512F; `u`
     // holds `3 n` floats and `i < n`. The prefetched entries are the
     // scatter's when there is one, else the gather's (as the 8-lane form).
@@ -462,14 +483,8 @@ unsafe fn backward_level_avx512(
                 _mm512_maskz_loadu_ps(m, d1.add(i)),
             )
         };
-        let fr = &c.frac;
-        let wx = [_mm512_sub_ps(one, fr[0]), fr[0]];
-        let wy = [_mm512_sub_ps(one, fr[1]), fr[1]];
-        let wz = [_mm512_sub_ps(one, fr[2]), fr[2]];
-        let mut w = [_mm512_setzero_ps(); 8];
-        for (k, wk) in w.iter_mut().enumerate() {
-            *wk = _mm512_mul_ps(_mm512_mul_ps(wx[k & 1], wy[(k >> 1) & 1]), wz[(k >> 2) & 1]);
-        }
+        let [wx, wy, wz] = axis_weights(&c.frac);
+        let w = corner_weights(&[wx, wy, wz]);
         if let Some(lg) = grads.table.as_deref_mut() {
             let mut pairs = [[[0.0f32; 2]; LANES]; 8];
             let mut idx = [[0u32; LANES]; 8];
@@ -496,7 +511,7 @@ unsafe fn backward_level_avx512(
                 }
             }
         }
-        if want_du {
+        if let Some(du) = grads.du {
             let mut acc = [_mm512_setzero_ps(); 3];
             for k in 0..8 {
                 // dL/dfrac_d = sum_c (d w_c / d frac_d) (g . feat_c).
@@ -512,15 +527,13 @@ unsafe fn backward_level_avx512(
                 acc[1] = _mm512_fmadd_ps(_mm512_mul_ps(wx[bx], wz[bz]), sy, acc[1]);
                 acc[2] = _mm512_fmadd_ps(_mm512_mul_ps(wx[bx], wy[by]), sz, acc[2]);
             }
-            if let Some(du) = grads.du {
-                for (d, a) in acc.iter().enumerate() {
-                    // SAFETY: lanes `i..i + lanes` of row `d < 3` of `d_u`
-                    // (`3 n`); the masked load and store touch no other.
-                    unsafe {
-                        let dst = du.add(d * n + i);
-                        let prev = _mm512_maskz_loadu_ps(m, dst);
-                        _mm512_mask_storeu_ps(dst, m, _mm512_fmadd_ps(*a, s, prev));
-                    }
+            for (d, a) in acc.iter().enumerate() {
+                // SAFETY: lanes `i..i + lanes` of row `d < 3` of `d_u`
+                // (`3 n`); the masked load and store touch no other.
+                unsafe {
+                    let dst = du.add(d * n + i);
+                    let prev = _mm512_maskz_loadu_ps(m, dst);
+                    _mm512_mask_storeu_ps(dst, m, _mm512_fmadd_ps(*a, s, prev));
                 }
             }
         }
