@@ -518,17 +518,8 @@ fn localize_tracks_frames_the_map_never_saw_in_the_tracking_only_budget() {
 fn bench_forms_times_every_kernel_form_this_processor_runs() {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("forms.json");
-    let (ok, stdout, err) = qqslam(&[
-        "bench",
-        "-q",
-        "--threads",
-        "1",
-        "--iters",
-        "1",
-        "--forms",
-        "--json",
-        s(&json),
-    ]);
+    let forms_once = ["bench", "-q", "--threads", "1", "--iters", "1", "--forms"];
+    let (ok, stdout, err) = qqslam(&[&forms_once[..], &["--json", s(&json)]].concat());
     assert!(ok, "{err}");
     let rows: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
@@ -552,17 +543,7 @@ fn bench_forms_times_every_kernel_form_this_processor_runs() {
         }
     }
     // `--kernels build` leaves only the build's form, on any processor.
-    let (ok, stdout, err) = qqslam(&[
-        "--kernels",
-        "build",
-        "bench",
-        "-q",
-        "--threads",
-        "1",
-        "--iters",
-        "1",
-        "--forms",
-    ]);
+    let (ok, stdout, err) = qqslam(&[&["--kernels", "build"][..], &forms_once].concat());
     assert!(ok, "{err}");
     assert!(
         stdout.contains("one kernel form to time: build target"),
